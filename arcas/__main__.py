@@ -1,0 +1,5 @@
+import sys
+
+from arcas.cli import main
+
+sys.exit(main())

@@ -1,0 +1,47 @@
+"""``arcas``: one command for every ARCAS process and tool.
+
+arcas up                     router + all services, with liveliness and restarts
+arcas router                 an embedded Zenoh router
+arcas status [--json]        who is alive on a site, with counters
+arcas <service> [settings]   one service (lidar_ingest, detector, tracker, calibration,
+                             multi_headset_sync, tcp_gateway); `arcas <service> --help` lists settings
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+from services import SERVICE_NAMES
+
+COMMANDS: dict[str, str] = {
+    "up": "arcas.launcher",
+    "router": "arcas.router",
+    "status": "arcas.status",
+}
+
+
+def resolve(name: str) -> Callable[[Sequence[str]], int] | None:
+    """The ``main(argv)`` of a command or service name (``lidar-ingest`` and ``lidar_ingest`` alike)."""
+    name = name.replace("-", "_")
+    if name in COMMANDS:
+        module = COMMANDS[name]
+    elif name in SERVICE_NAMES:
+        module = f"services.{name}.service"
+    else:
+        return None
+    main: Callable[[Sequence[str]], int] = importlib.import_module(module).main
+    return main
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0 if argv else 2
+    command = resolve(argv[0])
+    if command is None:
+        sys.stderr.write(f"arcas: unknown command {argv[0]!r}\n{__doc__}\n")
+        return 2
+    return command(argv[1:])

@@ -1,0 +1,89 @@
+"""``arcas status``: which ARCAS processes are alive on a site, with their counters.
+
+Liveliness tokens say who is alive; each status queryable says what it is doing. A process that holds a
+token but does not answer in time is still listed, with ``alive`` true and no counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from shared.bus import DEFAULT_ROUTER_ENDPOINT, BusSettings, open_bus
+from shared.errors import ArcasError
+from shared.topics import DEFAULT_SITE, Topics, parse_alive_key
+
+
+def collect(settings: BusSettings, timeout_s: float = 2.0) -> dict[str, Any]:
+    topics = Topics(settings.site)
+    with open_bus(settings) as bus:
+        alive = {parse_alive_key(k)[1:] for k in bus.alive_keys(topics.alive("*", "*"), timeout_s)}
+        statuses = {parse_alive_key(k)[1:]: v for k, v in bus.get_json(topics.status("*", "*"), timeout_s)}
+    rows = []
+    for service, instance in sorted(alive | set(statuses)):
+        status = statuses.get((service, instance), {})
+        rows.append(
+            {
+                "service": service,
+                "instance": instance,
+                "alive": (service, instance) in alive,
+                "uptime_s": status.get("uptime_s"),
+                "counters": status.get("counters", {}),
+                "rejected": status.get("rejected", {}),
+                "last_error": status.get("last_error"),
+                "state": status.get("state", {}),
+                "version": status.get("version"),
+                "pid": status.get("pid"),
+            }
+        )
+    return {"site": settings.site, "services": rows}
+
+
+def render_table(report: dict[str, Any]) -> str:
+    lines = [f"site {report['site']}: {sum(r['alive'] for r in report['services'])} alive"]
+    for r in report["services"]:
+        uptime = "-" if r["uptime_s"] is None else f"{r['uptime_s']:.0f}s"
+        counters = " ".join(f"{k}={v}" for k, v in sorted(r["counters"].items())) or "-"
+        rejected = sum(r["rejected"].values())
+        flag = "alive" if r["alive"] else "GONE"
+        lines.append(
+            f"  {r['service']:<20} {r['instance']:<14} {flag:<6} up {uptime:>7}  "
+            f"rejected {rejected:<5} {counters}"
+        )
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="arcas status", description="Show the ARCAS processes alive on a site."
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT}; repeatable)",
+    )
+    parser.add_argument("--site", default=DEFAULT_SITE)
+    parser.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    settings = BusSettings(
+        site=args.site,
+        connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
+        connect_timeout_ms=int(args.timeout * 1000),
+        exit_on_connect_failure=True,
+    )
+    try:
+        report = collect(settings, args.timeout)
+    except ArcasError as exc:
+        sys.stderr.write(f"arcas status: {exc}\n")
+        return 1
+    print(json.dumps(report) if args.json else render_table(report))
+    return 0

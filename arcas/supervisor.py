@@ -1,0 +1,113 @@
+"""Keeps a set of child processes running: start, restart with backoff when one dies, stop in order.
+
+Children get their own process group (a terminal Ctrl-C reaches only the launcher, which then stops
+them in order: services first, router last) and, on Linux, a parent-death signal so none outlives a
+launcher that was killed outright.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+log = logging.getLogger("arcas.supervisor")
+
+BACKOFF_INITIAL_S = 0.5
+BACKOFF_MAX_S = 15.0
+STABLE_AFTER_S = 30.0  # a child that ran this long without dying starts again from the initial backoff
+STOP_TIMEOUT_S = 3.0
+
+
+def next_backoff(previous_s: float | None, ran_for_s: float) -> float:
+    """Delay before restarting a child that died after running ``ran_for_s`` seconds."""
+    if previous_s is None or ran_for_s >= STABLE_AFTER_S:
+        return BACKOFF_INITIAL_S
+    return min(previous_s * 2.0, BACKOFF_MAX_S)
+
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    process: subprocess.Popen[bytes] | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    backoff_s: float | None = None
+    restart_at: float | None = None
+    exit_codes: list[int] = field(default_factory=list)
+
+    @property
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+
+class Supervisor:
+    def __init__(
+        self, env: dict[str, str] | None = None, on_event: Callable[[str, Child], None] | None = None
+    ) -> None:
+        self.children: list[Child] = []
+        self._env = env
+        self._on_event = on_event or (lambda event, child: None)
+
+    def add(self, name: str, argv: Sequence[str]) -> Child:
+        child = Child(name, list(argv))
+        self.children.append(child)
+        return child
+
+    def start(self, child: Child) -> None:
+        child.process = subprocess.Popen(
+            child.argv, env=self._env, start_new_session=True, preexec_fn=_die_with_parent
+        )
+        child.started_at = time.monotonic()
+        child.restart_at = None
+        self._on_event("started", child)
+
+    def start_all(self) -> None:
+        for child in self.children:
+            self.start(child)
+
+    def poll(self) -> None:
+        """Notice dead children and restart them when their backoff has passed."""
+        now = time.monotonic()
+        for child in self.children:
+            if child.process is not None and child.restart_at is None:
+                code = child.process.poll()
+                if code is not None:
+                    child.exit_codes.append(code)
+                    child.backoff_s = next_backoff(child.backoff_s, now - child.started_at)
+                    child.restart_at = now + child.backoff_s
+                    self._on_event("died", child)
+            if child.restart_at is not None and now >= child.restart_at:
+                child.restarts += 1
+                self.start(child)
+
+    def stop_all(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """SIGTERM every child in reverse start order, then SIGKILL what is left after ``timeout_s``."""
+        for group in (self.children[1:][::-1], self.children[:1]):  # services first, the first child last
+            live = [c for c in group if c.running]
+            for child in live:
+                assert child.process is not None
+                child.process.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + timeout_s
+            for child in live:
+                assert child.process is not None
+                try:
+                    child.process.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop in %.1f s, killing it", child.name, timeout_s)
+                    os.killpg(child.process.pid, signal.SIGKILL)
+                    child.process.wait()
+                self._on_event("stopped", child)

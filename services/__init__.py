@@ -1,0 +1,10 @@
+"""The ARCAS services, one package each; ``python -m services.<name>`` or ``arcas <name>`` runs one."""
+
+SERVICE_NAMES = (
+    "lidar_ingest",
+    "detector",
+    "tracker",
+    "calibration",
+    "multi_headset_sync",
+    "tcp_gateway",
+)

@@ -1,0 +1,1 @@
+"""calibration: automatic LiDAR-to-headset alignment from the wearer's walk."""

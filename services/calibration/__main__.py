@@ -1,0 +1,5 @@
+import sys
+
+from services.calibration.service import main
+
+sys.exit(main())

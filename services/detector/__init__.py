@@ -1,0 +1,1 @@
+"""detector: dynamic objects out of each LiDAR revolution."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.tcp_gateway.service import main
+
+sys.exit(main())

@@ -1,0 +1,173 @@
+"""The thin layer between ARCAS code and a Zenoh session.
+
+``Bus`` owns one session and everything declared on it; closing the bus undeclares them and closes
+the session (a process that exits with a live session hangs, see docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
+
+import zenoh
+
+from shared.bus.inbox import Inbox, RawSample
+from shared.bus.settings import BusSettings, zenoh_config
+from shared.bus.status import StatusBoard
+from shared.errors import BusError, SchemaError
+from shared.schemas import Message, decode, encode, zenoh_encoding_string
+from shared.topics import Topics
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
+
+Congestion = Literal["drop", "block"]
+PriorityName = Literal[
+    "real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low", "background"
+]
+
+_PRIORITIES: dict[str, zenoh.Priority] = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+    "interactive_low": zenoh.Priority.INTERACTIVE_LOW,
+    "data_high": zenoh.Priority.DATA_HIGH,
+    "data": zenoh.Priority.DATA,
+    "data_low": zenoh.Priority.DATA_LOW,
+    "background": zenoh.Priority.BACKGROUND,
+}
+_CONGESTION = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
+
+
+@dataclass
+class TypedPublisher:
+    """Publishes one message type on one key."""
+
+    key: str
+    message_cls: type[Message]
+    _publisher: zenoh.Publisher
+
+    def put(self, message: Message) -> int:
+        if not isinstance(message, self.message_cls):
+            raise TypeError(f"{self.key} carries {self.message_cls.__name__}, got {type(message).__name__}")
+        payload = encode(message)
+        self._publisher.put(payload)
+        return len(payload)
+
+
+class Bus:
+    """One Zenoh session and what is declared on it. Use ``open_bus`` to get one."""
+
+    def __init__(self, session: zenoh.Session, settings: BusSettings, stack: ExitStack) -> None:
+        self.session = session
+        self.settings = settings
+        self.topics = Topics(settings.site)
+        self._stack = stack
+
+    def publisher(
+        self,
+        key: str,
+        message_cls: type[Message],
+        *,
+        congestion: Congestion = "drop",
+        priority: PriorityName = "data",
+        express: bool = False,
+    ) -> TypedPublisher:
+        """Declare a publisher. ``block`` for data that must not be lost (packets), ``drop`` for data
+        where only the newest matters (hazards); ``express`` sends without batching (lowest latency)."""
+        pub = self.session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding(zenoh_encoding_string(message_cls)),
+            congestion_control=_CONGESTION[congestion],
+            priority=_PRIORITIES[priority],
+            express=express,
+        )
+        self._stack.callback(pub.undeclare)
+        return TypedPublisher(key, message_cls, pub)
+
+    def subscribe(self, key: str, inbox: Inbox, *, name: str | None = None, depth: int = 16) -> str:
+        """Route samples on ``key`` into ``inbox`` under ``name`` (default: the key). Returns the name."""
+        name = name or key
+        inbox.add_queue(name, depth)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            # Runs on a Zenoh thread: copy out and hand off, nothing else.
+            inbox.push(RawSample(name, str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._stack.callback(sub.undeclare)
+        return name
+
+    def declare_alive(self, service: str, instance: str) -> None:
+        token = self.session.liveliness().declare_token(self.topics.alive(service, instance))
+        self._stack.callback(token.undeclare)
+
+    def serve_status(self, board: StatusBoard) -> None:
+        """Answer ``status/<service>/<instance>`` queries with the board's snapshot as JSON."""
+        key = self.topics.status(board.service, board.instance)
+        queryable = self.session.declare_queryable(key)
+
+        def serve() -> None:
+            for query in queryable:  # ends when the queryable is undeclared
+                try:
+                    body = board.snapshot().model_dump_json().encode()
+                    query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+                except Exception as exc:  # a failed reply must not end the status thread
+                    log.warning("status reply failed: %r", exc)
+                finally:
+                    # The final reply is sent when the query is dropped; holding it makes the caller wait
+                    # for its whole timeout.
+                    query.drop()
+
+        thread = threading.Thread(target=serve, name=f"status-{board.service}", daemon=True)
+        thread.start()
+        self._stack.callback(thread.join, 2.0)
+        self._stack.callback(queryable.undeclare)
+
+    def get_json(self, selector: str, timeout_s: float = 2.0) -> list[tuple[str, Any]]:
+        """Query ``selector`` and return (key, parsed JSON) of each good reply."""
+        import json
+
+        out: list[tuple[str, Any]] = []
+        for reply in self.session.get(selector, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                out.append((str(reply.ok.key_expr), json.loads(reply.ok.payload.to_bytes())))
+            except ValueError:
+                log.warning("non-JSON reply on %s", reply.ok.key_expr)
+        return out
+
+    def alive_keys(self, selector: str, timeout_s: float = 2.0) -> list[str]:
+        return [
+            str(r.ok.key_expr) for r in self.session.liveliness().get(selector, timeout=timeout_s) if r.ok
+        ]
+
+
+@contextmanager
+def open_bus(settings: BusSettings) -> Iterator[Bus]:
+    """Open a session from settings; everything declared through the bus is undeclared on exit."""
+    try:
+        session = zenoh.open(zenoh_config(settings))
+    except zenoh.ZError as exc:
+        raise BusError(
+            f"cannot open a Zenoh session ({settings.mode}, connect={settings.connect}, "
+            f"listen={settings.listen}): {exc}"
+        ) from None
+    with ExitStack() as stack:
+        stack.callback(session.close)  # runs last
+        yield Bus(session, settings, stack)
+
+
+def decode_or_count(sample: RawSample, expected: type[M], board: StatusBoard) -> M | None:
+    """The message in ``sample``, or None after counting why it was rejected."""
+    try:
+        return decode(sample.payload, expected)
+    except SchemaError as exc:
+        board.reject(exc.reason, f"{sample.key}: {exc.detail}")
+        return None

@@ -1,0 +1,51 @@
+"""Every message on the ARCAS bus, and the codec that puts them on the wire.
+
+Import message classes from here; ``decode(payload)`` turns any ARCAS payload back into its model.
+"""
+
+from shared.schemas.arrays import Array
+from shared.schemas.base import REGISTRY, Message
+from shared.schemas.codec import decode, encode, zenoh_encoding_string
+from shared.schemas.geometry import IDENTITY_QUAT, Pose, Quat, Vec3
+from shared.schemas.headset import FrameTransform, HeadsetPose, SharedPose, TransformQuality
+from shared.schemas.lidar import (
+    POINT_DTYPE,
+    RETURN_BOTH,
+    RETURN_LAST,
+    RETURN_STRONGEST,
+    VELODYNE_DATA_PACKET_BYTES,
+    PacketBatch,
+    PointCloud,
+)
+from shared.schemas.perception import Box, Detection, DetectionList, Track, TrackList
+from shared.schemas.status import ServiceStatus
+
+__all__ = [
+    "IDENTITY_QUAT",
+    "POINT_DTYPE",
+    "REGISTRY",
+    "RETURN_BOTH",
+    "RETURN_LAST",
+    "RETURN_STRONGEST",
+    "VELODYNE_DATA_PACKET_BYTES",
+    "Array",
+    "Box",
+    "Detection",
+    "DetectionList",
+    "FrameTransform",
+    "HeadsetPose",
+    "Message",
+    "PacketBatch",
+    "PointCloud",
+    "Pose",
+    "Quat",
+    "ServiceStatus",
+    "SharedPose",
+    "Track",
+    "TrackList",
+    "TransformQuality",
+    "Vec3",
+    "decode",
+    "encode",
+    "zenoh_encoding_string",
+]

@@ -1,0 +1,83 @@
+"""msgpack encoding of messages, and one decoder for any ARCAS payload.
+
+A payload is a msgpack map of the message's fields plus two header keys, ``msg_type`` and
+``schema_version``, so any topic can be decoded without knowing its type in advance. Every failure
+raises ``SchemaError`` with a stable ``reason`` that services use as a rejection counter.
+"""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import msgpack
+from pydantic import ValidationError
+
+from shared.errors import SchemaError, UnknownMessageType
+from shared.schemas.base import REGISTRY, TYPE_KEY, VERSION_KEY, Message
+
+M = TypeVar("M", bound=Message)
+
+# Far above any real message (a dual-return VLP-32C revolution is ~1.4 MB) and far below memory.
+MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+
+
+def encode(message: Message) -> bytes:
+    fields = message.model_dump(mode="python")
+    fields[TYPE_KEY] = message.msg_type
+    fields[VERSION_KEY] = message.schema_version
+    packed: bytes = msgpack.packb(fields, use_bin_type=True)
+    return packed
+
+
+def zenoh_encoding_string(message_cls: type[Message]) -> str:
+    """The Zenoh ``Encoding`` string published with a message type (the payload header is authoritative)."""
+    return f"application/msgpack;{message_cls.msg_type}/v{message_cls.schema_version}"
+
+
+def unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+    """msgpack map of a payload, header included. Raises ``SchemaError``."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise SchemaError("too_large", f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        fields = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError, TypeError) as exc:
+        raise SchemaError("not_msgpack", f"payload is not one msgpack value ({exc})") from None
+    except Exception as exc:  # msgpack raises a few more exotic errors on hostile input
+        raise SchemaError(
+            "not_msgpack", f"payload is not one msgpack value ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(fields, dict):
+        raise SchemaError("not_a_map", f"payload is a msgpack {type(fields).__name__}, expected a map")
+    return fields
+
+
+def message_class(fields: dict[str, Any]) -> type[Message]:
+    name, version = fields.get(TYPE_KEY), fields.get(VERSION_KEY)
+    if not isinstance(name, str) or not isinstance(version, int):
+        raise SchemaError("no_header", f"payload has no {TYPE_KEY!r}/{VERSION_KEY!r} header")
+    try:
+        return REGISTRY[(name, version)]
+    except KeyError:
+        known = sorted(f"{n} v{v}" for n, v in REGISTRY)
+        raise UnknownMessageType(
+            "unknown_type",
+            f"message type {name} v{version} is not known to this build (known: {', '.join(known)})",
+        ) from None
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M:
+    """Decode any ARCAS payload; with ``expected`` the type must match. Raises ``SchemaError``."""
+    fields = unpack(payload)
+    cls = message_class(fields)
+    if expected is not None and cls is not expected:
+        raise SchemaError("wrong_type", f"expected {expected.msg_type}, payload is {cls.msg_type}")
+    del fields[TYPE_KEY], fields[VERSION_KEY]
+    try:
+        return cls.model_validate(fields)  # type: ignore[return-value]
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "<message>"
+        raise SchemaError(
+            "invalid_fields",
+            f"{cls.msg_type}: {exc.error_count()} invalid field(s), first {where}: {first['msg']}",
+        ) from None

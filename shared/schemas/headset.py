@@ -1,0 +1,81 @@
+"""Headset poses, calibration transforms and shared-frame poses of headset groups."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared.schemas.base import Message
+from shared.schemas.geometry import IDENTITY_QUAT, Quat, Vec3
+
+TrackingState = Literal["tracking", "limited", "lost"]
+CalibrationStatus = Literal["uncalibrated", "collecting", "calibrated", "failed", "drifting"]
+AlignmentMode = Literal["6dof", "4dof"]
+
+
+class HeadsetPose(Message):
+    """A headset's pose in its own SLAM frame (right-handed, z up). ``frame_id`` is the headset id.
+
+    ``stamp_s`` is server time (the gateway corrects the headset clock); ``device_stamp_s`` is the
+    headset's own clock as sent.
+    """
+
+    msg_type = "headset.HeadsetPose"
+    schema_version = 1
+
+    headset_id: str
+    position_m: Vec3
+    orientation_xyzw: Quat
+    tracking_state: TrackingState = "tracking"
+    slam_session_id: str = Field(description="changes when the headset's SLAM map is reset")
+    device_stamp_s: float
+
+
+class TransformQuality(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    rmse_m: float = Field(ge=0.0, description="residual of the alignment, metres")
+    samples: int = Field(ge=0)
+    path_length_m: float = Field(ge=0.0)
+    mode: AlignmentMode
+    ego_track_id: int | None = None
+    singular_values: tuple[float, float, float] | None = None
+
+
+class FrameTransform(Message):
+    """p_target = R p_source + t, with R from ``rotation_xyzw`` and t from ``translation_m``.
+
+    ``frame_id`` is the target frame. Calibration publishes site -> headset (``source_frame="site"``,
+    ``frame_id`` = headset id); group sync publishes member headset -> group frame.
+    """
+
+    msg_type = "headset.FrameTransform"
+    schema_version = 1
+
+    headset_id: str
+    source_frame: str
+    group_id: str | None = None
+    slam_session_id: str | None = None
+    status: CalibrationStatus
+    progress: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of the calibration walk done")
+    rotation_xyzw: Quat = IDENTITY_QUAT
+    translation_m: Vec3 = (0.0, 0.0, 0.0)
+    quality: TransformQuality | None = None
+    failure_reason: str | None = None
+
+
+class SharedPose(Message):
+    """A group member's pose in the group's shared frame (``frame_id``), at pose rate."""
+
+    msg_type = "headset.SharedPose"
+    schema_version = 1
+
+    group_id: str
+    headset_id: str
+    position_m: Vec3
+    orientation_xyzw: Quat
+    velocity_mps: Vec3 = (0.0, 0.0, 0.0)
+    needs_reanchor: bool = Field(
+        default=False, description="the member's SLAM was reset since it was anchored"
+    )

@@ -1,0 +1,79 @@
+"""Detections of one revolution and the fused track list, both in the site frame."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared.schemas.arrays import Array
+from shared.schemas.base import Message
+from shared.schemas.geometry import Vec3
+
+ObjectClass = Literal["pedestrian", "cyclist", "car", "unknown"]
+TrackState = Literal["tentative", "confirmed", "coasting"]
+
+
+class Box(BaseModel):
+    """An upright oriented box: centre, size along its own axes, yaw about z."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    center_m: Vec3
+    size_m: Vec3 = Field(description="length (along yaw), width, height, metres")
+    yaw_rad: float = Field(description="heading of the length axis from site x, counter-clockwise, radians")
+
+
+class Detection(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    box: Box
+    num_points: int = Field(ge=0)
+    object_class: ObjectClass = "unknown"
+    class_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
+    sensor_id: str
+
+
+class DetectionList(Message):
+    """Every object found in one revolution. ``stamp_s`` is the cloud's, ``frame_id`` is ``"site"``."""
+
+    msg_type = "perception.DetectionList"
+    schema_version = 1
+
+    sensor_id: str
+    scan_index: int = Field(ge=0)
+    detections: list[Detection]
+    dropped: int = Field(default=0, ge=0, description="objects left out because max_targets was reached")
+
+
+class Track(BaseModel):
+    """One tracked object: Kalman state [x, y, z, vx, vy, vz] with its covariance."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+    track_id: int = Field(ge=0)
+    state: TrackState
+    object_class: ObjectClass = "unknown"
+    class_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
+    position_m: Vec3
+    velocity_mps: Vec3
+    covariance: Array(np.float64, (6, 6)) = Field(  # type: ignore[valid-type]
+        description="state covariance, m² and (m/s)², order x y z vx vy vz"
+    )
+    box: Box
+    age_s: float = Field(ge=0.0)
+    hits: int = Field(ge=0)
+    misses: int = Field(ge=0, description="consecutive updates without a detection")
+
+
+class TrackList(Message):
+    """The fused track set after one update. ``frame_id`` is ``"site"``."""
+
+    msg_type = "perception.TrackList"
+    schema_version = 1
+
+    tracks: list[Track]
+    sensors: list[str] = Field(
+        default_factory=list, description="sensors whose detections went into this update"
+    )

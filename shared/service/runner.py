@@ -1,0 +1,136 @@
+"""Runs one service process: settings in, session open, alive and answering status, stopped by a signal.
+
+A service supplies ``setup(ctx)`` that declares its publishers and subscriptions and returns the
+handlers for its inbox; the runner then drives the inbox until SIGINT/SIGTERM. A handler that raises
+is counted (``handler_errors`` and the status's ``last_error``) and the service goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Any, Generic, TypeVar
+
+from shared.bus import Bus, Inbox, RawSample, StatusBoard, open_bus
+from shared.errors import ArcasError, ConfigError
+from shared.service.settings import ServiceSettings, load_settings
+
+log = logging.getLogger(__name__)
+
+S = TypeVar("S", bound=ServiceSettings)
+
+INBOX_POLL_S = 0.1  # how often the loop looks at the stop flag; bounds shutdown latency
+SHUTDOWN_GRACE_S = 2.0
+
+Handler = Callable[[RawSample], None]
+
+
+@dataclass
+class ServiceContext(Generic[S]):
+    name: str
+    settings: S
+    bus: Bus
+    board: StatusBoard
+    inbox: Inbox
+    stop: threading.Event
+    tickers: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
+
+    def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Call ``fn`` on the service loop about every ``period_s`` seconds."""
+        self.tickers.append((period_s, fn))
+
+
+Setup = Callable[[ServiceContext[S]], dict[str, Handler]]
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s", force=True
+    )
+
+
+def _install_signal_handlers(stop: threading.Event) -> None:
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        if stop.is_set():  # second signal: the graceful path is stuck, leave now
+            sys.stderr.write("second signal, exiting at once\n")
+            import os
+
+            os._exit(1)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+def _run_loop(ctx: ServiceContext[Any], handlers: dict[str, Handler]) -> None:
+    next_tick = [time.monotonic() + period for period, _ in ctx.tickers]
+    while not ctx.stop.is_set():
+        sample = ctx.inbox.get(INBOX_POLL_S)
+        if sample is not None:
+            try:
+                handlers[sample.subscription](sample)
+            except Exception as exc:
+                ctx.board.count("handler_errors")
+                ctx.board.error(f"{sample.key}: {type(exc).__name__}: {exc}")
+                log.exception("handler for %s failed; continuing", sample.key)
+        now = time.monotonic()
+        for i, (period, fn) in enumerate(ctx.tickers):
+            if now >= next_tick[i]:
+                next_tick[i] = now + period
+                try:
+                    fn()
+                except Exception as exc:
+                    ctx.board.count("ticker_errors")
+                    ctx.board.error(f"{type(exc).__name__}: {exc}")
+                    log.exception("periodic task failed; continuing")
+
+
+def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None = None) -> None:
+    """Run a service until ``stop`` is set (the signal handlers set it when run from ``main``)."""
+    stop = stop or threading.Event()
+    board = StatusBoard(name, settings.instance)
+    inbox = Inbox()
+    with open_bus(settings.bus) as bus:
+        ctx = ServiceContext(name, settings, bus, board, inbox, stop)
+        handlers = setup(ctx)
+        board.add_state_provider(lambda: {"inbox_dropped": inbox.dropped()})
+        bus.serve_status(board)
+        bus.declare_alive(name, settings.instance)
+        log.info(
+            "%s/%s up on site %s (%s, connect=%s)",
+            name,
+            settings.instance,
+            settings.bus.site,
+            settings.bus.mode,
+            settings.bus.connect,
+        )
+        try:
+            _run_loop(ctx, handlers)
+        finally:
+            inbox.close()
+            log.info("%s/%s stopping", name, settings.instance)
+
+
+def main_for(name: str, settings_cls: type[S], setup: Setup[S], argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m services.<name>`` and ``arcas <name>``: returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        settings = load_settings(settings_cls, argv, prog=f"arcas {name.replace('_', '-')}")
+    except ConfigError as exc:
+        sys.stderr.write(f"{exc}\n")
+        return 2
+    configure_logging(settings.log_level)
+    stop = threading.Event()
+    _install_signal_handlers(stop)
+    try:
+        serve(name, settings, setup, stop)
+    except ArcasError as exc:
+        log.error("%s", exc)
+        return 1
+    return 0

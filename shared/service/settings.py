@@ -1,0 +1,104 @@
+"""Service settings: defaults, then a YAML file, then ``ARCAS_<SERVICE>__...`` variables, then flags.
+
+Each service defines a ``ServiceSettings`` subclass with its own ``env_prefix``; nested fields use
+``__`` in variables (``ARCAS_TRACKER__BUS__CONNECT='["tcp/10.0.0.2:7447"]'``) and ``.`` on the
+command line (``--bus.connect tcp/10.0.0.2:7447``). ``--config FILE.yaml`` names the YAML file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+from collections.abc import Sequence
+from contextvars import ContextVar
+from pathlib import Path
+from typing import Literal, TypeVar
+
+from pydantic import Field, ValidationError
+from pydantic_settings import (
+    BaseSettings,
+    CliSettingsSource,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    YamlConfigSettingsSource,
+)
+
+from shared.bus.settings import BusSettings
+from shared.errors import ConfigError
+from shared.topics import check_chunk
+
+S = TypeVar("S", bound="ServiceSettings")
+
+_yaml_file: ContextVar[Path | None] = ContextVar("arcas_settings_yaml", default=None)
+
+
+def default_instance() -> str:
+    """Unique per process by default, so scaled-out instances never share a key."""
+    host = socket.gethostname().split(".")[0] or "host"
+    return check_chunk(f"{host}-{os.getpid()}", "instance id")
+
+
+class ServiceSettings(BaseSettings):
+    """Settings every service has."""
+
+    model_config = SettingsConfigDict(
+        env_nested_delimiter="__",
+        extra="forbid",
+        nested_model_default_partial_update=True,
+    )
+
+    bus: BusSettings = Field(default_factory=BusSettings)
+    instance: str = Field(default_factory=default_instance, description="instance id in alive/status keys")
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        # Earlier wins; the command line is put before all of these by pydantic-settings.
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        yaml_file = _yaml_file.get()
+        if yaml_file is not None:
+            sources.append(YamlConfigSettingsSource(settings_cls, yaml_file=yaml_file))
+        return tuple(sources)
+
+
+def load_settings(cls: type[S], argv: Sequence[str] | None, prog: str) -> S:
+    """Build settings from YAML, environment and ``argv``; raise ``ConfigError`` with every problem named."""
+    argv = list(argv or [])
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", type=Path)
+    known, _ = pre.parse_known_args(argv)
+    if known.config is not None and not known.config.is_file():
+        raise ConfigError(f"settings file {known.config} does not exist")
+
+    root = argparse.ArgumentParser(prog=prog, description=(cls.__doc__ or "").strip())
+    root.add_argument(
+        "--config",
+        metavar="FILE.yaml",
+        type=Path,
+        help="YAML settings file; environment variables and flags override it",
+    )
+    cli: CliSettingsSource[S] = CliSettingsSource(
+        cls,
+        root_parser=root,
+        cli_implicit_flags=True,
+        cli_kebab_case=False,
+        cli_avoid_json=True,
+        cli_ignore_unknown_args=False,
+        cli_exit_on_error=True,
+    )
+    token = _yaml_file.set(known.config)
+    try:
+        return cls(_cli_settings_source=cli(args=argv))  # type: ignore[call-arg]
+    except ValidationError as exc:
+        lines = [f"  {'.'.join(str(p) for p in e['loc']) or '<root>'}: {e['msg']}" for e in exc.errors()]
+        raise ConfigError(f"invalid {prog} settings:\n" + "\n".join(lines)) from None
+    finally:
+        _yaml_file.reset(token)
