@@ -27,16 +27,32 @@ def dtype_to_wire(dtype: np.dtype[Any]) -> WireDtype:
     return [[name, str(dtype.fields[name][0].newbyteorder("<").str)] for name in dtype.names]  # type: ignore[index]
 
 
-def dtype_from_wire(value: Any) -> np.dtype[Any]:
-    if isinstance(value, str):
-        return np.dtype(value)
-    if (
+# Only plain numeric kinds cross the wire (never objects, strings or void blobs from an untrusted peer).
+_WIRE_KINDS = frozenset("biuf")
+
+
+def _is_field_list(value: Any) -> bool:
+    return (
         isinstance(value, list | tuple)
-        and value
+        and bool(value)
         and all(isinstance(p, list | tuple) and len(p) == 2 for p in value)
-    ):
-        return np.dtype([(str(name), str(fmt)) for name, fmt in value])
-    raise ValueError(f"dtype must be a type string or a list of [name, type] pairs, got {value!r}")
+    )
+
+
+def dtype_from_wire(value: Any) -> np.dtype[Any]:
+    try:
+        if isinstance(value, str):
+            dtype = np.dtype(value)
+        elif _is_field_list(value):
+            dtype = np.dtype([(str(name), str(fmt)) for name, fmt in value])
+        else:
+            raise ValueError("not a type string or a list of [name, type] pairs")
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"dtype {value!r} is not valid: {exc}") from None
+    fields = [dtype] if dtype.names is None else [dtype.fields[n][0] for n in dtype.names]  # type: ignore[index]
+    if any(f.kind not in _WIRE_KINDS for f in fields):
+        raise ValueError(f"dtype {value!r} is not a numeric type")
+    return dtype
 
 
 def _little_endian(dtype: np.dtype[Any]) -> np.dtype[Any]:

@@ -1,0 +1,95 @@
+"""`arcas up` as a user runs it: all alive, a killed service comes back, Ctrl-C leaves nothing behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+
+import psutil
+import pytest
+
+from arcas.supervisor import BACKOFF_INITIAL_S, BACKOFF_MAX_S, STABLE_AFTER_S, next_backoff
+from services import SERVICE_NAMES
+from shared.bus import BusSettings, open_bus
+from shared.topics import Topics, parse_alive_key
+from tests.conftest import Processes, free_port, wait_until
+
+EXPECTED = {"router", *SERVICE_NAMES}
+
+
+def test_backoff_doubles_up_to_a_cap_and_resets_after_a_stable_run() -> None:
+    delays = []
+    previous = None
+    for _ in range(10):
+        previous = next_backoff(previous, ran_for_s=0.1)
+        delays.append(previous)
+    assert delays[0] == BACKOFF_INITIAL_S and delays[1] == 2 * BACKOFF_INITIAL_S
+    assert max(delays) == BACKOFF_MAX_S and delays == sorted(delays)
+    assert next_backoff(BACKOFF_MAX_S, ran_for_s=STABLE_AFTER_S + 1) == BACKOFF_INITIAL_S
+
+
+def _alive(settings: BusSettings) -> set[str]:
+    with open_bus(settings) as bus:
+        return {parse_alive_key(k)[1] for k in bus.alive_keys(Topics(settings.site).alive("*", "*"), 1.0)}
+
+
+def _status_cli(processes: Processes, endpoint: str, site: str) -> dict:
+    proc = processes.python("-m", "arcas", "status", "--json", "--connect", endpoint, "--site", site)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(processes: Processes) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    settings = BusSettings(site="uptest", connect=[endpoint])
+    launcher = processes.python("-m", "arcas", "up", "--listen", endpoint, "--site", "uptest")
+    assert wait_until(lambda: _alive(settings) == EXPECTED, 40.0), launcher.poll()
+
+    report = _status_cli(processes, endpoint, "uptest")
+    rows = {r["service"]: r for r in report["services"]}
+    assert set(rows) == EXPECTED
+    for row in rows.values():
+        assert row["alive"] is True and row["instance"] == "0" and row["uptime_s"] >= 0
+        assert isinstance(row["counters"], dict)
+    children = {p.pid for p in psutil.Process(launcher.pid).children(recursive=True)}
+    assert {rows[name]["pid"] for name in EXPECTED} <= children
+
+    victim = rows["tracker"]["pid"]
+    os.kill(victim, signal.SIGKILL)
+
+    def restarted() -> bool:
+        rows = {r["service"]: r for r in _status_cli(processes, endpoint, "uptest")["services"]}
+        return "tracker" in rows and rows["tracker"]["pid"] not in (None, victim)
+
+    assert wait_until(restarted, 30.0, interval_s=0.5)
+
+    children = psutil.Process(launcher.pid).children(recursive=True)
+    launcher.send_signal(signal.SIGINT)
+    assert launcher.wait(20) == 0
+    out = launcher.stdout.read()
+    assert "tracker exited with -9; restarting" in out
+    assert "all 7 processes alive" in out
+    _, alive = psutil.wait_procs(children, timeout=5)
+    assert alive == [], f"left behind: {alive}"
+
+
+def test_help_describes_endpoints_and_config(processes: Processes) -> None:
+    for command, words in [
+        ("up", ["--listen", "--router-config", "--services", "endpoint"]),
+        ("router", ["--listen", "--config", "--connect", "JSON5"]),
+    ]:
+        proc = processes.python("-m", "arcas", command, "--help")
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0
+        for word in words:
+            assert word in out, (command, word)
+
+
+def test_unknown_command_exits_2(processes: Processes) -> None:
+    proc = processes.start([sys.executable, "-m", "arcas", "fly"])
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "unknown command" in out
