@@ -19,6 +19,8 @@ COMMANDS: dict[str, str] = {
     "up": "arcas.launcher",
     "router": "arcas.router",
     "status": "arcas.status",
+    "decode": "arcas.decode",
+    "bench": "arcas.bench",
 }
 
 

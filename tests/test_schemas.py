@@ -97,7 +97,7 @@ def packet_batches(draw: st.DrawFn) -> PacketBatch:
         sensor_id="vlp16",
         model="VLP-16",
         payloads=draw(hnp.arrays(np.uint8, (n, 1206))),
-        recv_stamps_s=draw(hnp.arrays(np.float64, (n,), elements=stamp)),
+        stamps_s=draw(hnp.arrays(np.float64, (n,), elements=stamp)),
     )
 
 
@@ -280,11 +280,11 @@ def test_malformed_arrays_are_invalid_fields(array: dict) -> None:
                 sensor_id="v",
                 model="VLP-16",
                 payloads=np.zeros((0, 1206), np.uint8),
-                recv_stamps_s=np.zeros(0),
+                stamps_s=np.zeros(0),
             )
         )
     )
-    fields["recv_stamps_s"] = array
+    fields["stamps_s"] = array
     with pytest.raises(SchemaError) as info:
         decode(msgpack.packb(fields))
     assert info.value.reason == "invalid_fields"
@@ -298,16 +298,16 @@ def test_array_shape_is_enforced() -> None:
             sensor_id="v",
             model="VLP-16",
             payloads=np.zeros((2, 1000), np.uint8),
-            recv_stamps_s=np.zeros(2),
+            stamps_s=np.zeros(2),
         )
-    with pytest.raises(ValueError, match="receive stamps"):
+    with pytest.raises(ValueError, match="stamps"):
         PacketBatch(
             stamp_s=0,
             frame_id="v",
             sensor_id="v",
             model="VLP-16",
             payloads=np.zeros((2, 1206), np.uint8),
-            recv_stamps_s=np.zeros(3),
+            stamps_s=np.zeros(3),
         )
 
 

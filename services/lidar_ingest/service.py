@@ -1,18 +1,169 @@
-"""Bus adapter of lidar_ingest. The sources and decoder land with the lidar_ingest issue; until then the
-service is alive and answers status with no source attached."""
+"""Bus adapter of lidar_ingest: one thread per sensor reads its source, feeds its pipeline and publishes
+packet batches and one cloud per revolution."""
 
 from __future__ import annotations
 
+import logging
+import threading
+import time
+from collections import deque
 from collections.abc import Sequence
+from typing import Any
 
-from services.lidar_ingest.settings import LidarIngestSettings
+import numpy as np
+
+from services.lidar_ingest.clock import LiveClock, ReplayClock
+from services.lidar_ingest.pipeline import Output, SensorPipeline, batch_message, model_by_name, scan_to_cloud
+from services.lidar_ingest.settings import LidarIngestSettings, SensorSettings
+from services.lidar_ingest.sources import UdpSource, parse_source, read_capture
+from shared.schemas import PacketBatch, PointCloud
 from shared.service import Handler, ServiceContext, main_for
+from shared.velodyne import DATA_PACKET_BYTES
 
 NAME = "lidar_ingest"
+log = logging.getLogger(__name__)
+
+RETRY_AFTER_ERROR_S = 1.0
+LATENCY_WINDOW = 2000
+
+
+def _timestamp_us(payload: bytes) -> int:
+    return int.from_bytes(payload[1200:1204], "little")
+
+
+class SensorRunner(threading.Thread):
+    """Reads one sensor's source until the service stops."""
+
+    def __init__(self, ctx: ServiceContext[LidarIngestSettings], sensor: SensorSettings) -> None:
+        super().__init__(name=f"ingest-{sensor.id}", daemon=True)
+        self.ctx = ctx
+        self.sensor = sensor
+        self.source = parse_source(sensor.source)
+        self.latencies_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self.udp: UdpSource | None = None
+        self.pipeline = SensorPipeline(
+            sensor.id,
+            model_by_name(sensor.model),
+            self._reject,
+            strict_product_id=sensor.strict_product_id,
+            cut_azimuth_deg=sensor.cut_azimuth_deg,
+            min_range_m=sensor.min_range_m,
+            max_range_m=sensor.max_range_m,
+            packets_per_batch=ctx.settings.packets_per_batch,
+            max_revolution_s=sensor.max_revolution_s,
+        )
+        topics = ctx.bus.topics
+        self.cloud_pub = ctx.bus.publisher(
+            topics.lidar_cloud(sensor.id), PointCloud, congestion="block", priority="data_high", express=True
+        )
+        self.packet_pub = ctx.bus.publisher(
+            topics.lidar_packets(sensor.id), PacketBatch, congestion="block", priority="data_low"
+        )
+        if self.source.kind == "udp":  # bind now so a bad address fails at start, not in the thread
+            self.udp = UdpSource(self.source.host, self.source.port, sensor.rcvbuf_bytes, sensor.sensor_ip)
+
+    def _reject(self, reason: str, detail: str = "") -> None:
+        self.ctx.board.reject(reason, f"{self.sensor.id}: {detail}")
+
+    def _publish(self, out: Output, trigger_recv_s: float | None) -> None:
+        model = self.pipeline.model
+        if out.batch is not None and self.ctx.settings.publish_packets and model is not None:
+            self.packet_pub.put(batch_message(self.sensor.id, model, *out.batch))
+            self.ctx.board.count("packets_published", len(out.batch[0]))
+        for scan in out.scans:
+            assert model is not None
+            self.cloud_pub.put(scan_to_cloud(scan, self.sensor.id, model, self.sensor.pose))
+            self.ctx.board.count("clouds_published")
+            if trigger_recv_s is not None:
+                self.latencies_s.append(time.time() - trigger_recv_s)
+
+    def run(self) -> None:
+        while not self.ctx.stop.is_set():
+            try:
+                if self.udp is not None:
+                    self._run_udp(self.udp)
+                else:
+                    self._run_replay()
+                    if not self.sensor.loop:
+                        self.ctx.board.set_state(**{f"{self.sensor.id}.source": "capture finished"})
+                        return
+            except Exception as exc:  # a source failure must not end the service: report and retry
+                self.ctx.board.error(f"{self.sensor.id}: {type(exc).__name__}: {exc}")
+                log.exception("%s: source failed; retrying in %.0f s", self.sensor.id, RETRY_AFTER_ERROR_S)
+                self.ctx.stop.wait(RETRY_AFTER_ERROR_S)
+            finally:
+                self._publish(self.pipeline.finish(), None)
+
+    def _run_udp(self, udp: UdpSource) -> None:
+        clock = LiveClock(self.sensor.clock)
+        while not self.ctx.stop.is_set():
+            datagram = udp.receive(lambda reason: self._reject(reason, "datagram refused"))
+            if datagram is None:
+                continue
+            self.ctx.board.count("datagrams_received")
+            payload = datagram.payload
+            stamp = (
+                clock.stamp(_timestamp_us(payload), datagram.recv_s)
+                if len(payload) == DATA_PACKET_BYTES
+                else datagram.recv_s
+            )
+            self._publish(self.pipeline.feed(payload, stamp), datagram.recv_s)
+
+    def _run_replay(self) -> None:
+        assert self.source.path is not None
+        speed = self.sensor.speed
+        start_s = time.time()
+        clock = ReplayClock(start_s)
+        last_stamp = start_s
+        for datagram in read_capture(
+            self.source.path, lambda reason: self._reject(reason, str(self.source.path))
+        ):
+            if self.ctx.stop.is_set():
+                return
+            self.ctx.board.count("datagrams_received")
+            payload = datagram.payload
+            if len(payload) == DATA_PACKET_BYTES:
+                last_stamp = clock.stamp(_timestamp_us(payload))
+                if speed > 0:
+                    ahead = start_s + (last_stamp - start_s) / speed - time.time()
+                    if ahead > 0.002 and self.ctx.stop.wait(ahead):
+                        return
+            self._publish(self.pipeline.feed(payload, last_stamp), time.time())
+
+    def close(self) -> None:
+        if self.udp is not None:
+            self.udp.close()
+
+    def state(self) -> dict[str, Any]:
+        lat = np.asarray(self.latencies_s) * 1e3
+        state: dict[str, Any] = {
+            "model": self.pipeline.model.name if self.pipeline.model else "detecting",
+            "source": self.sensor.source,
+            **self.pipeline.counts,
+        }
+        if len(lat):
+            state["publish_latency_ms"] = {
+                "p50": float(np.percentile(lat, 50)),
+                "p90": float(np.percentile(lat, 90)),
+            }
+        if self.udp is not None:
+            state["rcvbuf_bytes"] = self.udp.stats.rcvbuf_bytes
+            state["kernel_drops"] = self.udp.stats.kernel_drops if self.udp.drops_supported else None
+        return state
 
 
 def setup(ctx: ServiceContext[LidarIngestSettings]) -> dict[str, Handler]:
-    ctx.board.set_state(source="none", sensor_id=ctx.settings.sensor_id)
+    runners = [SensorRunner(ctx, sensor) for sensor in ctx.settings.sensors]
+    for runner in runners:
+        runner.start()
+
+    def stop_runners() -> None:
+        for runner in runners:
+            runner.join(1.5)
+            runner.close()
+
+    ctx.on_shutdown(stop_runners)
+    ctx.board.add_state_provider(lambda: {"sensors": {r.sensor.id: r.state() for r in runners}})
     return {}
 
 

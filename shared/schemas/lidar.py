@@ -47,14 +47,14 @@ class PacketBatch(Message):
     payloads: Array(np.uint8, (None, VELODYNE_DATA_PACKET_BYTES)) = Field(  # type: ignore[valid-type]
         description="N data-packet payloads of 1206 bytes each, in arrival order"
     )
-    recv_stamps_s: Array(np.float64, (None,)) = Field(  # type: ignore[valid-type]
-        description="receive time of each payload, UNIX epoch seconds"
+    stamps_s: Array(np.float64, (None,)) = Field(  # type: ignore[valid-type]
+        description="first firing of each packet (device clock resolved to UNIX epoch seconds)"
     )
 
     @model_validator(mode="after")
     def _same_count(self) -> PacketBatch:
-        if len(self.payloads) != len(self.recv_stamps_s):
-            raise ValueError(f"{len(self.payloads)} payloads but {len(self.recv_stamps_s)} receive stamps")
+        if len(self.payloads) != len(self.stamps_s):
+            raise ValueError(f"{len(self.payloads)} payloads but {len(self.stamps_s)} stamps")
         return self
 
 

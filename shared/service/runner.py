@@ -40,10 +40,15 @@ class ServiceContext(Generic[S]):
     inbox: Inbox
     stop: threading.Event
     tickers: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
+    shutdown_hooks: list[Callable[[], None]] = field(default_factory=list)
 
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn`` on the service loop about every ``period_s`` seconds."""
         self.tickers.append((period_s, fn))
+
+    def on_shutdown(self, fn: Callable[[], None]) -> None:
+        """Call ``fn`` once the loop has stopped, before the session closes (join your threads here)."""
+        self.shutdown_hooks.append(fn)
 
 
 Setup = Callable[[ServiceContext[S]], dict[str, Handler]]
@@ -113,8 +118,14 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
         try:
             _run_loop(ctx, handlers)
         finally:
+            stop.set()
             inbox.close()
             log.info("%s/%s stopping", name, settings.instance)
+            for hook in reversed(ctx.shutdown_hooks):
+                try:
+                    hook()
+                except Exception:
+                    log.exception("shutdown step failed")
 
 
 def main_for(name: str, settings_cls: type[S], setup: Setup[S], argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,22 @@
+"""``arcas bench NAME``: benchmarks of the real code paths, each against a baseline measured in the same run.
+
+arcas bench decode --capture FILE [--json]     decoder packets/s vs velodyne-decoder StreamDecoder
+arcas bench ingest --rate 1508 --duration 60   UDP -> lidar_ingest process -> bus: loss and latency
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+BENCHES = {"decode": "arcas.bench.decode", "ingest": "arcas.bench.ingest"}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in BENCHES:
+        print(__doc__)
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    bench_main = importlib.import_module(BENCHES[argv[0]]).main
+    return int(bench_main(argv[1:]))

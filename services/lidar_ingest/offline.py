@@ -1,0 +1,49 @@
+"""Decoding a whole capture without a bus: what ``arcas decode`` and the decode benchmark run."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+from services.lidar_ingest.assembler import Scan
+from services.lidar_ingest.clock import ReplayClock
+from services.lidar_ingest.pipeline import SensorPipeline, model_by_name
+from services.lidar_ingest.sources import read_capture
+from shared.velodyne import DATA_PACKET_BYTES
+
+
+def data_packets(path: Path, rejections: Counter[str] | None = None) -> list[bytes]:
+    """The 1206-byte payloads of a capture, in order."""
+    rejections = Counter() if rejections is None else rejections
+    return [d.payload for d in read_capture(path, rejections.update) if len(d.payload) == DATA_PACKET_BYTES]
+
+
+def decode_capture(
+    path: Path,
+    model: str = "auto",
+    cut_azimuth_deg: float = 0.0,
+    min_range_m: float = 0.3,
+    max_range_m: float | None = None,
+    rejections: Counter[str] | None = None,
+) -> Iterator[Scan]:
+    """Every revolution of a capture, stamped in capture time (the first packet at its file time)."""
+    rejections = Counter() if rejections is None else rejections
+    pipeline = SensorPipeline(
+        "capture",
+        model_by_name(model),
+        lambda reason, detail: rejections.update([reason]),
+        cut_azimuth_deg=cut_azimuth_deg,
+        min_range_m=min_range_m,
+        max_range_m=max_range_m,
+    )
+    clock: ReplayClock | None = None
+    for datagram in read_capture(path, rejections.update):
+        payload = datagram.payload
+        stamp = datagram.recv_s
+        if len(payload) == DATA_PACKET_BYTES:
+            clock = clock or ReplayClock(datagram.recv_s)
+            stamp = clock.stamp(int.from_bytes(payload[1200:1204], "little"))
+        yield from pipeline.feed(payload, stamp).scans
+    yield from pipeline.finish().scans
+    rejections.update({k: v for k, v in pipeline.counts.items() if k == "position_packets" and v})
