@@ -65,40 +65,53 @@ class ScanAssembler:
         self.max_packet_gap_s = max_packet_gap_s
         self.complete_coverage = complete_coverage
         self.scans_emitted = 0
+        self._period_s: float | None = None
         self._rev = _Revolution()
 
     def push(self, payload: bytes, first_firing_s: float, header: PacketHeader) -> tuple[list[Scan], bool]:
         """Add one validated data packet (``header`` from ``packet_header``). Returns the revolutions it
-        completed, and False if it was refused as out of order."""
+        completed, and False if it was refused as out of order (or a duplicate)."""
         phase0 = (header.first_azimuth - self.cut) % AZIMUTH_UNITS
         phase_last = (header.last_azimuth - self.cut) % AZIMUTH_UNITS
-        done: list[Scan] = []
+        dual = header.return_mode == ReturnModeByte.DUAL
+        sweep = (phase_last - phase0) % AZIMUTH_UNITS  # first block to last block of this packet
         rev = self._rev
+        step = phase0 - rev.last_phase0 if rev.last_phase0 >= 0 else 1
+        if -HALF_TURN <= step <= 0:
+            return [], False
+        self._track_period(sweep, dual)
+        done: list[Scan] = []
         if rev.payloads:
             gap = first_firing_s - rev.times[-1]
-            if (
-                gap < -1e-3
-                or gap > self.max_packet_gap_s
-                or first_firing_s - rev.times[0] > self.max_revolution_s
-            ):
+            too_long = first_firing_s - rev.times[0] > self._longest_revolution_s()
+            if gap < -1e-3 or gap > self.max_packet_gap_s or too_long:
                 done += self._emit(cut_short=True)
-            elif rev.last_phase0 >= 0:
-                step = phase0 - rev.last_phase0
-                if step < -HALF_TURN:  # the cut fell between the previous packet and this one
-                    done += self._emit(cut_short=False)
-                elif step < 0:
-                    return done, False
+            elif step < -HALF_TURN:  # the cut fell between the previous packet and this one
+                done += self._emit(cut_short=False)
         rev = self._rev
         rev.payloads.append(payload)
         rev.times.append(first_firing_s)
         rev.last_phase0 = phase0
         rev.modes.add(header.return_mode)
         # The packet's firings sweep from its first block to one block step past its last.
-        sweep = (phase_last - phase0) % AZIMUTH_UNITS
-        columns = 6 if header.return_mode == ReturnModeByte.DUAL else 12
+        columns = 6 if dual else 12
         if phase0 + sweep + sweep / (columns - 1) >= AZIMUTH_UNITS:
             done += self._emit(cut_short=False, split_last=True)
         return done, True
+
+    def _track_period(self, sweep: int, dual: bool) -> None:
+        """Smoothed time of one turn, from the rotation measured inside packets."""
+        gaps = 5 if dual else 11
+        if sweep <= 0:
+            return
+        period = AZIMUTH_UNITS / sweep * gaps * self.model.block_period_s
+        self._period_s = period if self._period_s is None else 0.9 * self._period_s + 0.1 * period
+
+    def _longest_revolution_s(self) -> float:
+        """A revolution may last one measured turn (plus one packet of slack), never ``max_revolution_s``."""
+        if self._period_s is None:
+            return self.max_revolution_s
+        return min(self.max_revolution_s, 1.02 * self._period_s + self.model.packet_period_s)
 
     def flush(self) -> list[Scan]:
         """Emit what is buffered (end of stream), as an incomplete revolution."""

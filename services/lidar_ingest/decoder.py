@@ -157,6 +157,8 @@ class _Geometry:
     azimuth_offset_cdeg: np.ndarray  # (32,) int32
     offsets_single: np.ndarray  # (12, 32) s
     offsets_dual: np.ndarray
+    offsets32_single: np.ndarray  # the same in float32, for the azimuth advance
+    offsets32_dual: np.ndarray
 
 
 _GEOMETRY: dict[str, _Geometry] = {}
@@ -177,6 +179,8 @@ def _geometry(model: LaserModel) -> _Geometry:
             azimuth_offset_cdeg=np.rint(np.asarray(model.azimuth_offset_deg) * 100).astype(np.int32)[laser],
             offsets_single=model.firing_offsets_s(dual=False),
             offsets_dual=model.firing_offsets_s(dual=True),
+            offsets32_single=model.firing_offsets_s(dual=False).astype(np.float32),
+            offsets32_dual=model.firing_offsets_s(dual=True).astype(np.float32),
         )
     return _GEOMETRY[model.name]
 
@@ -223,6 +227,8 @@ def decode(
         np.ascontiguousarray(packet_times_s, np.float64),
         g.offsets_single,
         g.offsets_dual,
+        g.offsets32_single,
+        g.offsets32_dual,
         g.cos_el,
         g.sin_el,
         g.cos_off,
@@ -256,6 +262,8 @@ def _decode_kernel(
     packet_times,
     offsets_single,
     offsets_dual,
+    offsets32_single,
+    offsets32_dual,
     cos_el,
     sin_el,
     cos_off,
@@ -288,12 +296,14 @@ def _decode_kernel(
         offsets = offsets_dual if dual else offsets_single
         az_first = np.int32(pkt[2]) | (np.int32(pkt[3]) << 8)
         az_last = np.int32(pkt[1102]) | (np.int32(pkt[1103]) << 8)
-        rate = ((az_last - az_first) % 36000) / offsets[11, 0]  # 0.01° per s over the packet
+        offsets32 = offsets32_dual if dual else offsets32_single
+        # float32 like the reference decoders, so half-way azimuths round the same way
+        rate = np.float32((az_last - az_first) % 36000) / (offsets32[11, 0] - offsets32[0, 0])
         single_type = RETURN_LAST if mode == 0x38 else RETURN_STRONGEST
         for b in range(12):
             base = b * 100
             block_az = np.int32(pkt[base + 2]) | (np.int32(pkt[base + 3]) << 8)
-            t0 = offsets[b, 0]
+            t0 = offsets32[b, 0]
             for c in range(32):
                 o = base + 4 + 3 * c
                 raw_distance = np.int32(pkt[o]) | (np.int32(pkt[o + 1]) << 8)
@@ -313,7 +323,8 @@ def _decode_kernel(
                 r = np.float32(raw_distance) * resolution
                 if r < min_range or r > max_range:
                     continue
-                az = np.int32(np.floor(block_az + rate * (offsets[b, c] - t0) + 0.5)) % 36000
+                advanced = np.float32(block_az) + rate * (offsets32[b, c] - t0) + np.float32(36000.0)
+                az = np.int32(np.floor(np.float64(advanced) + 0.5)) % 36000
                 phase = (az - cut) % 36000
                 if phase < keep_from[p] or phase >= keep_below[p]:
                     continue

@@ -16,7 +16,11 @@ from shared.velodyne import DATA_PACKET_BYTES
 def data_packets(path: Path, rejections: Counter[str] | None = None) -> list[bytes]:
     """The 1206-byte payloads of a capture, in order."""
     rejections = Counter() if rejections is None else rejections
-    return [d.payload for d in read_capture(path, rejections.update) if len(d.payload) == DATA_PACKET_BYTES]
+    return [
+        d.payload
+        for d in read_capture(path, lambda reason: rejections.update([reason]))
+        if len(d.payload) == DATA_PACKET_BYTES
+    ]
 
 
 def decode_capture(
@@ -38,7 +42,7 @@ def decode_capture(
         max_range_m=max_range_m,
     )
     clock: ReplayClock | None = None
-    for datagram in read_capture(path, rejections.update):
+    for datagram in read_capture(path, lambda reason: rejections.update([reason])):
         payload = datagram.payload
         stamp = datagram.recv_s
         if len(payload) == DATA_PACKET_BYTES:

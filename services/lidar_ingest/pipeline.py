@@ -101,9 +101,13 @@ class SensorPipeline:
             log.info("%s: detected %s from the product byte", self.sensor_id, detected.name)
         header = packet_header(payload, self.model)
         status = header.status
-        if status == PACKET_OTHER_PRODUCT or (status == PACKET_UNKNOWN_PRODUCT and self._configured):
+        if status in (PACKET_OTHER_PRODUCT, PACKET_UNKNOWN_PRODUCT):
             if self.strict_product_id or not self._configured:
-                self._reject(PacketRejection.WRONG_PRODUCT, f"product byte 0x{payload[-1]:02x}")
+                self._reject(
+                    STATUS_REASON[status],
+                    f"product byte 0x{payload[-1]:02x}, expected "
+                    f"0x{self.model.product_id:02x} ({self.model.name})",
+                )
                 return out
             self.counts["product_id_overridden"] += 1
             if not self._warned_product:
@@ -121,12 +125,14 @@ class SensorPipeline:
         elif status != PACKET_OK:
             self._reject(STATUS_REASON[status], f"packet refused: {STATUS_REASON[status]}")
             return out
-        self.counts["data_packets"] += 1
         assert self.assembler is not None
         scans, accepted = self.assembler.push(payload, stamp_s, header)
         if not accepted:
-            self._reject(PacketRejection.OUT_OF_ORDER, "azimuth stepped back")
+            self._reject(
+                PacketRejection.OUT_OF_ORDER, "azimuth did not advance (reordered or duplicate packet)"
+            )
             return out
+        self.counts["data_packets"] += 1
         for scan in scans:
             self.counts["revolutions"] += 1
             self.counts["incomplete_revolutions"] += not scan.complete
