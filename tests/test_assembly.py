@@ -39,7 +39,7 @@ def stream(
 @pytest.mark.parametrize("rpm", [300, 600, 1200])
 @pytest.mark.parametrize("mode", [ReturnModeByte.STRONGEST, ReturnModeByte.DUAL])
 def test_whole_revolutions_at_every_rpm_and_return_mode(rpm: float, mode: int) -> None:
-    sensor, packets = stream(4.5, rpm=rpm, mode=mode)
+    _, packets = stream(4.5, rpm=rpm, mode=mode)
     scans, rejected = run(packets)
     assert rejected == []
     full = [s for s in scans if s.complete]
@@ -112,9 +112,13 @@ def test_an_azimuth_jump_cuts_short_rather_than_merging() -> None:
 
 def test_out_of_order_packets_are_refused_and_counted() -> None:
     _, packets = stream(1.5)
-    swapped = packets[:30] + [packets[31], packets[30]] + packets[32:]
+    swapped = [*packets[:30], packets[31], packets[30], *packets[32:]]
     scans, rejected = run(swapped)
     assert rejected == ["out_of_order"]
+    # the stream goes on: the same revolutions, the first one missing the refused packet's points
+    reference, _ = run(packets)
+    assert len(scans) == len(reference)
+    assert 0 < len(reference[0].points) - len(scans[0].points) <= 384
 
 
 def test_device_time_near_handles_the_top_of_the_hour() -> None:
