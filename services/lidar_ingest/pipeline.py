@@ -54,6 +54,7 @@ class SensorPipeline:
         min_range_m: float = 0.3,
         max_range_m: float | None = None,
         packets_per_batch: int = 32,
+        batch_max_age_s: float = 0.05,
         max_revolution_s: float = 0.25,
     ) -> None:
         self.sensor_id = sensor_id
@@ -69,6 +70,7 @@ class SensorPipeline:
         )
         self.assembler = ScanAssembler(model, **self._assembler_args) if model else None  # type: ignore[arg-type]
         self.packets_per_batch = packets_per_batch
+        self.batch_max_age_s = batch_max_age_s
         self._batch: list[bytes] = []
         self._batch_stamps: list[float] = []
         self.counts = {
@@ -139,7 +141,11 @@ class SensorPipeline:
         out.scans = scans
         self._batch.append(payload)
         self._batch_stamps.append(stamp_s)
-        if len(self._batch) >= self.packets_per_batch or scans:
+        if (
+            len(self._batch) >= self.packets_per_batch
+            or scans
+            or stamp_s - self._batch_stamps[0] >= self.batch_max_age_s
+        ):
             out.batch = self.take_batch()
         return out
 

@@ -40,6 +40,9 @@ class SensorRunner(threading.Thread):
         self.sensor = sensor
         self.source = parse_source(sensor.source)
         self.latencies_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self.stage_ms: dict[str, deque[float]] = {
+            name: deque(maxlen=LATENCY_WINDOW) for name in ("assemble_decode", "build", "encode_put")
+        }
         self.udp: UdpSource | None = None
         self.pipeline = SensorPipeline(
             sensor.id,
@@ -72,7 +75,13 @@ class SensorRunner(threading.Thread):
             self.ctx.board.count("packets_published", len(out.batch[0]))
         for scan in out.scans:
             assert model is not None
-            self.cloud_pub.put(scan_to_cloud(scan, self.sensor.id, model, self.sensor.pose))
+            built = time.perf_counter()
+            cloud = scan_to_cloud(scan, self.sensor.id, model, self.sensor.pose)
+            put = time.perf_counter()
+            self.cloud_pub.put(cloud)
+            done = time.perf_counter()
+            self.stage_ms["build"].append((put - built) * 1e3)
+            self.stage_ms["encode_put"].append((done - put) * 1e3)
             self.ctx.board.count("clouds_published")
             if trigger_recv_s is not None:
                 self.latencies_s.append(time.time() - trigger_recv_s)
@@ -98,7 +107,8 @@ class SensorRunner(threading.Thread):
         clock = LiveClock(self.sensor.clock)
         while not self.ctx.stop.is_set():
             datagram = udp.receive(lambda reason: self._reject(reason, "datagram refused"))
-            if datagram is None:
+            if datagram is None:  # the sensor went quiet: do not sit on the packets already received
+                self._publish(Output(batch=self.pipeline.take_batch()), None)
                 continue
             self.ctx.board.count("datagrams_received")
             payload = datagram.payload
@@ -107,7 +117,11 @@ class SensorRunner(threading.Thread):
                 if len(payload) == DATA_PACKET_BYTES
                 else datagram.recv_s
             )
-            self._publish(self.pipeline.feed(payload, stamp), datagram.recv_s)
+            fed = time.perf_counter()
+            out = self.pipeline.feed(payload, stamp)
+            if out.scans:
+                self.stage_ms["assemble_decode"].append((time.perf_counter() - fed) * 1e3)
+            self._publish(out, datagram.recv_s)
 
     def _run_replay(self) -> None:
         assert self.source.path is not None
@@ -142,14 +156,19 @@ class SensorRunner(threading.Thread):
             **self.pipeline.counts,
         }
         if len(lat):
-            state["publish_latency_ms"] = {
-                "p50": float(np.percentile(lat, 50)),
-                "p90": float(np.percentile(lat, 90)),
-            }
+            state["publish_latency_ms"] = _p50_p90(lat)
+        state["stage_ms"] = {name: _p50_p90(np.asarray(v)) for name, v in self.stage_ms.items() if v}
         if self.udp is not None:
             state["rcvbuf_bytes"] = self.udp.stats.rcvbuf_bytes
             state["kernel_drops"] = self.udp.stats.kernel_drops if self.udp.drops_supported else None
         return state
+
+
+def _p50_p90(values: np.ndarray) -> dict[str, float]:
+    return {
+        "p50": round(float(np.percentile(values, 50)), 3),
+        "p90": round(float(np.percentile(values, 90)), 3),
+    }
 
 
 def setup(ctx: ServiceContext[LidarIngestSettings]) -> dict[str, Handler]:

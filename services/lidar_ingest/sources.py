@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 65535
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: kernel drop counter as ancillary data
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 DEFAULT_DATA_PORT = 2368
 
 Reject = Callable[[str], None]
@@ -143,7 +144,10 @@ class UdpSource:
         self.stats = UdpStats()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        try:  # past net.core.rmem_max when allowed (CAP_NET_ADMIN); a stall then loses nothing for longer
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, rcvbuf_bytes)
+        except OSError:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
         self.stats.rcvbuf_bytes = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
