@@ -153,3 +153,55 @@ def test_replay_clock_unwraps_the_hour_and_starts_where_told() -> None:
     assert clock.stamp(500) == pytest.approx(100.0 + 0.0015)
     assert clock.stamp(1_000_500) == pytest.approx(101.0015)
     assert math.isclose(clock.stamp(3_599_999_500), 100.0005)  # a straggler from before the wrap
+
+
+class FakeTime:
+    """A clock for replay pacing: sleeping advances it, nothing waits."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+        self.slept = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> bool:
+        self.t += seconds
+        self.slept += seconds
+        return False
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0, 0.0])
+def test_replay_is_paced_by_the_device_clock_at_any_speed(speed: float) -> None:
+    from services.lidar_ingest.sources import replay
+    from tests.velodyne_data import capture
+
+    fake = FakeTime()
+    stamps = [
+        t
+        for _, t in replay(
+            capture("vlp16_einride_strongest.pcap"),
+            lambda r: None,
+            speed=speed,
+            now=fake.now,
+            sleep=fake.sleep,
+        )
+    ]
+    recorded = stamps[-1] - stamps[0]
+    assert recorded == pytest.approx(999 * VLP16.packet_period_s, rel=0.01)  # 1000 packets at 754/s
+    assert stamps[0] == 1000.0  # replays start now
+    expected_wall = recorded / speed if speed else 0.0
+    assert fake.slept == pytest.approx(expected_wall, abs=0.003)
+
+
+def test_replay_of_a_capture_with_bursty_file_stamps_uses_device_time() -> None:
+    from services.lidar_ingest.sources import read_capture, replay
+    from tests.velodyne_data import capture
+
+    path = capture("vlp16_rustlidar_example.pcap")
+    # its file stamps come in bursts (84 packets, 16 distinct stamps): useless for pacing
+    assert len({d.recv_s for d in read_capture(path, lambda r: None)}) < 84 // 4
+    stamps = [t for _, t in replay(path, lambda r: None, speed=0, capture_time=True)]
+    assert np.all(np.diff(stamps) > 0) and stamps[-1] - stamps[0] == pytest.approx(
+        83 * VLP16.packet_period_s, rel=0.02
+    )

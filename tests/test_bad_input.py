@@ -170,3 +170,18 @@ def test_udp_source_filters_by_sensor_address() -> None:
         assert rejected == ["foreign_source"]
     finally:
         source.close()
+
+
+def test_pcapng_reads_the_same_datagrams_as_pcap(tmp_path: Path) -> None:
+    import dpkt
+
+    source = capture("vlp16_rustlidar_productid21.pcap")
+    converted = tmp_path / "same.pcapng"
+    with source.open("rb") as f, converted.open("wb") as out:
+        writer = dpkt.pcapng.Writer(out)
+        for stamp, frame in dpkt.pcap.Reader(f):
+            writer.writepkt(frame, ts=stamp)
+    as_pcap = list(read_capture(source, lambda reason: None))
+    as_pcapng = list(read_capture(converted, lambda reason: None))
+    assert [d.payload for d in as_pcapng] == [d.payload for d in as_pcap]
+    assert {d.dst_port for d in as_pcap} == {2368, 8308}

@@ -66,6 +66,9 @@ class ScanAssembler:
         self.complete_coverage = complete_coverage
         self.scans_emitted = 0
         self._period_s: float | None = None
+        self._longest_s = max_revolution_s
+        self._block_period_s = model.block_period_s
+        self._packet_period_s = model.packet_period_s
         self._rev = _Revolution()
 
     def push(self, payload: bytes, first_firing_s: float, header: PacketHeader) -> tuple[list[Scan], bool]:
@@ -83,7 +86,7 @@ class ScanAssembler:
         done: list[Scan] = []
         if rev.payloads:
             gap = first_firing_s - rev.times[-1]
-            too_long = first_firing_s - rev.times[0] > self._longest_revolution_s()
+            too_long = first_firing_s - rev.times[0] > self._longest_s
             if gap < -1e-3 or gap > self.max_packet_gap_s or too_long:
                 done += self._emit(cut_short=True)
             elif step < -HALF_TURN:  # the cut fell between the previous packet and this one
@@ -100,18 +103,13 @@ class ScanAssembler:
         return done, True
 
     def _track_period(self, sweep: int, dual: bool) -> None:
-        """Smoothed time of one turn, from the rotation measured inside packets."""
-        gaps = 5 if dual else 11
+        """Smoothed time of one turn, from the rotation measured inside packets; it bounds a revolution to
+        one measured turn plus one packet of slack (never more than ``max_revolution_s``)."""
         if sweep <= 0:
             return
-        period = AZIMUTH_UNITS / sweep * gaps * self.model.block_period_s
+        period = AZIMUTH_UNITS / sweep * (5 if dual else 11) * self._block_period_s
         self._period_s = period if self._period_s is None else 0.9 * self._period_s + 0.1 * period
-
-    def _longest_revolution_s(self) -> float:
-        """A revolution may last one measured turn (plus one packet of slack), never ``max_revolution_s``."""
-        if self._period_s is None:
-            return self.max_revolution_s
-        return min(self.max_revolution_s, 1.02 * self._period_s + self.model.packet_period_s)
+        self._longest_s = min(self.max_revolution_s, 1.02 * self._period_s + self._packet_period_s)
 
     def flush(self) -> list[Scan]:
         """Emit what is buffered (end of stream), as an incomplete revolution."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -74,8 +75,7 @@ _RETURN_MODES = frozenset(int(m) for m in ReturnModeByte)
 _BLOCK_HEADERS = struct.Struct("<" + "HH96x" * BLOCKS_PER_PACKET)
 
 
-@dataclass(frozen=True)
-class PacketHeader:
+class PacketHeader(NamedTuple):  # a tuple: built for every packet, so cheap to make
     status: int
     first_azimuth: int  # 0.01°, block 0
     last_azimuth: int  # 0.01°, block 11

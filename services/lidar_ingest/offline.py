@@ -7,9 +7,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from services.lidar_ingest.assembler import Scan
-from services.lidar_ingest.clock import ReplayClock
 from services.lidar_ingest.pipeline import SensorPipeline, model_by_name
-from services.lidar_ingest.sources import read_capture
+from services.lidar_ingest.sources import read_capture, replay
 from shared.velodyne import DATA_PACKET_BYTES
 
 
@@ -41,13 +40,9 @@ def decode_capture(
         min_range_m=min_range_m,
         max_range_m=max_range_m,
     )
-    clock: ReplayClock | None = None
-    for datagram in read_capture(path, lambda reason: rejections.update([reason])):
-        payload = datagram.payload
-        stamp = datagram.recv_s
-        if len(payload) == DATA_PACKET_BYTES:
-            clock = clock or ReplayClock(datagram.recv_s)
-            stamp = clock.stamp(int.from_bytes(payload[1200:1204], "little"))
+    for payload, stamp in replay(
+        path, lambda reason: rejections.update([reason]), speed=0, capture_time=True
+    ):
         yield from pipeline.feed(payload, stamp).scans
     yield from pipeline.finish().scans
     rejections.update({k: v for k, v in pipeline.counts.items() if k == "position_packets" and v})

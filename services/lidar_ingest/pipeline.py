@@ -36,6 +36,9 @@ class Output:
     batch: tuple[list[bytes], list[float]] | None = None
 
 
+_NOTHING = Output()
+
+
 class SensorPipeline:
     """Validates, assembles and batches the packets of one sensor.
 
@@ -86,7 +89,7 @@ class SensorPipeline:
     def feed(self, payload: bytes, stamp_s: float) -> Output:
         """One datagram whose first firing happened at ``stamp_s``."""
         self.counts["datagrams"] += 1
-        out = Output()
+        out = _NOTHING  # most packets complete nothing: share one empty result
         if len(payload) == POSITION_PACKET_BYTES:
             self.counts["position_packets"] += 1
             return out
@@ -138,15 +141,16 @@ class SensorPipeline:
         for scan in scans:
             self.counts["revolutions"] += 1
             self.counts["incomplete_revolutions"] += not scan.complete
-        out.scans = scans
         self._batch.append(payload)
         self._batch_stamps.append(stamp_s)
+        if scans:
+            out = Output(scans=scans)
         if (
             len(self._batch) >= self.packets_per_batch
             or scans
             or stamp_s - self._batch_stamps[0] >= self.batch_max_age_s
         ):
-            out.batch = self.take_batch()
+            out = Output(scans=scans, batch=self.take_batch())
         return out
 
     def take_batch(self) -> tuple[list[bytes], list[float]] | None:

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from services.lidar_ingest.clock import LiveClock, ReplayClock
+from services.lidar_ingest.clock import LiveClock
 from services.lidar_ingest.pipeline import Output, SensorPipeline, batch_message, model_by_name, scan_to_cloud
 from services.lidar_ingest.settings import LidarIngestSettings, SensorSettings
-from services.lidar_ingest.sources import UdpSource, parse_source, read_capture
+from services.lidar_ingest.sources import UdpSource, parse_source, replay
 from shared.schemas import PacketBatch, PointCloud
 from shared.service import Handler, ServiceContext, main_for
 from shared.velodyne import DATA_PACKET_BYTES
@@ -125,24 +125,17 @@ class SensorRunner(threading.Thread):
 
     def _run_replay(self) -> None:
         assert self.source.path is not None
-        speed = self.sensor.speed
-        start_s = time.time()
-        clock = ReplayClock(start_s)
-        last_stamp = start_s
-        for datagram in read_capture(
-            self.source.path, lambda reason: self._reject(reason, str(self.source.path))
+        path = self.source.path
+        for payload, stamp in replay(
+            path,
+            lambda reason: self._reject(reason, str(path)),
+            speed=self.sensor.speed,
+            sleep=self.ctx.stop.wait,
         ):
             if self.ctx.stop.is_set():
                 return
             self.ctx.board.count("datagrams_received")
-            payload = datagram.payload
-            if len(payload) == DATA_PACKET_BYTES:
-                last_stamp = clock.stamp(_timestamp_us(payload))
-                if speed > 0:
-                    ahead = start_s + (last_stamp - start_s) / speed - time.time()
-                    if ahead > 0.002 and self.ctx.stop.wait(ahead):
-                        return
-            self._publish(self.pipeline.feed(payload, last_stamp), time.time())
+            self._publish(self.pipeline.feed(payload, stamp), time.time())
 
     def close(self) -> None:
         if self.udp is not None:

@@ -194,3 +194,46 @@ class UdpSource:
 
 def is_data_packet(payload: bytes) -> bool:
     return len(payload) == DATA_PACKET_BYTES
+
+
+# ---- replay --------------------------------------------------------------------------------------
+
+
+def replay(
+    path: Path,
+    on_reject: Reject,
+    *,
+    speed: float = 1.0,
+    capture_time: bool = False,
+    now: Callable[[], float] = time.time,
+    sleep: Callable[[float], bool] | None = None,
+) -> Iterator[tuple[bytes, float]]:
+    """(payload, stamp) of every datagram of a capture, paced by the packets' own device clocks.
+
+    Data packets are stamped from their device time (unwrapped across hours), shifted so the first
+    one lands on now (or, with ``capture_time``, on its file time); other datagrams carry the last data
+    stamp. With ``speed`` > 0 each is released once ``(stamp − first stamp) / speed`` has elapsed; 0
+    releases them as fast as they are read. ``sleep(seconds)`` returns True to stop early.
+    """
+    from services.lidar_ingest.clock import ReplayClock
+
+    sleep = sleep or _plain_sleep
+    started = now()
+    clock: ReplayClock | None = None
+    last_stamp = started
+    for datagram in read_capture(path, on_reject):
+        payload = datagram.payload
+        if len(payload) == DATA_PACKET_BYTES:
+            if clock is None:
+                clock = ReplayClock(datagram.recv_s if capture_time else started)
+            last_stamp = clock.stamp(int.from_bytes(payload[1200:1204], "little"))
+            if speed > 0:
+                ahead = started + (last_stamp - clock.start_s) / speed - now()
+                if ahead > 0.002 and sleep(ahead):
+                    return
+        yield payload, last_stamp
+
+
+def _plain_sleep(seconds: float) -> bool:
+    time.sleep(seconds)
+    return False
