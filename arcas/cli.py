@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "status": "arcas.status",
     "decode": "arcas.decode",
     "bench": "arcas.bench",
+    "sim": "arcas.sim",
 }
 
 

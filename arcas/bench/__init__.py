@@ -10,7 +10,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-BENCHES = {"decode": "arcas.bench.decode", "ingest": "arcas.bench.ingest"}
+BENCHES = {"decode": "arcas.bench.decode", "ingest": "arcas.bench.ingest", "sim": "arcas.bench.sim"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,81 @@
+"""Where every agent is at any time: arc length along its waypoints, by its drawn speed profile."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simulator.scene import Agent, Ground, Scene
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One agent in one trial: a polyline walked from ``start_s`` at ``speed_mps`` (after a ramp)."""
+
+    agent: Agent
+    speed_mps: float
+    start_s: float
+    vertices: np.ndarray  # (V, 2)
+    cumulative_m: np.ndarray  # (V,) arc length at each vertex
+
+    @classmethod
+    def of(cls, agent: Agent, rng: np.random.Generator) -> Trajectory:
+        vertices = np.asarray(agent.path_m, np.float64)
+        seg = np.linalg.norm(np.diff(vertices, axis=0), axis=1)
+        return cls(
+            agent,
+            max(0.05, agent.speed_mps.draw(rng)),
+            agent.start_s.draw(rng),
+            vertices,
+            np.concatenate([[0.0], np.cumsum(seg)]),
+        )
+
+    @property
+    def length_m(self) -> float:
+        return float(self.cumulative_m[-1])
+
+    def distance(self, t: np.ndarray) -> np.ndarray:
+        """Arc length travelled at times ``t`` (clamped to the path)."""
+        tau = np.maximum(0.0, np.asarray(t, np.float64) - self.start_s)
+        v, a = self.speed_mps, self.agent.accel_mps2
+        if a is None:
+            s = v * tau
+        else:  # accelerate from rest to v, then cruise
+            t_ramp = v / a
+            s = np.where(tau < t_ramp, 0.5 * a * tau**2, 0.5 * a * t_ramp**2 + v * (tau - t_ramp))
+        return np.minimum(s, self.length_m)
+
+    def speed(self, t: np.ndarray) -> np.ndarray:
+        tau = np.asarray(t, np.float64) - self.start_s
+        a = self.agent.accel_mps2
+        moving = (tau > 0) & (self.distance(t) < self.length_m)
+        v = (
+            np.full(np.shape(tau), self.speed_mps)
+            if a is None
+            else np.minimum(self.speed_mps, a * np.maximum(tau, 0))
+        )
+        return np.where(moving, v, 0.0)
+
+    def state(self, t: np.ndarray, ground: Ground) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Box centre (N, 3), velocity (N, 3) and heading (N,) at times ``t``."""
+        s = np.atleast_1d(self.distance(t))
+        seg = np.clip(np.searchsorted(self.cumulative_m, s, side="right") - 1, 0, len(self.vertices) - 2)
+        p0, p1 = self.vertices[seg], self.vertices[seg + 1]
+        along = p1 - p0
+        length = np.linalg.norm(along, axis=1)
+        unit = along / np.maximum(length, 1e-9)[:, None]
+        xy = p0 + unit * (s - self.cumulative_m[seg])[:, None]
+        height = self.agent.size[2]
+        z = np.asarray(ground.height(xy[:, 0], xy[:, 1])) + height / 2
+        centre = np.column_stack([xy, z])
+        speed = np.atleast_1d(self.speed(t))
+        velocity = np.column_stack([unit * speed[:, None], np.zeros(len(s))])
+        heading = np.arctan2(unit[:, 1], unit[:, 0])
+        return centre, velocity, heading
+
+
+def trial(scene: Scene, seed: int) -> list[Trajectory]:
+    """Every agent's trajectory for one seeded trial (deterministic per seed)."""
+    rng = np.random.default_rng(seed)
+    return [Trajectory.of(agent, rng) for agent in scene.agents]

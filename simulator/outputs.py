@@ -1,0 +1,56 @@
+"""Where simulated packets go: a pcap file (Ethernet/IPv4/UDP, as on the wire) or UDP at real time."""
+
+from __future__ import annotations
+
+import socket
+import time
+from pathlib import Path
+
+import dpkt
+
+SENSOR_IP = "192.168.1.201"  # a Velodyne's factory address
+DATA_PORT = 2368
+
+
+class PcapWriter:
+    """Frames each payload as the sensor sends it: from SENSOR_IP:2368 to broadcast:2368."""
+
+    def __init__(self, path: Path, sensor_ip: str = SENSOR_IP) -> None:
+        self._file = path.open("wb")
+        self._writer = dpkt.pcap.Writer(self._file, snaplen=65535, linktype=dpkt.pcap.DLT_EN10MB)
+        self._src = socket.inet_aton(sensor_ip)
+        self._dst = socket.inet_aton("255.255.255.255")
+        self.packets = 0
+
+    def write(self, payload: bytes, stamp_s: float) -> None:
+        udp = dpkt.udp.UDP(sport=DATA_PORT, dport=DATA_PORT, data=payload)
+        udp.ulen = len(udp)
+        ip = dpkt.ip.IP(src=self._src, dst=self._dst, p=dpkt.ip.IP_PROTO_UDP, ttl=64, data=udp)
+        ip.len = len(ip)
+        frame = dpkt.ethernet.Ethernet(
+            src=b"\x60\x76\x88\x00\x00\x01", dst=b"\xff" * 6, type=dpkt.ethernet.ETH_TYPE_IP, data=ip
+        )
+        self._writer.writepkt(bytes(frame), ts=stamp_s)
+        self.packets += 1
+
+    def close(self) -> None:
+        self._writer.close()
+
+
+class UdpSender:
+    """Sends payloads to host:port when their firing time comes (real time)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.address = (host, port)
+        self.packets = 0
+
+    def write(self, payload: bytes, stamp_s: float) -> None:
+        ahead = stamp_s - time.time()
+        if ahead > 0.001:
+            time.sleep(ahead)
+        self.sock.sendto(payload, self.address)
+        self.packets += 1
+
+    def close(self) -> None:
+        self.sock.close()

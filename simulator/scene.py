@@ -1,0 +1,197 @@
+"""Scenes in YAML: static geometry, roadside sensors and moving agents with randomisable speeds.
+
+Units: metres, seconds, degrees; site frame right-handed, z up. Shipped scenes are addressable by name
+(``ped_scooter``, ``ped_vehicle``, ``busy``) or by a path to a YAML file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from shared.errors import ConfigError
+from shared.topics import check_chunk
+
+SCENES_DIR = Path(__file__).parent / "scenes"
+
+AgentKind = Literal["pedestrian", "scooter", "cyclist", "car"]
+# (length, width, height) in metres; the scooter includes its rider
+DEFAULT_SIZE_M: dict[str, tuple[float, float, float]] = {
+    "pedestrian": (0.5, 0.5, 1.75),
+    "scooter": (1.1, 0.6, 1.8),
+    "cyclist": (1.8, 0.6, 1.7),
+    "car": (4.5, 1.8, 1.5),
+}
+# reflectivity 0-255 as a VLP-16 reports it
+SURFACE_REFLECTIVITY: dict[str, int] = {
+    "asphalt": 12,
+    "concrete": 40,
+    "brick": 30,
+    "glass": 5,
+    "metal": 80,
+    "painted_metal": 60,
+    "clothing": 25,
+    "vegetation": 20,
+    "retroreflector": 250,
+}
+DEFAULT_SURFACE = {
+    "pedestrian": "clothing",
+    "scooter": "painted_metal",
+    "cyclist": "clothing",
+    "car": "painted_metal",
+}
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Distribution(_Model):
+    """A value drawn per trial: normal(mean, sd), clipped to [min, max]."""
+
+    mean: float
+    sd: float = Field(default=0.0, ge=0.0)
+    min: float | None = None
+    max: float | None = None
+
+    def draw(self, rng: np.random.Generator) -> float:
+        value = float(rng.normal(self.mean, self.sd)) if self.sd > 0 else self.mean
+        if self.min is not None:
+            value = max(self.min, value)
+        if self.max is not None:
+            value = min(self.max, value)
+        return value
+
+
+class Ground(_Model):
+    """The road surface: z = z_m + slope_x·x + slope_y·y (a sloped road is a plane, not z = 0)."""
+
+    z_m: float = 0.0
+    slope_x: float = 0.0
+    slope_y: float = 0.0
+    surface: str = "asphalt"
+
+    def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray | float:
+        return self.z_m + self.slope_x * x + self.slope_y * y
+
+
+class StaticBox(_Model):
+    """A building, wall or parked car: an upright box that occludes."""
+
+    kind: Literal["box"] = "box"
+    name: str = ""
+    center_m: tuple[float, float, float]
+    size_m: tuple[float, float, float] = Field(description="length (along yaw), width, height")
+    yaw_deg: float = 0.0
+    surface: str = "concrete"
+
+
+class Pole(_Model):
+    kind: Literal["pole"] = "pole"
+    name: str = ""
+    position_m: tuple[float, float]
+    radius_m: float = Field(default=0.08, gt=0)
+    height_m: float = Field(default=4.0, gt=0)
+    surface: str = "metal"
+
+
+class SensorSpec(_Model):
+    id: str = "vlp16"
+    model: Literal["VLP-16", "VLP-32C", "HDL-32E"] = "VLP-16"
+    position_m: tuple[float, float, float] = (0.0, 0.0, 3.0)
+    yaw_deg: float = 0.0
+    rpm: float = Field(default=600.0, ge=300.0, le=1200.0)
+    return_mode: Literal["strongest", "last", "dual"] = "strongest"
+    range_noise_m: float = Field(default=0.02, ge=0.0, description="σ of the range noise")
+    dropout: float = Field(default=0.0, ge=0.0, le=1.0, description="chance a return is lost at any range")
+    sparse_from_m: float = Field(
+        default=50.0, gt=0, description="returns thin out linearly beyond this range"
+    )
+    max_range_m: float = Field(default=100.0, gt=0)
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, value: str) -> str:
+        return check_chunk(value, "sensor id")
+
+
+class Agent(_Model):
+    """A road user following waypoints at a speed drawn per trial (optionally after a delay and a ramp)."""
+
+    id: str
+    kind: AgentKind
+    path_m: list[tuple[float, float]] = Field(min_length=2, description="waypoints (x, y) on the ground")
+    speed_mps: Distribution
+    start_s: Distribution = Field(default_factory=lambda: Distribution(mean=0.0))
+    accel_mps2: float | None = Field(
+        default=None, gt=0, description="ramp from rest; none = at speed from start"
+    )
+    size_m: tuple[float, float, float] | None = None
+    surface: str | None = None
+    wears_headset: bool = Field(default=False, description="this agent wears an AR headset")
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, value: str) -> str:
+        return check_chunk(value, "agent id")
+
+    @property
+    def size(self) -> tuple[float, float, float]:
+        return self.size_m or DEFAULT_SIZE_M[self.kind]
+
+    @property
+    def reflectivity(self) -> int:
+        return SURFACE_REFLECTIVITY[self.surface or DEFAULT_SURFACE[self.kind]]
+
+
+class Scene(_Model):
+    name: str
+    description: str = ""
+    ground: Ground = Field(default_factory=Ground)
+    static: list[StaticBox | Pole] = Field(default_factory=list)
+    sensors: list[SensorSpec] = Field(min_length=1)
+    agents: list[Agent] = Field(default_factory=list)
+    conflicts: list[tuple[str, str]] = Field(default_factory=list, description="agent pairs meant to meet")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scene:
+        ids = [a.id for a in self.agents]
+        if len(ids) != len(set(ids)):
+            raise ValueError(f"agent ids must be unique, got {ids}")
+        for pair in self.conflicts:
+            missing = set(pair) - set(ids)
+            if missing:
+                raise ValueError(f"conflict {pair} names unknown agents {sorted(missing)}")
+        surfaces = {s.surface for s in self.static} | {a.surface for a in self.agents if a.surface}
+        unknown = surfaces - set(SURFACE_REFLECTIVITY)
+        if unknown:
+            raise ValueError(f"unknown surfaces {sorted(unknown)}; known: {sorted(SURFACE_REFLECTIVITY)}")
+        return self
+
+
+def shipped_scenes() -> list[str]:
+    return sorted(p.stem for p in SCENES_DIR.glob("*.yaml"))
+
+
+def load_scene(name_or_path: str | Path) -> Scene:
+    """A shipped scene by name, or a YAML file by path. Raises ``ConfigError`` naming what is wrong."""
+    path = Path(name_or_path)
+    if not path.suffix and (SCENES_DIR / f"{name_or_path}.yaml").is_file():
+        path = SCENES_DIR / f"{name_or_path}.yaml"
+    if not path.is_file():
+        raise ConfigError(
+            f"scene {name_or_path!r} is neither a shipped scene ({', '.join(shipped_scenes())}) "
+            "nor a YAML file"
+        )
+    try:
+        data = yaml.safe_load(path.read_text())
+        return Scene.model_validate(data)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    except ValidationError as exc:
+        lines = [f"  {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
+        raise ConfigError(f"{path}: invalid scene\n" + "\n".join(lines)) from None

@@ -1,0 +1,228 @@
+"""The simulator against closed forms, the decoder and velodyne-decoder; the paper's scenarios."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.lidar_ingest.offline import decode_capture
+from services.lidar_ingest.pipeline import SensorPipeline
+from shared.errors import ConfigError
+from shared.velodyne import MODELS
+from simulator.lidar import SimulatedLidar
+from simulator.motion import trial
+from simulator.outputs import PcapWriter
+from simulator.raycast import GROUND
+from simulator.run import simulate
+from simulator.scene import Scene, load_scene, shipped_scenes
+from simulator.truth import TruthWriter, expected_intersection
+from tests.conftest import Processes
+
+VLP16 = MODELS["VLP-16"]
+
+
+def _scene(**extra) -> Scene:
+    base = {"name": "t", "sensors": [{"position_m": [0.0, 0.0, 2.0], "range_noise_m": 0.0}]}
+    return Scene.model_validate({**base, **extra})
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _decode(sim: SimulatedLidar, start: float, count: int):
+    chunk = sim.packets(start, count)
+    pipeline = SensorPipeline("sim", VLP16, lambda reason, detail: pytest.fail(f"rejected {reason}"))
+    scans = [
+        s
+        for t, p in zip(chunk.times_s, chunk.payloads, strict=True)
+        for s in pipeline.feed(p, float(t)).scans
+    ]
+    return chunk, scans + pipeline.finish().scans
+
+
+def test_a_wall_at_a_known_distance_lands_at_that_range_on_every_ring() -> None:
+    # a wall across the x axis, 10 m ahead of the sensor, tall enough for every laser
+    scene = _scene(
+        ground={"z_m": -100.0}, static=[{"center_m": [10.5, 0.0, 0.0], "size_m": [1.0, 200.0, 50.0]}]
+    )
+    sim = SimulatedLidar(scene, scene.sensors[0], [], seed=1)
+    _, scans = _decode(sim, 100.0, 160)
+    points = np.concatenate([s.points.xyz for s in scans])
+    rings = np.concatenate([s.points.ring for s in scans])
+    ahead = np.abs(np.arctan2(points[:, 1], points[:, 0])) < np.deg2rad(30)
+    assert set(rings[ahead].tolist()) == set(range(16))
+    np.testing.assert_allclose(points[ahead, 0], 10.0 - 0.0, atol=0.0011)  # the face at x = 10, 2 mm units
+
+
+def test_ground_ranges_follow_each_laser_elevation() -> None:
+    scene = _scene()  # flat ground, sensor 2 m up
+    sim = SimulatedLidar(scene, scene.sensors[0], [], seed=1)
+    chunk = sim.packets(100.0, 75)
+    # lasers pointing down far enough to meet the ground within the rated 100 m (not the -1° one)
+    down = np.asarray(VLP16.elevation_deg)[VLP16.channel_laser] < -2
+    hits = chunk.hit[:, :, down]
+    assert np.all(hits == GROUND)
+    ranges = np.linalg.norm(chunk.points_site[:, :, down] - [0, 0, 2.0], axis=-1)
+    el = np.deg2rad(np.asarray(VLP16.elevation_deg)[VLP16.channel_laser][down])
+    z_origin = 2.0 + np.asarray(VLP16.vertical_offset_m)[VLP16.channel_laser][down]
+    expected = z_origin / np.sin(-el)  # closed form: h / sin(depression)
+    np.testing.assert_allclose(ranges, np.broadcast_to(expected, ranges.shape), atol=0.03)
+
+
+def test_decoder_reads_the_packets_back_to_the_ray_cast_points_within_1mm() -> None:
+    scene = load_scene("busy")
+    trajectories = trial(scene, 3)
+    spec = scene.sensors[0].model_copy(update={"range_noise_m": 0.02})
+    sim = SimulatedLidar(scene, spec, trajectories, seed=3, epoch_s=100.0)
+    chunk, scans = _decode(sim, 105.0, 200)
+    returned = chunk.hit != -1  # any return: ground, static or agent
+    truth_site = chunk.points_site[returned]
+    yaw = np.deg2rad(spec.yaw_deg)
+    rot = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    truth_sensor = (truth_site - np.asarray(spec.position_m)) @ rot  # site -> sensor frame
+    decoded = np.concatenate([s.points.xyz for s in scans]).astype(np.float64)
+    assert len(decoded) == returned.sum() - (np.linalg.norm(truth_sensor, axis=1) < 0.3).sum()
+    from scipy.spatial import cKDTree
+
+    distance, _ = cKDTree(truth_sensor).query(decoded)
+    # the range travels in 2 mm units (at most 1 mm off) and is decoded in float32 (about 0.01 mm)
+    assert distance.max() < 1e-3 + 1e-5
+
+
+def test_an_agent_behind_a_wall_returns_no_points_until_it_emerges() -> None:
+    scene = _scene(
+        static=[{"center_m": [10.0, 5.0, 2.0], "size_m": [0.5, 10.0, 4.0]}],  # a wall from y = 0 to y = 10
+        agents=[
+            {
+                "id": "p",
+                "kind": "pedestrian",
+                "path_m": [[12.0, 9.0], [12.0, -6.0]],
+                "speed_mps": {"mean": 1.5},
+            }
+        ],
+    )
+    trajectories = trial(scene, 1)
+    sim = SimulatedLidar(scene, scene.sensors[0], trajectories, seed=1, epoch_s=0.0)
+    hidden_until = (
+        9.0 - 0.25
+    ) / 1.5  # its near edge leaves the wall's shadow, seen from the origin, at y ~ 0
+    per_revolution = round(sim.model.packet_period_s**-1 / 10)
+    seen = []
+    for r in range(0, 100, 5):
+        chunk = sim.packets(r * 0.1, per_revolution)
+        seen.append((r * 0.1, int((chunk.hit == 0).sum())))
+    assert all(n == 0 for t, n in seen if t < hidden_until - 1.0)
+    assert all(n > 20 for t, n in seen if t > hidden_until + 1.0)
+
+
+def test_pcap_is_readable_by_velodyne_decoder_and_by_lidar_ingest(tmp_path: Path) -> None:
+    vd = pytest.importorskip("velodyne_decoder")
+    scene = load_scene("ped_scooter")
+    path = tmp_path / "cap.pcap"
+    writer = PcapWriter(path)
+    summary = simulate(scene, 1, 2.0, 1_700_000_000.0, [writer])
+    writer.close()
+    theirs = list(vd.read_pcap(str(path), vd.Config(model=vd.Model.VLP16, min_range=0.3)))
+    ours = list(decode_capture(path, "auto"))
+    assert summary.packets == 1507
+    assert len(theirs) >= 19 and len(ours) >= 20
+    assert abs(sum(len(s.points) for s in theirs) - sum(len(s.points) for s in ours)) < 0.01 * sum(
+        len(s.points) for s in ours
+    )
+
+
+def test_paper_scenarios_produce_a_conflict_at_the_stated_speeds(tmp_path: Path) -> None:
+    for name, (a, b), speeds in [
+        ("ped_scooter", ("pedestrian", "scooter"), (1.2, 3.2)),
+        ("ped_vehicle", ("pedestrian", "vehicle"), (1.1, 6.5)),
+    ]:
+        scene = load_scene(name)
+        drawn = {k: [] for k in (a, b)}
+        for seed in range(1, 31):
+            for traj in trial(scene, seed):
+                drawn[traj.agent.id].append(traj.speed_mps)
+        assert np.mean(drawn[a]) == pytest.approx(speeds[0], abs=0.1)
+        assert np.mean(drawn[b]) == pytest.approx(speeds[1], abs=0.35)
+        truth = TruthWriter(tmp_path / f"{name}.csv")
+        summary = simulate(scene, 1, 12.0, 0.0, [], truth)
+        truth.close()
+        assert summary.min_ttc_s[(a, b)] < 1.5  # they really meet
+        assert summary.visible_points[a] > 1000 and summary.visible_points[b] > 1000
+        rows = _rows(tmp_path / f"{name}_pairs.csv")
+        assert rows and all(r["agent_a"] == a and r["agent_b"] == b for r in rows)
+        first = rows[0]
+        assert float(first["ttc_a_s"]) == pytest.approx(float(first["d_eip_a_m"]) / speeds[0], rel=0.2)
+
+
+def test_the_same_seed_gives_the_same_bytes(tmp_path: Path) -> None:
+    digests = []
+    for run in range(2):
+        path = tmp_path / f"{run}.pcap"
+        writer = PcapWriter(path)
+        simulate(load_scene("busy"), 7, 1.0, 1_700_000_000.0, [writer])
+        writer.close()
+        digests.append(hashlib.sha256(path.read_bytes()).hexdigest())
+    assert digests[0] == digests[1]
+    writer = PcapWriter(tmp_path / "other.pcap")
+    simulate(load_scene("busy"), 8, 1.0, 1_700_000_000.0, [writer])
+    writer.close()
+    assert hashlib.sha256((tmp_path / "other.pcap").read_bytes()).hexdigest() != digests[0]
+
+
+def test_expected_intersection_against_hand_computed_crossings() -> None:
+    # A walks +x at 1 m/s from (-5, 0); B drives -y at 5 m/s from (0, 20): they meet at the origin
+    c = expected_intersection(
+        np.array([-5.0, 0]), np.array([1.0, 0]), np.array([0.0, 20]), np.array([0.0, -5])
+    )
+    assert c is not None and c.eip == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert (c.ttc_a_s, c.ttc_b_s, c.distance_a_m, c.distance_b_m) == pytest.approx((5.0, 4.0, 5.0, 20.0))
+    assert (
+        expected_intersection(
+            np.array([5.0, 0]), np.array([1.0, 0]), np.array([0.0, 20]), np.array([0.0, -5])
+        )
+        is None
+    )  # A already past the crossing
+    assert (
+        expected_intersection(np.zeros(2), np.array([1.0, 0]), np.array([0.0, 1]), np.array([2.0, 0])) is None
+    )
+
+
+def test_shipped_scenes_by_name_and_clear_errors(tmp_path: Path) -> None:
+    assert shipped_scenes() == ["busy", "ped_scooter", "ped_vehicle"]
+    for name in shipped_scenes():
+        assert load_scene(name).name == name
+    with pytest.raises(ConfigError, match="neither a shipped scene"):
+        load_scene("nope")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nsensors: [{rpm: 5000}]\n")
+    with pytest.raises(ConfigError, match=r"sensors\.0\.rpm"):
+        load_scene(bad)
+
+
+def test_arcas_sim_writes_both_files(processes: Processes, tmp_path: Path) -> None:
+    proc = processes.python(
+        "-m",
+        "arcas",
+        "sim",
+        "ped_scooter",
+        "--seed",
+        "1",
+        "--duration",
+        "20",
+        "--out",
+        str(tmp_path / "cap.pcap"),
+        "--truth",
+        str(tmp_path / "truth.csv"),
+    )
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    assert (tmp_path / "cap.pcap").stat().st_size > 15_000 * 1248
+    rows = _rows(tmp_path / "truth.csv")
+    assert len(rows) == 200 * 2 and {r["agent"] for r in rows} == {"pedestrian", "scooter"}
+    assert "conflicts: pedestrian/scooter" in out
