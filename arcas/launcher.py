@@ -7,6 +7,7 @@ everything on Ctrl-C or SIGTERM. The same wiring as docker-compose.yml, without 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import socket
@@ -27,6 +28,35 @@ from shared.topics import DEFAULT_SITE, Topics, parse_alive_key
 log = logging.getLogger("arcas.up")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LIDAR = "sim://ped_scooter"
+SIM_UDP_PORT = 2368
+
+
+def lidar_wiring(lidar: str) -> tuple[dict[str, str], list[str] | None]:
+    """The lidar_ingest environment for ``--lidar``, and the simulator's command when it is simulated."""
+    kind, _, rest = lidar.partition("://")
+    if kind == "sim":
+        source = f"udp://127.0.0.1:{SIM_UDP_PORT}"
+        simulator = [
+            sys.executable,
+            "-m",
+            "arcas",
+            "sim",
+            rest or "ped_scooter",
+            "--udp",
+            f"127.0.0.1:{SIM_UDP_PORT}",
+            "--loop",
+            "--duration",
+            "20",
+        ]
+        sensor: dict[str, object] = {"id": "vlp16", "source": source}
+    elif kind == "udp":
+        sensor, simulator = {"id": "vlp16", "source": lidar}, None
+    elif kind == "pcap":
+        sensor, simulator = {"id": "vlp16", "model": "auto", "source": lidar, "loop": True}, None
+    else:
+        raise SystemExit(f"arcas up: --lidar {lidar!r} must be sim://SCENE, udp://HOST:PORT or pcap://FILE")
+    return {"ARCAS_LIDAR_INGEST__SENSORS": json.dumps([sensor])}, simulator
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,11 +106,21 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["DEBUG", "INFO", "WARNING", "ERROR"],
         help="log level of the children (default: %(default)s)",
     )
+    parser.add_argument(
+        "--lidar",
+        default=DEFAULT_LIDAR,
+        metavar="SOURCE",
+        help=(
+            "LiDAR input: sim://SCENE (the simulator sends UDP into lidar_ingest as a sensor would; "
+            "default %(default)s), udp://HOST:PORT (a real sensor) or pcap://FILE (a capture, looped)"
+        ),
+    )
     return parser
 
 
-def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
-    commands: list[tuple[str, list[str]]] = []
+def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str], dict[str, str]]]:
+    commands: list[tuple[str, list[str], dict[str, str]]] = []
+    ingest_env, simulator = lidar_wiring(args.lidar)
     if not args.no_router:
         router = [
             sys.executable,
@@ -96,7 +136,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         ]
         if args.router_config is not None:
             router += ["--config", str(args.router_config)]
-        commands.append(("router", router))
+        commands.append(("router", router, {}))
     for name in args.services:
         argv = [
             sys.executable,
@@ -113,7 +153,9 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         ]
         if args.service_config is not None:
             argv += ["--config", str(args.service_config)]
-        commands.append((name, argv))
+        commands.append((name, argv, ingest_env if name == "lidar_ingest" else {}))
+    if simulator is not None and "lidar_ingest" in args.services:
+        commands.append(("simulator", simulator, {}))
     return commands
 
 
@@ -183,11 +225,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     supervisor = Supervisor(on_event=on_event)
     commands = child_commands(args)
-    for name, command in commands:
-        supervisor.add(name, command)
-    expected = {(name, "0") for name, _ in commands}
+    for name, command, env in commands:
+        supervisor.add(name, command, env)
+    expected = {
+        (name, "0") for name, _, _ in commands if name != "simulator"
+    }  # the simulator is not on the bus
 
-    say(f"starting {', '.join(n for n, _ in commands)} on {args.listen} (site {args.site}); Ctrl-C stops")
+    say(f"starting {', '.join(n for n, _, _ in commands)} on {args.listen} (site {args.site}); Ctrl-C stops")
     try:
         if not args.no_router:
             supervisor.start(supervisor.children[0])

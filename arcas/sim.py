@@ -1,7 +1,8 @@
-"""``arcas sim SCENE``: a scene as real Velodyne packets (pcap or live UDP) plus ground truth.
+"""``arcas sim SCENE``: a scene as real Velodyne packets (pcap, live UDP, or the bus) plus ground truth.
 
     arcas sim ped_scooter --seed 1 --duration 20 --out cap.pcap --truth truth.csv
-    arcas sim busy --udp 127.0.0.1:2368 --loop        # a live sensor at real time, for lidar_ingest
+    arcas sim busy --udp 127.0.0.1:2368 --loop          # a live sensor at real time, for lidar_ingest
+    arcas sim busy --bus tcp/127.0.0.1:7447 --loop      # packets and clouds straight onto the bus
 
 SCENE is a shipped scene (ped_scooter, ped_vehicle, busy) or a path to a YAML file.
 """
@@ -13,13 +14,18 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from contextlib import ExitStack
 from pathlib import Path
 
+from shared.bus import Bus, BusSettings, open_bus
 from shared.errors import ConfigError
-from simulator.outputs import PcapWriter, UdpSender
+from simulator.bus_sink import BusSink
+from simulator.outputs import Pacer, PcapWriter, UdpSender
 from simulator.run import Sink, simulate
-from simulator.scene import load_scene, shipped_scenes
+from simulator.scene import Scene, load_scene, shipped_scenes
 from simulator.truth import TruthWriter
+
+FILE_EPOCH_S = 1_700_000_000.0  # file output starts at one fixed instant, so a seed gives the same bytes
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--udp", metavar="HOST:PORT", help="send packets over UDP at real time")
     parser.add_argument(
-        "--loop", action="store_true", help="with --udp: play the scene again, next seed, forever"
+        "--bus", metavar="ENDPOINT", help="publish packets and clouds to this Zenoh router, real time"
+    )
+    parser.add_argument("--site", default="demo", help="site id of the --bus keys")
+    parser.add_argument(
+        "--loop", action="store_true", help="live output: play again with the next seed, forever"
     )
     parser.add_argument("--sensor", help="sensor id, for a scene with several (default: the first)")
     return parser
@@ -50,37 +60,52 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         sys.stderr.write(f"arcas sim: {exc}\n")
         return 2
-    if not (args.out or args.udp or args.truth):
-        sys.stderr.write("arcas sim: give --out, --udp or --truth\n")
+    if not (args.out or args.udp or args.truth or args.bus):
+        sys.stderr.write("arcas sim: give --out, --udp, --bus or --truth\n")
         return 2
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    seed = args.seed
     try:
-        while True:
-            sinks: list[Sink] = []
-            pcap = PcapWriter(args.out) if args.out else None
-            udp = None
-            if args.udp:
-                host, _, port = args.udp.rpartition(":")
-                udp = UdpSender(host or "127.0.0.1", int(port))
-            sinks = [s for s in (pcap, udp) if s is not None]
-            truth = TruthWriter(args.truth) if args.truth else None
-            # a live run starts now; a file run starts at the same instant for a given seed
-            start = time.time() + 0.2 if udp else 1_700_000_000.0
-            summary = simulate(scene, seed, args.duration, start, sinks, truth, args.sensor)
-            for sink in (pcap, udp, truth):
-                if sink is not None:
-                    sink.close()
-            conflicts = (
-                ", ".join(f"{a}/{b} min TTC {t:.2f} s" for (a, b), t in summary.min_ttc_s.items()) or "none"
+        with ExitStack() as stack:
+            bus = (
+                stack.enter_context(open_bus(BusSettings(site=args.site, connect=[args.bus])))
+                if args.bus
+                else None
             )
-            print(
-                f"{scene.name} seed {seed}: {summary.packets} packets, {summary.revolutions} revolutions; "
-                f"visible points {summary.visible_points}; conflicts: {conflicts}",
-                flush=True,
-            )
-            if not (args.loop and udp):
-                return 0
-            seed += 1
+            return _run(args, scene, bus)
     except KeyboardInterrupt:
         return 0
+
+
+def _run(args: argparse.Namespace, scene: Scene, bus: Bus | None) -> int:
+    spec = next((s for s in scene.sensors if s.id == args.sensor), None) if args.sensor else scene.sensors[0]
+    if spec is None:
+        sys.stderr.write(f"arcas sim: scene {scene.name} has no sensor {args.sensor!r}\n")
+        return 2
+    live = bool(args.udp or bus)
+    seed = args.seed
+    while True:
+        host, _, port = (args.udp or "").rpartition(":")
+        outputs: list[Sink | TruthWriter | None] = [
+            PcapWriter(args.out) if args.out else None,
+            UdpSender(host or "127.0.0.1", int(port)) if args.udp else None,
+            Pacer() if bus is not None and not args.udp else None,  # the bus gets packets at their time
+            BusSink(bus, spec) if bus is not None else None,
+        ]
+        sinks: list[Sink] = [s for s in outputs if s is not None]  # type: ignore[misc]
+        truth = TruthWriter(args.truth) if args.truth else None
+        start = time.time() + 0.2 if live else FILE_EPOCH_S
+        summary = simulate(scene, seed, args.duration, start, sinks, truth, spec.id)
+        for sink in [*sinks, truth]:
+            if sink is not None:
+                sink.close()
+        conflicts = (
+            ", ".join(f"{a}/{b} min TTC {t:.2f} s" for (a, b), t in summary.min_ttc_s.items()) or "none"
+        )
+        print(
+            f"{scene.name} seed {seed}: {summary.packets} packets, {summary.revolutions} revolutions; "
+            f"visible points {summary.visible_points}; conflicts: {conflicts}",
+            flush=True,
+        )
+        if not (args.loop and live):
+            return 0
+        seed += 1

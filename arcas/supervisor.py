@@ -42,6 +42,7 @@ def _die_with_parent() -> None:
 class Child:
     name: str
     argv: list[str]
+    env: dict[str, str] = field(default_factory=dict)
     process: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
     restarts: int = 0
@@ -62,14 +63,16 @@ class Supervisor:
         self._env = env
         self._on_event = on_event or (lambda event, child: None)
 
-    def add(self, name: str, argv: Sequence[str]) -> Child:
-        child = Child(name, list(argv))
+    def add(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None) -> Child:
+        """A child; ``env`` is added to the launcher's environment for it."""
+        child = Child(name, list(argv), dict(env or {}))
         self.children.append(child)
         return child
 
     def start(self, child: Child) -> None:
+        env = {**(self._env if self._env is not None else os.environ), **child.env}
         child.process = subprocess.Popen(
-            child.argv, env=self._env, start_new_session=True, preexec_fn=_die_with_parent
+            child.argv, env=env, start_new_session=True, preexec_fn=_die_with_parent
         )
         child.started_at = time.monotonic()
         child.restart_at = None

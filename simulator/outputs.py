@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import queue
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -38,19 +40,46 @@ class PcapWriter:
 
 
 class UdpSender:
-    """Sends payloads to host:port when their firing time comes (real time)."""
+    """Sends payloads to host:port when their firing time comes (real time).
 
-    def __init__(self, host: str, port: int) -> None:
+    A thread does the sending from a bounded queue, so ray casting the next chunk runs ahead of the
+    wire instead of delaying the packets that are due; a full queue makes the producer wait.
+    """
+
+    def __init__(self, host: str, port: int, lead_packets: int = 4000) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.address = (host, port)
         self.packets = 0
+        self._queue: queue.Queue[tuple[bytes, float] | None] = queue.Queue(maxsize=lead_packets)
+        self._thread = threading.Thread(target=self._send, name="sim-udp", daemon=True)
+        self._thread.start()
+
+    def write(self, payload: bytes, stamp_s: float) -> None:
+        self._queue.put((payload, stamp_s))
+
+    def _send(self) -> None:
+        while (item := self._queue.get()) is not None:
+            payload, stamp_s = item
+            ahead = stamp_s - time.time()
+            if ahead > 0.0005:
+                time.sleep(ahead)
+            self.sock.sendto(payload, self.address)
+            self.packets += 1
+
+    def close(self) -> None:
+        """Send what is queued, then stop."""
+        self._queue.put(None)
+        self._thread.join()
+        self.sock.close()
+
+
+class Pacer:
+    """Holds each packet until its firing time: put first among sinks to make the others real time."""
 
     def write(self, payload: bytes, stamp_s: float) -> None:
         ahead = stamp_s - time.time()
-        if ahead > 0.001:
+        if ahead > 0.0005:
             time.sleep(ahead)
-        self.sock.sendto(payload, self.address)
-        self.packets += 1
 
     def close(self) -> None:
-        self.sock.close()
+        pass

@@ -17,6 +17,8 @@ from simulator.truth import TruthWriter, expected_intersection
 class Sink(Protocol):
     def write(self, payload: bytes, stamp_s: float) -> None: ...
 
+    def close(self) -> None: ...
+
 
 @dataclass
 class Summary:

@@ -58,6 +58,16 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(proces
     children = {p.pid for p in psutil.Process(launcher.pid).children(recursive=True)}
     assert {rows[name]["pid"] for name in EXPECTED} <= children
 
+    # with no hardware the simulator is the LiDAR: its packets reach lidar_ingest and clouds the detector
+    def clouds_flow() -> bool:
+        rows = {r["service"]: r for r in _status_cli(processes, endpoint, "uptest")["services"]}
+        return (
+            rows["lidar_ingest"]["counters"].get("clouds_published", 0) > 5
+            and rows["detector"]["counters"].get("clouds_received", 0) > 5
+        )
+
+    assert wait_until(clouds_flow, 60.0, interval_s=1.0)
+
     victim = rows["tracker"]["pid"]
     os.kill(victim, signal.SIGKILL)
 

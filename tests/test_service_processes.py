@@ -114,3 +114,12 @@ def test_service_started_before_its_router_waits_and_survives_a_router_restart(p
     finally:
         router.close()
     assert _stop(proc, signal.SIGTERM)[0] == 0
+
+
+def test_a_service_waiting_for_its_router_still_stops_on_sigterm(processes: Processes) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    proc = processes.python(*service_argv("tracker", endpoint, instance="w1"))
+    time.sleep(1.5)
+    assert proc.poll() is None
+    code, took = _stop(proc, signal.SIGTERM)
+    assert code == 0 and took < 2.0

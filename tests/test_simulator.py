@@ -226,3 +226,29 @@ def test_arcas_sim_writes_both_files(processes: Processes, tmp_path: Path) -> No
     rows = _rows(tmp_path / "truth.csv")
     assert len(rows) == 200 * 2 and {r["agent"] for r in rows} == {"pedestrian", "scooter"}
     assert "conflicts: pedestrian/scooter" in out
+
+
+def test_simulated_clouds_straight_onto_the_bus(router_endpoint: str) -> None:
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.schemas import PointCloud, decode
+    from shared.topics import Topics
+    from simulator.bus_sink import BusSink
+
+    scene = load_scene("ped_scooter")
+    settings = BusSettings(site="simbus", connect=[router_endpoint])
+    inbox = Inbox()
+    with open_bus(settings) as listener, open_bus(settings) as bus:
+        listener.subscribe(Topics("simbus").lidar_cloud("vlp16"), inbox, depth=100)
+        import time
+
+        time.sleep(0.3)
+        sink = BusSink(bus, scene.sensors[0])
+        simulate(scene, 1, 1.0, 1_700_000_000.0, [sink])
+        sink.close()
+        clouds = []
+        while (sample := inbox.get(1.0)) is not None:
+            clouds.append(decode(sample.payload, PointCloud))
+    assert len(clouds) == sink.published >= 10
+    complete = [c for c in clouds if c.complete]
+    assert complete and all(c.model == "VLP-16" and len(c.points) > 10_000 for c in complete)
+    assert clouds[0].sensor_pose.position_m == (6.0, -6.0, 2.0)

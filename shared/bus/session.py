@@ -7,6 +7,7 @@ the session (a process that exits with a live session hangs, see docs/architectu
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -149,11 +150,48 @@ class Bus:
         ]
 
 
+STOP_POLL_S = 0.1
+
+
+def _open_session(conf: zenoh.Config, settings: BusSettings, stop: threading.Event | None) -> zenoh.Session:
+    """``zenoh.open`` that a stop request can interrupt.
+
+    A client waiting for its router blocks inside ``zenoh.open`` (native code, where Python cannot run a
+    signal handler), so the session is opened on a helper thread while this one watches ``stop``. Asked
+    to stop before the session exists, the process leaves at once: there is nothing to close yet.
+    """
+    if stop is None:
+        return zenoh.open(conf)
+    result: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            result["session"] = zenoh.open(conf)
+        except Exception as exc:  # handed to the caller below
+            result["error"] = exc
+
+    opener = threading.Thread(target=target, name="zenoh-open", daemon=True)
+    opener.start()
+    while opener.is_alive():
+        opener.join(STOP_POLL_S)
+        if stop.is_set() and opener.is_alive():
+            log.info("stopped while waiting for the router at %s", settings.connect)
+            os._exit(0)
+    if "error" in result:
+        raise result["error"]  # type: ignore[misc]
+    session = result["session"]
+    assert isinstance(session, zenoh.Session)
+    return session
+
+
 @contextmanager
-def open_bus(settings: BusSettings) -> Iterator[Bus]:
-    """Open a session from settings; everything declared through the bus is undeclared on exit."""
+def open_bus(settings: BusSettings, stop: threading.Event | None = None) -> Iterator[Bus]:
+    """Open a session from settings; everything declared through the bus is undeclared on exit.
+
+    With ``stop`` (the service's stop flag) a wait for an absent router ends when the flag is set.
+    """
     try:
-        session = zenoh.open(zenoh_config(settings))
+        session = _open_session(zenoh_config(settings), settings, stop)
     except zenoh.ZError as exc:
         raise BusError(
             f"cannot open a Zenoh session ({settings.mode}, connect={settings.connect}, "

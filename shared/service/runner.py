@@ -101,7 +101,7 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
     stop = stop or threading.Event()
     board = StatusBoard(name, settings.instance)
     inbox = Inbox()
-    with open_bus(settings.bus) as bus:
+    with open_bus(settings.bus, stop) as bus:
         ctx = ServiceContext(name, settings, bus, board, inbox, stop)
         handlers = setup(ctx)
         board.add_state_provider(lambda: {"inbox_dropped": inbox.dropped()})
