@@ -192,6 +192,10 @@ class SimulatedLidar:
 
         shape = (count, 12, 32)
         units, refl, hit = units.reshape(shape), refl.reshape(shape), hit.reshape(shape)
+        measured, keep = measured.reshape(shape), keep.reshape(shape)
+        if self.dual:  # one surface is one echo: the strongest block repeats the last block's return
+            for array in (units, refl, hit, measured, keep):
+                array[:, 1::2] = array[:, 0::2]
         timestamps = np.rint((times % 3600.0) * 1e6).astype(np.int64)
         payloads = [
             encode_packet(
@@ -199,9 +203,7 @@ class SimulatedLidar:
             )
             for i in range(count)
         ]
-        points = (
-            origins_site + dirs_site * np.where(keep.reshape(shape), measured.reshape(shape), 0.0)[..., None]
-        )
+        points = origins_site + dirs_site * np.where(keep, measured, 0.0)[..., None]
         return SimulatedPackets(times, payloads, hit, points)
 
     def stream(self, start_s: float, duration_s: float, chunk: int = 64) -> Iterator[SimulatedPackets]:

@@ -252,3 +252,17 @@ def test_simulated_clouds_straight_onto_the_bus(router_endpoint: str) -> None:
     complete = [c for c in clouds if c.complete]
     assert complete and all(c.model == "VLP-16" and len(c.points) > 10_000 for c in complete)
     assert clouds[0].sensor_pose.position_m == (6.0, -6.0, 2.0)
+
+
+def test_a_dual_return_sensor_decodes_with_both_returns_marked() -> None:
+    scene = load_scene("ped_scooter")
+    spec = scene.sensors[0].model_copy(update={"return_mode": "dual"})
+    sim = SimulatedLidar(scene, spec, trial(scene, 1), seed=1)
+    assert sim.packet_period_s == pytest.approx(VLP16.packet_period_s / 2)  # 1508 packets/s
+    chunk, scans = _decode(sim, 0.0, 400)
+    assert {c[1204] for c in chunk.payloads} == {0x39}
+    complete = [s for s in scans if s.complete]
+    assert complete and all(s.return_mode == "dual" for s in complete)
+    # one surface per firing: the last and the strongest echo are the same, emitted once as "both"
+    assert set(np.concatenate([s.points.return_type for s in complete]).tolist()) == {3}
+    assert len(complete[0].points) == pytest.approx((chunk.hit != -1).sum() / 2 / (len(chunk.times_s) / 150.7), rel=0.05)
