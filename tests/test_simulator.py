@@ -265,4 +265,6 @@ def test_a_dual_return_sensor_decodes_with_both_returns_marked() -> None:
     assert complete and all(s.return_mode == "dual" for s in complete)
     # one surface per firing: the last and the strongest echo are the same, emitted once as "both"
     assert set(np.concatenate([s.points.return_type for s in complete]).tolist()) == {3}
-    assert len(complete[0].points) == pytest.approx((chunk.hit != -1).sum() / 2 / (len(chunk.times_s) / 150.7), rel=0.05)
+    assert len(complete[0].points) == pytest.approx(
+        (chunk.hit != -1).sum() / 2 / (len(chunk.times_s) / 150.7), rel=0.05
+    )
