@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "decode": "arcas.decode",
     "bench": "arcas.bench",
     "sim": "arcas.sim",
+    "eval_detection": "arcas.eval_detection",
 }
 
 

@@ -10,7 +10,12 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-BENCHES = {"decode": "arcas.bench.decode", "ingest": "arcas.bench.ingest", "sim": "arcas.bench.sim"}
+BENCHES = {
+    "decode": "arcas.bench.decode",
+    "ingest": "arcas.bench.ingest",
+    "sim": "arcas.bench.sim",
+    "detector": "arcas.bench.detector",
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,22 +1,70 @@
-"""Bus adapter of the detector: clouds in, detection lists out (the detection core lands with its issue)."""
+"""Bus adapter of the detector: clouds in, one detection list per revolution out."""
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from collections.abc import Sequence
 
+import numpy as np
+
+from services.detector.background import BackgroundSettings
+from services.detector.core import Detector, DetectorSettingsCore
 from services.detector.settings import DetectorSettings
-from shared.schemas import PointCloud
+from shared.bus import RawSample, TypedPublisher
+from shared.schemas import DetectionList, PointCloud
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
 
 NAME = "detector"
+TIMING_WINDOW = 1000
+
+
+def core_settings(settings: DetectorSettings) -> DetectorSettingsCore:
+    return DetectorSettingsCore(
+        max_targets=settings.max_targets,
+        min_points=settings.min_points,
+        background=BackgroundSettings(learn_s=settings.learn_s, absorb_after_s=settings.absorb_after_s),
+    )
 
 
 def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
+    detector = Detector(core_settings(ctx.settings), ctx.settings.model_dir)
+    timings_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
+    publishers: dict[str, TypedPublisher] = {}
+
+    def on_cloud(cloud: PointCloud, sample: RawSample) -> None:
+        started = time.perf_counter()
+        detections = detector.detect(cloud)
+        timings_ms.append((time.perf_counter() - started) * 1e3)
+        pub = publishers.get(cloud.sensor_id)
+        if pub is None:
+            pub = publishers[cloud.sensor_id] = ctx.bus.publisher(
+                ctx.bus.topics.detections(cloud.sensor_id), DetectionList, priority="data_high", express=True
+            )
+        pub.put(detections)
+        ctx.board.count("detections", len(detections.detections))
+        ctx.board.count("dropped_targets", detections.dropped)
+
+    def state() -> dict[str, object]:
+        t = np.asarray(timings_ms)
+        return {
+            "background": {sid: s.background.state for sid, s in detector.sensors.items()},
+            "processing_ms": {
+                "p50": round(float(np.percentile(t, 50)), 3),
+                "p90": round(float(np.percentile(t, 90)), 3),
+            }
+            if len(t)
+            else None,
+        }
+
     handlers: dict[str, Handler] = {}
     for sensor in ctx.settings.sensors:
         name = ctx.bus.subscribe(ctx.bus.topics.lidar_cloud(sensor), ctx.inbox, depth=2)
-        handlers[name] = typed(ctx, PointCloud, "clouds_received")
+        handlers[name] = typed(ctx, PointCloud, "clouds_received", on_cloud)
+    ctx.board.add_state_provider(state)
+    ctx.every(ctx.settings.save_every_s, detector.save)
+    ctx.on_shutdown(detector.save)
     return handlers
 
 

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
@@ -14,3 +16,15 @@ class DetectorSettings(ServiceSettings):
     sensors: list[str] = Field(
         default=["*"], description='sensor ids whose clouds this instance processes ("*" = all)'
     )
+    max_targets: int = Field(default=32, ge=1, description="the paper's n: the nearest ones are kept")
+    learn_s: float = Field(
+        default=3.0, gt=0, description="seconds of clouds that teach the static background"
+    )
+    absorb_after_s: float = Field(
+        default=30.0, gt=0, description="an object still this long joins the background"
+    )
+    min_points: int = Field(default=3, ge=1, description="fewest points that make an object")
+    model_dir: Path | None = Field(
+        default=None, description="where the learned background is saved and reloaded"
+    )
+    save_every_s: float = Field(default=60.0, gt=0, description="how often a learned background is saved")

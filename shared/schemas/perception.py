@@ -33,6 +33,9 @@ class Detection(BaseModel):
     object_class: ObjectClass = "unknown"
     class_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
     sensor_id: str
+    time_offset_s: float = Field(
+        default=0.0, description="mean firing time of its points after the list's stamp_s"
+    )
 
 
 class DetectionList(Message):

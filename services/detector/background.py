@@ -1,0 +1,152 @@
+"""Static background as a range image: one cell per laser ring × azimuth bin, holding the range at which
+that beam meets the static scene.
+
+Why a range image and not an occupancy grid: a cell is addressed directly from each point's ring and
+azimuth (no 3D hashing), it is occlusion-aware by construction (an object in front of a wall is simply
+"closer than the wall"), and its size is fixed (16 × 1800 cells for a VLP-16 at 0.2°);
+``arcas bench detector`` times it per revolution.
+
+Learning: for the first ``learn_s`` seconds each cell keeps the farthest range it saw (moving agents
+only ever shorten a beam, so they do not end up in the background). After that a point is foreground
+when it is closer than the background by more than ``margin``. Something that stops (a parked car, a
+waiting pedestrian) is absorbed only after staying put for ``absorb_after_s``; a cell that starts
+reading farther (a parked car drove off) follows after ``release_after_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+NO_BACKGROUND = np.float32(np.inf)
+
+
+@dataclass(frozen=True)
+class BackgroundSettings:
+    azimuth_bin_deg: float = 0.2
+    learn_s: float = 3.0
+    margin_m: float = 0.3
+    margin_per_m: float = 0.01  # the margin grows with range: noise and beam width grow with it
+    absorb_after_s: float = 30.0
+    release_after_s: float = 1.0
+    follow_rate: float = 0.05  # how fast a cell follows small changes of its static range
+    neighbour_bins: int = 2  # azimuth bins either side whose background also explains a return
+
+
+class RangeImageBackground:
+    def __init__(self, rings: int, settings: BackgroundSettings | None = None) -> None:
+        self.settings = settings or BackgroundSettings()
+        self.bins = round(360.0 / self.settings.azimuth_bin_deg)
+        self.rings = rings
+        shape = (rings, self.bins)
+        self.range_m = np.full(shape, 0.0, np.float32)  # learning: the farthest seen so far
+        self.candidate_m = np.full(shape, NO_BACKGROUND, np.float32)
+        self.candidate_since = np.full(shape, np.nan, np.float64)
+        self.started_s: float | None = None
+        self.learned = False
+        self.frames = 0
+
+    @property
+    def state(self) -> str:
+        return "ready" if self.learned else "learning"
+
+    def cells(self, ring: np.ndarray, azimuth_deg: np.ndarray) -> np.ndarray:
+        az_bin = (azimuth_deg / self.settings.azimuth_bin_deg).astype(np.int64) % self.bins
+        return ring.astype(np.int64) * self.bins + az_bin
+
+    def margin(self, background_m: np.ndarray) -> np.ndarray:
+        s = self.settings
+        return s.margin_m + s.margin_per_m * np.where(np.isfinite(background_m), background_m, 0.0)
+
+    def update(
+        self, ring: np.ndarray, azimuth_deg: np.ndarray, range_m: np.ndarray, stamp_s: float
+    ) -> np.ndarray:
+        """Classify one revolution's points (True = foreground) and update the model with them."""
+        self.frames += 1
+        cell = self.cells(ring, azimuth_deg)
+        flat = self.range_m.reshape(-1)
+        if self.started_s is None:
+            self.started_s = stamp_s
+        if not self.learned:
+            np.maximum.at(flat, cell, range_m.astype(np.float32))
+            if stamp_s - self.started_s >= self.settings.learn_s:
+                self.learned = True
+                flat[flat == 0.0] = NO_BACKGROUND  # never seen: no static surface on that beam
+            return np.zeros(len(range_m), bool)
+        background = flat[cell]
+        margin = self.margin(background)
+        closer = range_m < background - margin
+        if closer.any():  # an object's edge: the rotor phase differs every turn, so an edge bin sometimes
+            # sees the object and sometimes what is behind it; a return that matches a neighbour bin's
+            # background is background
+            closer[closer] = ~self._matches_neighbour(cell[closer], range_m[closer])
+        farther = np.isfinite(background) & (range_m > background + margin)
+        static = ~closer & ~farther & np.isfinite(background)
+        # follow small changes of static surfaces (rain, vegetation, drift)
+        follow = cell[static]
+        flat[follow] += self.settings.follow_rate * (range_m[static] - flat[follow])
+        self._candidates(
+            cell[closer | farther], range_m[closer | farther], farther[closer | farther], stamp_s
+        )
+        return closer
+
+    def _matches_neighbour(self, cell: np.ndarray, range_m: np.ndarray) -> np.ndarray:
+        ring, az = np.divmod(cell, self.bins)
+        flat = self.range_m.reshape(-1)
+        match = np.zeros(len(cell), bool)
+        for shift in range(-self.settings.neighbour_bins, self.settings.neighbour_bins + 1):
+            if shift == 0:
+                continue
+            background = flat[ring * self.bins + (az + shift) % self.bins]
+            match |= np.abs(range_m - background) < self.margin(background)
+        return match
+
+    def _candidates(self, cell: np.ndarray, range_m: np.ndarray, farther: np.ndarray, stamp_s: float) -> None:
+        """A cell that keeps reading the same non-background range becomes background after a while."""
+        cand = self.candidate_m.reshape(-1)
+        since = self.candidate_since.reshape(-1)
+        same = np.abs(cand[cell] - range_m) < self.margin(range_m)
+        restart = ~same
+        cand[cell[restart]] = range_m[restart]
+        since[cell[restart]] = stamp_s
+        wait = np.where(farther, self.settings.release_after_s, self.settings.absorb_after_s)
+        absorb = same & (stamp_s - since[cell] >= wait)
+        flat = self.range_m.reshape(-1)
+        flat[cell[absorb]] = range_m[absorb]
+        cand[cell[absorb]] = NO_BACKGROUND
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(
+            tmp,
+            range_m=self.range_m,
+            learned=self.learned,
+            rings=self.rings,
+            bins=self.bins,
+            azimuth_bin_deg=self.settings.azimuth_bin_deg,
+        )
+        tmp.replace(path)
+
+    @classmethod
+    def load(
+        cls, path: Path, rings: int, settings: BackgroundSettings | None = None
+    ) -> RangeImageBackground | None:
+        """The model saved at ``path``, or None if there is none that fits this sensor."""
+        model = cls(rings, settings)
+        try:
+            with np.load(path) as data:
+                if (
+                    int(data["rings"]) != rings
+                    or int(data["bins"]) != model.bins
+                    or not bool(data["learned"])
+                ):
+                    return None
+                model.range_m = data["range_m"].astype(np.float32)
+        except (OSError, KeyError, ValueError):
+            return None
+        model.learned = True
+        model.started_s = -np.inf
+        return model

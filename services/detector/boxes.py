@@ -1,0 +1,88 @@
+"""An object's points to an oriented box and a class.
+
+The box is the points' extent along their principal axes in the ground plane (PCA), from the local
+ground to the highest point. A car seen from one side shows one or two faces only, so a car-sized
+cluster is completed to the nominal car footprint by growing it away from the sensor. The class comes
+from size and shape with a confidence that falls off outside the class's typical dimensions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# (length, width, height) ranges in metres: what each class usually measures. The width has no lower
+# bound: seen from one side an object shows a single face, a few centimetres thick.
+CLASS_SIZES = {
+    "pedestrian": ((0.1, 1.1), (0.0, 1.0), (1.0, 2.2)),
+    "cyclist": ((1.0, 2.4), (0.0, 1.2), (1.0, 2.3)),
+    "car": ((2.2, 6.5), (0.0, 2.6), (1.0, 2.6)),
+}
+NOMINAL_CAR = (4.5, 1.8)
+
+
+@dataclass(frozen=True)
+class FittedBox:
+    center: np.ndarray  # (3,)
+    size: np.ndarray  # (3,) length >= width
+    yaw: float
+    object_class: str
+    confidence: float
+
+
+def _score(size: np.ndarray, ranges: tuple[tuple[float, float], ...]) -> float:
+    score = 1.0
+    for value, (low, high) in zip(size, ranges, strict=True):
+        if value < low:
+            score *= max(0.0, 1 - (low - value) / max(low, 0.3))
+        elif value > high:
+            score *= max(0.0, 1 - (value - high) / high)
+    return score
+
+
+def classify(size: np.ndarray) -> tuple[str, float]:
+    scores = {name: _score(size, ranges) for name, ranges in CLASS_SIZES.items()}
+    best = max(scores, key=scores.__getitem__)
+    if scores[best] < 0.3:
+        return "unknown", 1 - scores[best]
+    # a partial car seen end-on (about 1.8 m wide and short) still scores as a car
+    others = sorted(scores.values())[-2]
+    return best, float(np.clip(scores[best] - 0.5 * others, 0.05, 1.0))
+
+
+def fit_box(xyz: np.ndarray, ground_z: float, sensor_xy: np.ndarray) -> FittedBox:
+    xy = xyz[:, :2]
+    mean = xy.mean(axis=0)
+    if len(xyz) >= 3:
+        cov = np.cov((xy - mean).T)
+        eigvals, eigvecs = np.linalg.eigh(cov)
+        major = eigvecs[:, int(np.argmax(eigvals))]
+    else:
+        major = np.array([1.0, 0.0])
+    yaw = float(np.arctan2(major[1], major[0]))
+    rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
+    local = (xy - mean) @ rot.T
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    extent = np.maximum(hi - lo, 0.1)
+    centre_local = (lo + hi) / 2
+    bottom = min(float(xyz[:, 2].min()), ground_z) if np.isfinite(ground_z) else float(xyz[:, 2].min())
+    height = float(xyz[:, 2].max()) - bottom
+    size = np.array([extent[0], extent[1], height])
+    object_class, confidence = classify(np.array([max(extent), min(extent), height]))
+    if object_class == "car":  # grow the visible faces to a whole car, away from the sensor
+        to_sensor_local = (sensor_xy - mean) @ rot.T - centre_local
+        for axis, nominal in zip(np.argsort(-extent), NOMINAL_CAR, strict=True):
+            missing = nominal - extent[axis]
+            if missing > 0:
+                centre_local[axis] -= np.sign(to_sensor_local[axis]) * missing / 2
+                extent[axis] = nominal
+        size = np.array([extent[0], extent[1], height])
+    centre_xy = mean + centre_local @ rot
+    if size[1] > size[0]:  # length along the yaw axis is the longer side
+        size = size[[1, 0, 2]]
+        yaw += np.pi / 2
+    yaw = float((yaw + np.pi / 2) % np.pi - np.pi / 2)  # a box is symmetric: yaw in [-90°, 90°)
+    return FittedBox(
+        np.array([centre_xy[0], centre_xy[1], bottom + height / 2]), size, yaw, object_class, confidence
+    )

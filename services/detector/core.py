@@ -1,0 +1,152 @@
+"""The detector's pure core: one revolution in, the objects in it out (site frame).
+
+cloud -> site frame (sensor pose) -> background subtraction (range image) -> ground removal (local ground
+grid) -> clustering in the ground plane -> oriented boxes and classes -> the nearest ``max_targets``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.detector.background import BackgroundSettings, RangeImageBackground
+from services.detector.boxes import fit_box
+from services.detector.clustering import cluster
+from services.detector.ground import GroundGrid
+from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
+
+GROUND_EVERY_FRAMES = 20
+
+
+def rotation(pose: Pose) -> np.ndarray:
+    x, y, z, w = pose.orientation_xyzw
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class DetectorSettingsCore:
+    max_targets: int = 32
+    min_points: int = 3
+    eps_m: float = 0.45
+    eps_per_m: float = 0.012
+    max_height_m: float = 4.0  # foreground taller than this above ground is not a road user (trees, signs)
+    background: BackgroundSettings = field(default_factory=BackgroundSettings)
+
+
+@dataclass
+class SensorState:
+    background: RangeImageBackground
+    ground: GroundGrid
+
+
+class Detector:
+    """Keeps one background model per sensor; ``detect`` handles any sensor's cloud."""
+
+    def __init__(self, settings: DetectorSettingsCore | None = None, model_dir: Path | None = None) -> None:
+        self.settings = settings or DetectorSettingsCore()
+        self.model_dir = model_dir
+        self.sensors: dict[str, SensorState] = {}
+
+    def _state(self, cloud: PointCloud) -> SensorState:
+        state = self.sensors.get(cloud.sensor_id)
+        if state is None:
+            rings = int(cloud.points["ring"].max()) + 1 if len(cloud.points) else 16
+            rings = 16 if rings <= 16 else 32
+            loaded = (
+                RangeImageBackground.load(self._path(cloud.sensor_id), rings, self.settings.background)
+                if self.model_dir
+                else None
+            )
+            state = SensorState(loaded or RangeImageBackground(rings, self.settings.background), GroundGrid())
+            self.sensors[cloud.sensor_id] = state
+        return state
+
+    def _path(self, sensor_id: str) -> Path:
+        assert self.model_dir is not None
+        return self.model_dir / f"background_{sensor_id}.npz"
+
+    def save(self) -> None:
+        if self.model_dir is None:
+            return
+        for sensor_id, state in self.sensors.items():
+            if state.background.learned:
+                state.background.save(self._path(sensor_id))
+
+    def detect(self, cloud: PointCloud) -> DetectionList:
+        state = self._state(cloud)
+        pts = cloud.points
+        xyz_sensor = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64)
+        rot = rotation(cloud.sensor_pose)
+        origin = np.asarray(cloud.sensor_pose.position_m)
+        xyz = xyz_sensor @ rot.T + origin
+        range_m = np.linalg.norm(xyz_sensor, axis=1)
+        foreground = state.background.update(pts["ring"], pts["azimuth_deg"], range_m, cloud.stamp_s)
+        if not state.background.learned:
+            state.ground.learn(xyz)
+        elif state.background.frames % GROUND_EVERY_FRAMES == 0:  # the road does not change between turns
+            state.ground.learn(xyz[~foreground])
+        candidates = np.nonzero(foreground)[0]
+        if len(candidates):
+            candidates = candidates[state.ground.above_ground(xyz[candidates])]
+        detections = self._objects(
+            xyz[candidates], range_m[candidates], pts["time_s"][candidates], cloud, state, origin
+        )
+        dropped = max(0, len(detections) - self.settings.max_targets)
+        detections.sort(
+            key=lambda d: np.hypot(d[0].box.center_m[0] - origin[0], d[0].box.center_m[1] - origin[1])
+        )
+        kept = [d for d, _ in detections[: self.settings.max_targets]]
+        return DetectionList(
+            stamp_s=cloud.stamp_s,
+            frame_id="site",
+            sensor_id=cloud.sensor_id,
+            scan_index=cloud.scan_index,
+            detections=kept,
+            dropped=dropped,
+        )
+
+    def _objects(
+        self,
+        xyz: np.ndarray,
+        range_m: np.ndarray,
+        times: np.ndarray,
+        cloud: PointCloud,
+        state: SensorState,
+        origin: np.ndarray,
+    ) -> list[tuple[Detection, int]]:
+        s = self.settings
+        labels = cluster(xyz[:, :2], range_m, s.eps_m, s.eps_per_m, s.min_points)
+        out = []
+        for label in range(labels.max() + 1 if len(labels) else 0):
+            member = labels == label
+            points = xyz[member]
+            ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
+            box = fit_box(points, float(ground) if np.isfinite(ground) else np.nan, origin[:2])
+            if box.size[2] > s.max_height_m:
+                continue
+            out.append(
+                (
+                    Detection(
+                        box=Box(
+                            center_m=tuple(box.center.tolist()),
+                            size_m=tuple(box.size.tolist()),
+                            yaw_rad=box.yaw,
+                        ),
+                        num_points=int(member.sum()),
+                        object_class=box.object_class,  # type: ignore[arg-type]
+                        class_confidence=box.confidence,
+                        sensor_id=cloud.sensor_id,
+                        time_offset_s=float(times[member].mean()),
+                    ),
+                    int(member.sum()),
+                )
+            )
+        return out

@@ -1,0 +1,264 @@
+"""The detector's core on simulated scenes with truth, on the real captures, and as a process."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.detector.background import BackgroundSettings, RangeImageBackground
+from services.detector.boxes import classify
+from services.detector.clustering import cluster
+from services.detector.core import Detector, DetectorSettingsCore
+from services.detector.evaluation import evaluate_seed
+from services.lidar_ingest.offline import decode_capture
+from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+from shared.schemas import DetectionList, Pose
+from shared.velodyne import MODELS
+from simulator.bus_sink import sensor_pose
+from simulator.lidar import SimulatedLidar
+from simulator.motion import trial
+from simulator.scene import Scene, load_scene
+from tests.conftest import Processes, wait_until
+from tests.velodyne_data import CAPTURES, capture
+
+
+def run_scene(scene: Scene, seconds: float, detector: Detector | None = None, seed: int = 1):
+    """(cloud stamp, detection list) of every complete revolution."""
+    spec = scene.sensors[0]
+    lidar = SimulatedLidar(scene, spec, trial(scene, seed), seed, epoch_s=0.0)
+    pipeline = SensorPipeline(spec.id, MODELS[spec.model], lambda reason, detail: None)
+    detector = detector or Detector()
+    out = []
+    for chunk in lidar.stream(0.0, seconds):
+        for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
+            for scan in pipeline.feed(payload, float(stamp)).scans:
+                cloud = scan_to_cloud(scan, spec.id, MODELS[spec.model], sensor_pose(spec))
+                out.append((scan.start_s, detector.detect(cloud)))
+    return out
+
+
+def _near(detections: DetectionList, xy: tuple[float, float], within: float = 1.0):
+    return [
+        d
+        for d in detections.detections
+        if np.hypot(d.box.center_m[0] - xy[0], d.box.center_m[1] - xy[1]) < within
+    ]
+
+
+def test_paper_scene_meets_the_targets() -> None:
+    score = evaluate_seed(load_scene("ped_scooter"), 1, 15.0).summary()
+    assert score["recall"] >= 0.98 and score["precision"] >= 0.98
+    assert score["center_error_m"] <= 0.2
+    assert score["class_accuracy"]["pedestrian"] >= 0.9
+
+
+def test_static_structure_never_becomes_a_detection_after_learning() -> None:
+    scene = load_scene("ped_scooter").model_copy(update={"agents": []})
+    results = run_scene(scene, 6.0)
+    learned = [d for t, d in results if t > 3.5]
+    assert learned and all(len(d.detections) == 0 for d in learned)
+    assert all(len(d.detections) == 0 for t, d in results)  # nothing while learning either
+
+
+def test_a_stopped_pedestrian_is_still_detected_10_s_after_stopping() -> None:
+    scene = Scene.model_validate(
+        {
+            "name": "stop",
+            "sensors": [{"position_m": [0, 0, 2.0]}],
+            "static": [{"center_m": [0, 25, 3], "size_m": [50, 1, 6]}],
+            "agents": [
+                {
+                    "id": "p",
+                    "kind": "pedestrian",
+                    "path_m": [[-6, 10], [0, 10]],
+                    "speed_mps": {"mean": 1.2},
+                    "start_s": {"mean": 4.0},
+                }
+            ],  # walks after the background is learned, stops at t = 9 s
+        }
+    )
+    results = run_scene(scene, 20.0)
+    stopped_at = 4.0 + 6 / 1.2
+    late = [d for t, d in results if t > stopped_at + 10.0]
+    assert late and all(len(_near(d, (0.0, 10.0))) == 1 for d in late)
+
+
+def test_a_sloped_road_gives_no_ground_detections() -> None:
+    scene = Scene.model_validate(
+        {
+            "name": "slope",
+            "ground": {"slope_x": 0.06, "slope_y": -0.03},
+            "sensors": [{"position_m": [0, 0, 2.0]}],
+            "agents": [
+                {
+                    "id": "p",
+                    "kind": "pedestrian",
+                    "path_m": [[12, -6], [12, 6]],
+                    "speed_mps": {"mean": 1.3},
+                    "start_s": {"mean": 3.5},
+                }
+            ],
+        }
+    )
+    results = [(t, d) for t, d in run_scene(scene, 9.0) if t > 4.0]
+    assert all(len(d.detections) == 1 for _, d in results)
+    assert all(d.detections[0].object_class == "pedestrian" for _, d in results)
+
+
+def test_a_car_at_30_m_is_one_object_and_a_pedestrian_at_35_m_is_found() -> None:
+    scene = Scene.model_validate(
+        {
+            "name": "far",
+            "sensors": [{"position_m": [0, 0, 2.0]}],
+            "agents": [
+                {
+                    "id": "car",
+                    "kind": "car",
+                    "path_m": [[30, -20], [30, 20]],
+                    "speed_mps": {"mean": 5.0},
+                    "start_s": {"mean": 3.5},
+                },
+                {
+                    "id": "ped",
+                    "kind": "pedestrian",
+                    "path_m": [[-35, -3], [-35, 3]],
+                    "speed_mps": {"mean": 1.0},
+                    "start_s": {"mean": 3.5},
+                },
+            ],
+        }
+    )
+    results = [d for t, d in run_scene(scene, 7.0) if t > 5.0]
+    for d in results:
+        car = [x for x in d.detections if x.box.center_m[0] > 20]
+        ped = [x for x in d.detections if x.box.center_m[0] < -20]
+        assert len(car) == 1 and car[0].object_class == "car"
+        assert len(ped) == 1 and 3 <= ped[0].num_points <= 40
+
+
+def test_clustering_joins_within_the_range_adaptive_radius() -> None:
+    near = np.array([[5.0, 0.0], [5.4, 0.0], [5.8, 0.0], [9.0, 0.0], [9.1, 0.0], [9.2, 0.0]])
+    labels = cluster(near, np.linalg.norm(near, axis=1))
+    assert labels[0] == labels[1] == labels[2] != labels[3] == labels[4] == labels[5]
+    far = np.array([[40.0, 0.0], [40.0, 0.8], [40.0, 1.6]])  # 0.8 m apart: joined at 40 m only
+    assert len(set(cluster(far, np.linalg.norm(far, axis=1)).tolist())) == 1
+    close = far * [1 / 8, 1]  # the same 0.8 m gaps at 5 m: three objects
+    assert set(cluster(close, np.linalg.norm(close, axis=1), min_points=1).tolist()) == {0, 1, 2}
+
+
+@pytest.mark.parametrize(
+    ("size", "expected"),
+    [
+        ((0.5, 0.4, 1.7), "pedestrian"),
+        ((1.7, 0.6, 1.7), "cyclist"),
+        ((4.4, 1.8, 1.5), "car"),
+        ((12.0, 0.3, 3.0), "unknown"),
+    ],
+)
+def test_classes_from_size(size, expected) -> None:
+    assert classify(np.array(size))[0] == expected
+
+
+def test_background_persists_and_reloads_ready(tmp_path: Path) -> None:
+    scene = load_scene("ped_scooter").model_copy(update={"agents": []})
+    detector = Detector(model_dir=tmp_path)
+    run_scene(scene, 4.0, detector)
+    detector.save()
+    saved = tmp_path / "background_vlp16.npz"
+    assert saved.is_file()
+    reloaded = RangeImageBackground.load(saved, rings=16)
+    assert reloaded is not None and reloaded.state == "ready"
+    assert RangeImageBackground.load(saved, rings=32) is None  # not this sensor's model
+    fresh = Detector(model_dir=tmp_path)
+    results = run_scene(load_scene("ped_scooter"), 1.0, fresh)
+    assert fresh.sensors["vlp16"].background.state == "ready"  # no new learning period
+    assert all(len(d.detections) <= 2 for _, d in results)
+
+
+def test_moving_agents_during_learning_do_not_enter_the_background() -> None:
+    background = RangeImageBackground(rings=1, settings=BackgroundSettings(learn_s=1.0))
+    ring = np.zeros(3, np.int64)
+    az = np.array([10.0, 20.0, 30.0])
+    for k in range(11):  # a wall at 10 m, a walker passing in front of bin 20° for two frames
+        r = np.array([10.0, 3.0 if k in (2, 3) else 10.0, 10.0])
+        background.update(ring, az, r, k * 0.1)
+    assert background.state == "ready"
+    assert background.update(ring, az, np.array([10.0, 3.0, 10.0]), 1.2).tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("name", list(CAPTURES))
+def test_detector_runs_on_every_real_capture(name: str) -> None:
+    detector = Detector(DetectorSettingsCore(background=BackgroundSettings(learn_s=0.35)))
+    model = "VLP-16" if "productid21" in name else "auto"
+    counts = [
+        len(detector.detect(scan_to_cloud(scan, "real", MODELS[CAPTURES[name]], Pose())).detections)
+        for scan in decode_capture(capture(name), model)
+    ]
+    assert counts and all(c <= detector.settings.max_targets for c in counts)
+
+
+def test_the_roadside_capture_is_a_static_scene_once_learned() -> None:
+    """einride's VLP-16 capture (13 revolutions): after 0.35 s of learning, at most 2 objects per turn."""
+    detector = Detector(DetectorSettingsCore(background=BackgroundSettings(learn_s=0.35)))
+    counts = []
+    for scan in decode_capture(capture("vlp16_einride_strongest.pcap"), "auto"):
+        counts.append(len(detector.detect(scan_to_cloud(scan, "real", MODELS["VLP-16"], Pose())).detections))
+    assert len(counts) == 14 and max(counts[5:]) <= 2 and sum(counts[5:]) <= 4
+
+
+def test_detector_service_publishes_detections(processes: Processes, router_endpoint: str) -> None:
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.schemas import decode
+    from shared.topics import Topics
+    from simulator.bus_sink import BusSink
+    from simulator.run import simulate
+
+    settings = BusSettings(site="det", connect=[router_endpoint])
+    proc = processes.python(
+        "-m",
+        "services.detector",
+        "--bus.site",
+        "det",
+        "--bus.connect",
+        router_endpoint,
+        "--instance",
+        "d1",
+        "--learn_s",
+        "2",
+    )
+    inbox = Inbox()
+    with open_bus(settings) as bus:
+        assert wait_until(lambda: bool(bus.alive_keys(Topics("det").alive("detector", "d1"), 1.0)), 20.0)
+        bus.subscribe(Topics("det").detections("*"), inbox, depth=500)
+        time.sleep(0.3)
+        sink = BusSink(bus, load_scene("ped_scooter").sensors[0])
+        simulate(load_scene("ped_scooter"), 1, 6.0, time.time(), [sink])
+        sink.close()
+        lists = []
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and len(lists) < sink.published - 2:
+            sample = inbox.get(0.5)
+            if sample is not None:
+                lists.append(decode(sample.payload, DetectionList))
+        status = bus.get_json(Topics("det").status("detector", "d1"), 2.0)[0][1]
+    assert len(lists) >= sink.published - 2
+    assert any(len(d.detections) >= 1 for d in lists[-20:])
+    assert status["state"]["background"] == {"vlp16": "ready"}
+    assert set(status["state"]["processing_ms"]) == {"p50", "p90"}
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0
+
+
+def test_eval_detection_cli_prints_the_metrics(processes: Processes) -> None:
+    proc = processes.python(
+        "-m", "arcas", "eval-detection", "--scene", "ped_scooter", "--seeds", "1", "--duration", "8", "--json"
+    )
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    result = json.loads(out.strip().splitlines()[-1])
+    assert {"recall", "precision", "center_error_m", "class_accuracy"} <= set(result)
