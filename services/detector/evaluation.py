@@ -3,7 +3,8 @@
 An agent counts (for recall) in a revolution where it returned at least ``min_visible`` points and is
 within ``max_range_m`` of the sensor. Each detection is compared with the agents' true positions at its
 own time (the mean firing time of its points: agents move up to 0.6 m during one revolution) and matched
-one-to-one within ``gate_m``; a detection that matches no agent at all is a false positive.
+one-to-one within ``gate_m``; a detection within ``max_range_m`` that matches no agent at all is a false
+positive (recall and precision are scored over the same disc around the sensor).
 """
 
 from __future__ import annotations
@@ -118,7 +119,12 @@ def _score_revolution(
     gate_m: float,
 ) -> DetectionScore:
     score = DetectionScore()
-    dets = detections.detections
+    dets = [
+        d
+        for d in detections.detections
+        if np.hypot(d.box.center_m[0] - sensor_position[0], d.box.center_m[1] - sensor_position[1])
+        <= max_range_m
+    ]
     score.detections = len(dets)
     n = len(trajectories)
     cost = np.full((len(dets), n), 1e6)
