@@ -11,6 +11,7 @@ COPY pyproject.toml README.md ./
 COPY arcas arcas
 COPY shared shared
 COPY services services
+COPY simulator simulator
 COPY config config
 RUN pip install --no-cache-dir .
 
