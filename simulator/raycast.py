@@ -14,10 +14,6 @@ NO_HIT = -1
 GROUND = -2
 
 
-def static_code(k: int) -> int:
-    return -3 - k
-
-
 @numba.njit(cache=True, nogil=True, inline="always")
 def _ray_box(ox, oy, oz, dx, dy, dz, cx, cy, cz, hx, hy, hz, c, s, best):
     """Entry distance of a ray into an upright box (centre c*, half sizes h*, yaw cos c / sin s), or best."""

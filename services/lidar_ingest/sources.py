@@ -192,10 +192,6 @@ class UdpSource:
         return self._drops_supported
 
 
-def is_data_packet(payload: bytes) -> bool:
-    return len(payload) == DATA_PACKET_BYTES
-
-
 # ---- replay --------------------------------------------------------------------------------------
 
 
