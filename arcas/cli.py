@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "bench": "arcas.bench",
     "sim": "arcas.sim",
     "eval_detection": "arcas.eval_detection",
+    "eval_tracking": "arcas.eval_tracking",
 }
 
 

@@ -2,6 +2,9 @@
 
 arcas bench decode --capture FILE [--json]     decoder packets/s vs velodyne-decoder StreamDecoder
 arcas bench ingest --rate 1508 --duration 60   UDP -> lidar_ingest process -> bus: loss and latency
+arcas bench sim [--scene busy]                 simulator speed as a factor of real time, one core
+arcas bench detector                           detector ms per revolution vs clustering all non-ground points
+arcas bench tracker                            tracker ms per update, 50 tracks x 50 detections
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ BENCHES = {
     "ingest": "arcas.bench.ingest",
     "sim": "arcas.bench.sim",
     "detector": "arcas.bench.detector",
+    "tracker": "arcas.bench.tracker",
 }
 
 

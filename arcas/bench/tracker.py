@@ -1,0 +1,64 @@
+"""Tracker update time: 50 confirmed tracks and 50 detections per update, p50 / p90 on one core."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from services.tracker.core import Tracker
+from shared.schemas import Box, Detection, DetectionList
+
+
+def _detections(t: float, positions: np.ndarray, rng: np.random.Generator) -> DetectionList:
+    noisy = positions + rng.normal(0, 0.05, positions.shape)
+    return DetectionList(
+        stamp_s=t,
+        frame_id="site",
+        sensor_id="bench",
+        scan_index=0,
+        detections=[
+            Detection(
+                box=Box(center_m=(float(x), float(y), 0.9), size_m=(0.5, 0.5, 1.7), yaw_rad=0.0),
+                num_points=40,
+                object_class="pedestrian",
+                class_confidence=0.9,
+                sensor_id="bench",
+            )
+            for x, y in noisy
+        ],
+    )
+
+
+def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
+    rng = np.random.default_rng(0)
+    start = rng.uniform(-40, 40, (targets, 2))
+    velocity = rng.uniform(-1.5, 1.5, (targets, 2))
+    tracker = Tracker()
+    lists = [_detections(k * 0.1, start + velocity * k * 0.1, rng) for k in range(updates + 10)]
+    for dl in lists[:10]:  # confirm every track first
+        tracker.update(dl)
+    times = []
+    for dl in lists[10:]:
+        started = time.perf_counter()
+        tracker.update(dl)
+        times.append((time.perf_counter() - started) * 1e3)
+    return {
+        "tracks": len(tracker.tracks),
+        "detections": targets,
+        "updates": updates,
+        "p50_ms": round(float(np.percentile(times, 50)), 3),
+        "p90_ms": round(float(np.percentile(times, 90)), 3),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="arcas bench tracker", description=__doc__)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    result = run()
+    print(json.dumps(result) if args.json else f"p50 {result['p50_ms']} ms, p90 {result['p90_ms']} ms")
+    return 0

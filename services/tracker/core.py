@@ -1,0 +1,197 @@
+"""The tracker's pure core: detection lists in (any sensor, any order of arrival), one fused track set out.
+
+Each detection list is applied at its own time: every track is predicted to it, detections are
+associated (Mahalanobis gate + Hungarian), matched tracks are updated, new detections start tentative
+tracks. Because tracks are predicted to each list's time, sensors whose revolutions are not synchronised
+update one track set without duplicates. A track's state follows from its history in time (so the
+number of sensors does not matter): tentative until ``confirm_hits`` hits within ``confirm_window_s``,
+confirmed, coasting when not seen for ``coast_after_s``, deleted after ``max_coast_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.tracker import kalman
+from services.tracker.association import associate
+from shared.schemas import Box, Detection, DetectionList, Track, TrackList
+
+CLASSES = ("pedestrian", "cyclist", "car", "unknown")
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """The paper's λ (position), μ (velocity) per 0.1 s revolution, σ (measurement), in metres and m/s."""
+
+    lam_m: float
+    mu_mps: float
+    sigma_m: float
+
+
+# μ per 0.1 s is acceleration × 0.1 s: about 1 m/s² for a pedestrian, 2 for a cyclist, 3 for a car
+DEFAULT_NOISE = {
+    "pedestrian": NoiseSettings(0.02, 0.1, 0.12),
+    "cyclist": NoiseSettings(0.03, 0.2, 0.15),
+    "car": NoiseSettings(0.05, 0.3, 0.25),
+    "unknown": NoiseSettings(0.05, 0.3, 0.2),
+}
+
+
+@dataclass(frozen=True)
+class TrackerSettingsCore:
+    confirm_hits: int = 2
+    confirm_window_s: float = 0.35
+    coast_after_s: float = 0.15
+    max_coast_s: float = 1.5
+    tentative_timeout_s: float = 0.25
+    initial_velocity_sd_mps: float = 3.0
+    noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
+
+
+@dataclass
+class _Track:
+    track_id: int
+    x: np.ndarray  # (6,)
+    p: np.ndarray  # (6, 6)
+    t: float  # time of x, p
+    born_s: float
+    last_hit_s: float
+    hits: int = 1
+    misses: int = 0
+    confirmed: bool = False
+    hit_times: list[float] = field(default_factory=list)
+    class_votes: np.ndarray = field(default_factory=lambda: np.zeros(len(CLASSES)))
+    size: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    yaw: float = 0.0
+
+    @property
+    def object_class(self) -> str:
+        return CLASSES[int(np.argmax(self.class_votes))]
+
+
+class Tracker:
+    def __init__(self, settings: TrackerSettingsCore | None = None) -> None:
+        self.settings = settings or TrackerSettingsCore()
+        self.tracks: list[_Track] = []
+        self._next_id = 1
+        self.now_s = 0.0
+
+    def _noise(self, tracks: list[_Track]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = [self.settings.noise[t.object_class] for t in tracks]
+        return (
+            np.array([a.lam_m for a in n]),
+            np.array([a.mu_mps for a in n]),
+            np.array([a.sigma_m for a in n]),
+        )
+
+    def update(self, detections: DetectionList) -> TrackList:
+        """Apply one detection list (at its stamp plus each detection's time offset) and return all tracks."""
+        dets = detections.detections
+        t_meas = detections.stamp_s + (float(np.mean([d.time_offset_s for d in dets])) if dets else 0.05)
+        self.now_s = max(self.now_s, t_meas)
+        live = self.tracks
+        if live:
+            x = np.stack([t.x for t in live])
+            p = np.stack([t.p for t in live])
+            dt = np.array([t_meas - t.t for t in live])
+            lam, mu, sigma = self._noise(live)
+            x, p = kalman.predict(x, p, dt, lam, mu)
+            for track, xi, pi in zip(live, x, p, strict=True):
+                track.x, track.p, track.t = xi, pi, t_meas
+        z = np.array([d.box.center_m for d in dets], np.float64).reshape(-1, 3)
+        if live:
+            s = kalman.innovation(x, p, sigma)
+            pairs, unmatched_tracks, unmatched_dets = associate(x[:, :3], s, z)
+        else:
+            pairs, unmatched_tracks, unmatched_dets = [], [], list(range(len(dets)))
+        if pairs:
+            idx_t = [i for i, _ in pairs]
+            idx_d = [j for _, j in pairs]
+            xu, pu = kalman.update(x[idx_t], p[idx_t], z[idx_d], sigma[idx_t])
+            for i, j, xi, pi in zip(idx_t, idx_d, xu, pu, strict=True):
+                self._hit(live[i], dets[j], xi, pi, t_meas)
+        for i in unmatched_tracks:
+            live[i].misses += 1
+        for j in unmatched_dets:
+            self._birth(dets[j], z[j], t_meas)
+        self._prune(t_meas)
+        return self.track_list(detections.stamp_s, [detections.sensor_id])
+
+    def _hit(self, track: _Track, det: Detection, x: np.ndarray, p: np.ndarray, t: float) -> None:
+        track.x, track.p, track.t = x, p, t
+        track.hits += 1
+        track.misses = 0
+        track.last_hit_s = t
+        track.hit_times = [h for h in track.hit_times if t - h <= self.settings.confirm_window_s] + [t]
+        if len(track.hit_times) >= self.settings.confirm_hits:
+            track.confirmed = True
+        track.class_votes = 0.9 * track.class_votes
+        track.class_votes[CLASSES.index(det.object_class)] += max(det.class_confidence, 0.05)
+        track.size = 0.8 * track.size + 0.2 * np.asarray(det.box.size_m)
+        track.yaw = det.box.yaw_rad
+
+    def _birth(self, det: Detection, z: np.ndarray, t: float) -> None:
+        noise = self.settings.noise[det.object_class]
+        p = np.diag([noise.sigma_m**2] * 3 + [self.settings.initial_velocity_sd_mps**2] * 3)
+        track = _Track(
+            self._next_id,
+            np.concatenate([z, np.zeros(3)]),
+            p,
+            t,
+            born_s=t,
+            last_hit_s=t,
+            hit_times=[t],
+            size=np.asarray(det.box.size_m, np.float64),
+            yaw=det.box.yaw_rad,
+        )
+        track.class_votes[CLASSES.index(det.object_class)] = max(det.class_confidence, 0.05)
+        self._next_id += 1
+        self.tracks.append(track)
+
+    def _prune(self, now: float) -> None:
+        s = self.settings
+        self.tracks = [
+            t
+            for t in self.tracks
+            if not (
+                (not t.confirmed and now - t.last_hit_s > s.tentative_timeout_s)
+                or (t.confirmed and now - t.last_hit_s > s.max_coast_s)
+            )
+        ]
+
+    def state_of(self, track: _Track) -> str:
+        if not track.confirmed:
+            return "tentative"
+        return "coasting" if self.now_s - track.last_hit_s > self.settings.coast_after_s else "confirmed"
+
+    def predict(self, track_id: int, t: float) -> np.ndarray:
+        """A track's position at time ``t`` (latency compensation): x + v (t − t_k)."""
+        for track in self.tracks:
+            if track.track_id == track_id:
+                return track.x[:3] + track.x[3:] * (t - track.t)
+        raise KeyError(f"no track {track_id}")
+
+    def track_list(self, stamp_s: float, sensors: list[str]) -> TrackList:
+        out = []
+        for t in self.tracks:
+            speed = float(np.hypot(t.x[3], t.x[4]))
+            yaw = float(np.arctan2(t.x[4], t.x[3])) if speed > 0.5 else t.yaw
+            votes = t.class_votes
+            out.append(
+                Track(
+                    track_id=t.track_id,
+                    state=self.state_of(t),  # type: ignore[arg-type]
+                    object_class=t.object_class,  # type: ignore[arg-type]
+                    class_confidence=float(votes.max() / votes.sum()) if votes.sum() else 0.0,
+                    position_m=tuple(t.x[:3].tolist()),
+                    velocity_mps=tuple(t.x[3:].tolist()),
+                    covariance=t.p,
+                    box=Box(center_m=tuple(t.x[:3].tolist()), size_m=tuple(t.size.tolist()), yaw_rad=yaw),
+                    age_s=max(0.0, self.now_s - t.born_s),
+                    hits=t.hits,
+                    misses=t.misses,
+                )
+            )
+        return TrackList(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)

@@ -1,0 +1,109 @@
+"""Tracking quality on simulated scenes: simulator -> decoder -> detector -> tracker, in one process.
+
+MOTA, MOTP and ID switches come from ``motmetrics`` (CLEAR MOT), per revolution: ground truth is every
+agent that returned at least ``min_visible`` points within ``max_range_m``, hypotheses are the
+confirmed and coasting tracks, matched within ``match_m`` (2D). Position and velocity RMSE are over
+those matches; the confirmation delay is the number of revolutions from an agent's first eligible
+revolution to the first one in which a confirmed track matches it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.detector.core import Detector
+from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+from services.tracker.core import Tracker
+from shared.velodyne import MODELS
+from simulator.bus_sink import sensor_pose
+from simulator.lidar import SimulatedLidar
+from simulator.motion import trial
+from simulator.scene import Scene
+
+
+def evaluate(
+    scene: Scene,
+    seeds: list[int],
+    duration_s: float = 20.0,
+    max_range_m: float = 40.0,
+    min_visible: int = 5,
+    match_m: float = 1.0,
+    settle_s: float = 3.5,
+) -> dict[str, object]:
+    import motmetrics as mm
+
+    acc = mm.MOTAccumulator(auto_id=True)
+    pos_err, vel_err, delays = [], [], []
+    gt_tracks = 0
+    for seed in seeds:
+        spec = scene.sensors[0]
+        model = MODELS[spec.model]
+        trajectories = trial(scene, seed)
+        lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
+        pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
+        detector, tracker = Detector(), Tracker()
+        offsets = lidar.model.firing_offsets_s(lidar.dual)
+        first_eligible: dict[int, int] = {}
+        first_confirmed: dict[int, int] = {}
+        revolution = 0
+        buffer_t, buffer_h = [], []
+        for chunk in lidar.stream(0.0, duration_s):
+            buffer_t.append((chunk.times_s[:, None, None] + offsets[None]).reshape(-1))
+            buffer_h.append(chunk.hit.reshape(-1))
+            for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
+                for scan in pipeline.feed(payload, float(stamp)).scans:
+                    tracks = tracker.update(
+                        detector.detect(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
+                    )
+                    if scan.start_s < settle_s or not scan.complete:
+                        continue
+                    times, hits = np.concatenate(buffer_t), np.concatenate(buffer_h)
+                    window = (times >= scan.start_s) & (times <= scan.end_s)
+                    visible = np.bincount(hits[window & (hits >= 0)], minlength=len(trajectories))
+                    buffer_t, buffer_h = (
+                        [times[times >= scan.start_s - 0.05]],
+                        [hits[times >= scan.start_s - 0.05]],
+                    )
+                    t = tracker.now_s
+                    gt_ids, gt_pos, gt_vel = [], [], []
+                    for k, traj in enumerate(trajectories):
+                        centre, velocity, _ = traj.state(np.array([t]), scene.ground)
+                        if (
+                            visible[k] >= min_visible
+                            and np.hypot(*(centre[0, :2] - spec.position_m[:2])) <= max_range_m
+                        ):
+                            gt_ids.append(k)
+                            gt_pos.append(centre[0, :2])
+                            gt_vel.append(velocity[0, :2])
+                            first_eligible.setdefault(k, revolution)
+                    hyp = [tr for tr in tracks.tracks if tr.state != "tentative"]
+                    hyp_pos = [tracker.predict(tr.track_id, t)[:2] for tr in hyp]
+                    dist = mm.distances.norm2squared_matrix(
+                        np.array(gt_pos).reshape(-1, 2), np.array(hyp_pos).reshape(-1, 2), max_d2=match_m**2
+                    )
+                    acc.update(
+                        [seed * 1000 + k for k in gt_ids], [seed * 100_000 + tr.track_id for tr in hyp], dist
+                    )
+                    if len(gt_ids) and len(hyp):
+                        for gi, hj in zip(*np.where(np.isfinite(dist)), strict=True):
+                            if dist[gi, hj] == np.nanmin(dist[gi]):
+                                pos_err.append(float(np.sqrt(dist[gi, hj])))
+                                vel_err.append(
+                                    float(np.linalg.norm(np.asarray(hyp[hj].velocity_mps[:2]) - gt_vel[gi]))
+                                )
+                                first_confirmed.setdefault(gt_ids[gi], revolution)
+                    revolution += 1
+        gt_tracks += len(first_eligible)
+        delays += [first_confirmed[k] - first_eligible[k] for k in first_confirmed]
+    summary = mm.metrics.create().compute(acc, metrics=["mota", "motp", "num_switches"], name="all")
+    return {
+        "scene": scene.name,
+        "seeds": seeds,
+        "mota": round(float(summary["mota"].iloc[0]), 4),
+        "motp": round(float(np.sqrt(summary["motp"].iloc[0])), 4),
+        "id_switches": int(summary["num_switches"].iloc[0]),
+        "gt_tracks": gt_tracks,
+        "pos_rmse_m": round(float(np.sqrt(np.mean(np.square(pos_err)))), 4) if pos_err else None,
+        "vel_rmse_mps": round(float(np.sqrt(np.mean(np.square(vel_err)))), 4) if vel_err else None,
+        "confirm_delay_revs_p90": float(np.percentile(delays, 90)) if delays else None,
+    }

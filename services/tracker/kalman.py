@@ -1,0 +1,65 @@
+"""The paper's 3D Kalman filter, batched over tracks.
+
+State x = [x, y, z, vx, vy, vz]; constant velocity:
+
+    A = [[I, dt·I], [0, I]],  H = [I 0],  Q = diag(λ², λ², λ², μ², μ², μ²),  R = σ² I
+
+λ and μ are the position and velocity uncertainty per revolution (the paper's step, 0.1 s); with a
+real dt that differs (20 Hz sensors, unsynchronised sensors updating one track set) Q is scaled by
+dt / 0.1 s so the filter means the same at any update rate.
+
+The covariance update uses the Joseph form, P = (I − KH) P (I − KH)ᵀ + K R Kᵀ: algebraically equal to the
+paper's P = (I − KH) P, but it stays symmetric positive definite under rounding (the short form loses
+symmetry after thousands of steps, and a non-SPD P makes gating and the gain meaningless).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NOMINAL_STEP_S = 0.1
+H = np.hstack([np.eye(3), np.zeros((3, 3))])
+I6 = np.eye(6)
+
+
+def transition(dt: np.ndarray) -> np.ndarray:
+    """(N, 6, 6) constant-velocity A for each track's dt."""
+    a = np.broadcast_to(I6, (len(dt), 6, 6)).copy()
+    a[:, 0, 3] = a[:, 1, 4] = a[:, 2, 5] = dt
+    return a
+
+
+def process_noise(dt: np.ndarray, lam: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """(N, 6, 6) Q = diag(λ², λ², λ², μ², μ², μ²) · dt / 0.1 s."""
+    scale = np.maximum(dt, 0.0) / NOMINAL_STEP_S
+    q = np.zeros((len(dt), 6, 6))
+    idx = np.arange(3)
+    q[:, idx, idx] = (lam**2 * scale)[:, None]
+    q[:, idx + 3, idx + 3] = (mu**2 * scale)[:, None]
+    return q
+
+
+def predict(
+    x: np.ndarray, p: np.ndarray, dt: np.ndarray, lam: np.ndarray, mu: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """x (N, 6), P (N, 6, 6) advanced by dt (N,): x = A x, P = A P Aᵀ + Q."""
+    a = transition(dt)
+    x = np.einsum("nij,nj->ni", a, x)
+    p = a @ p @ a.transpose(0, 2, 1) + process_noise(dt, lam, mu)
+    return x, p
+
+
+def innovation(x: np.ndarray, p: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) S = H P Hᵀ + R."""
+    return p[:, :3, :3] + (sigma**2)[:, None, None] * np.eye(3)
+
+
+def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Measurement z (N, 3) of each track: K = P Hᵀ S⁻¹, x += K (z − H x), Joseph-form P."""
+    r = (sigma**2)[:, None, None] * np.eye(3)
+    s = p[:, :3, :3] + r
+    k = p[:, :, :3] @ np.linalg.inv(s)  # P Hᵀ = P[:, :, :3]
+    x = x + np.einsum("nij,nj->ni", k, z - x[:, :3])
+    i_kh = I6 - k @ H
+    p = i_kh @ p @ i_kh.transpose(0, 2, 1) + k @ r @ k.transpose(0, 2, 1)
+    return x, p

@@ -1,0 +1,185 @@
+"""The tracker: the paper's filter against closed forms, association, lifecycle, fusion of two sensors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.tracker import kalman
+from services.tracker.core import Tracker
+from shared.schemas import Box, Detection, DetectionList
+
+
+def dets(
+    t: float, points: list[tuple[float, float]], sensor: str = "s", kind: str = "pedestrian"
+) -> DetectionList:
+    return DetectionList(
+        stamp_s=t,
+        frame_id="site",
+        sensor_id=sensor,
+        scan_index=0,
+        detections=[
+            Detection(
+                box=Box(center_m=(x, y, 0.9), size_m=(0.5, 0.5, 1.75), yaw_rad=0.0),
+                num_points=50,
+                object_class=kind,
+                class_confidence=0.9,
+                sensor_id=sensor,
+            )
+            for x, y in points
+        ],
+    )
+
+
+def test_a_constant_velocity_target_converges() -> None:
+    rng = np.random.default_rng(1)
+    x, p = np.zeros((1, 6)), np.diag([1.0] * 3 + [9.0] * 3)[None]
+    # the model is exact (no process noise): the estimate must converge on the true velocity
+    lam, mu, sigma = np.array([1e-4]), np.array([1e-4]), np.array([0.1])
+    truth_v = np.array([1.2, -0.4, 0.0])
+    for k in range(1, 200):
+        x, p = kalman.predict(x, p, np.array([0.1]), lam, mu)
+        z = (truth_v * 0.1 * k + rng.normal(0, 0.1, 3))[None]
+        x, p = kalman.update(x, p, z, sigma)
+    np.testing.assert_allclose(x[0, 3:], truth_v, atol=0.03)
+    np.testing.assert_allclose(x[0, :3], truth_v * 19.9, atol=0.05)
+
+
+def test_with_r_near_zero_the_filter_follows_the_measurement() -> None:
+    x, p = np.zeros((1, 6)), np.eye(6)[None]
+    x, p = kalman.predict(x, p, np.array([0.1]), np.array([0.05]), np.array([0.3]))
+    z = np.array([[3.0, -2.0, 1.0]])
+    x, _ = kalman.update(x, p, z, np.array([1e-6]))
+    np.testing.assert_allclose(x[0, :3], z[0], atol=1e-6)
+
+
+def test_prediction_is_the_constant_velocity_closed_form() -> None:
+    x = np.array([[1.0, 2.0, 0.0, 0.5, -1.0, 0.0]])
+    p = np.eye(6)[None]
+    xp, pp = kalman.predict(x, p, np.array([0.4]), np.array([0.0]), np.array([0.0]))
+    np.testing.assert_allclose(xp[0], [1.2, 1.6, 0.0, 0.5, -1.0, 0.0])
+    a = kalman.transition(np.array([0.4]))[0]
+    np.testing.assert_allclose(pp[0], a @ a.T)
+
+
+def test_covariance_stays_symmetric_positive_definite_over_10k_steps() -> None:
+    rng = np.random.default_rng(2)
+    x, p = np.zeros((3, 6)), np.stack([np.eye(6)] * 3)
+    lam, mu, sigma = np.full(3, 0.05), np.full(3, 0.3), np.full(3, 0.1)
+    for _ in range(10_000):
+        x, p = kalman.predict(x, p, rng.uniform(0.05, 0.15, 3), lam, mu)
+        x, p = kalman.update(x, p, x[:, :3] + rng.normal(0, 0.1, (3, 3)), sigma)
+    np.testing.assert_allclose(p, p.transpose(0, 2, 1), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(p) > 0)
+
+
+def test_crossing_pedestrians_keep_their_ids() -> None:
+    tracker = Tracker()
+    ids_by_side = None
+    for k in range(60):  # two walkers cross at x = 0 at t = 3 s, 0.6 m apart in y
+        t = k * 0.1
+        a, b = (-3.6 + 1.2 * t, 0.3), (3.6 - 1.2 * t, -0.3)
+        tracks = tracker.update(dets(t, [a, b])).tracks
+        confirmed = {tr.track_id: tr for tr in tracks if tr.state == "confirmed"}
+        if k == 10:
+            ids_by_side = {tid: np.sign(tr.velocity_mps[0]) for tid, tr in confirmed.items()}
+            assert len(ids_by_side) == 2
+    assert ids_by_side is not None
+    final = {tr.track_id: np.sign(tr.velocity_mps[0]) for tr in tracks if tr.state == "confirmed"}
+    assert final == ids_by_side
+
+
+def test_a_target_occluded_for_1_s_keeps_its_id() -> None:
+    tracker = Tracker()
+    first_id = None
+    for k in range(50):
+        t = k * 0.1
+        hidden = 15 <= k < 25
+        tracks = tracker.update(dets(t, [] if hidden else [(1.3 * t, 5.0)])).tracks
+        if k == 10:
+            first_id = tracks[0].track_id
+        if hidden and k > 17:
+            assert tracks[0].state == "coasting"
+    assert [tr.track_id for tr in tracks] == [first_id] and tracks[0].state == "confirmed"
+
+
+def test_two_unsynchronised_sensors_seeing_one_object_give_one_track() -> None:
+    tracker = Tracker()
+    for k in range(40):
+        t = k * 0.1
+        position = (1.0 * t, 2.0)
+        tracker.update(dets(t, [position], sensor="north"))
+        tracker.update(dets(t + 0.037, [(position[0] + 0.037 + 0.05, position[1] - 0.05)], sensor="south"))
+    tracks = tracker.track_list(4.0, ["north", "south"]).tracks
+    assert len(tracks) == 1 and tracks[0].state == "confirmed"
+    assert tracks[0].velocity_mps[0] == pytest.approx(1.0, abs=0.1)
+
+
+def test_predict_for_latency_compensation() -> None:
+    tracker = Tracker()
+    for k in range(30):
+        tracker.update(dets(k * 0.1, [(2.0 * k * 0.1, 0.0)], kind="car"))
+    track = tracker.tracks[0]
+    ahead = tracker.predict(track.track_id, track.t + 0.5)
+    assert ahead[0] == pytest.approx(track.x[0] + 2.0 * 0.5, abs=0.1)
+
+
+def test_tracker_service_publishes_tracks(processes, router_endpoint: str) -> None:
+    import signal
+    import time
+
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.schemas import TrackList, decode
+    from shared.topics import Topics
+    from tests.conftest import wait_until
+
+    settings = BusSettings(site="trk", connect=[router_endpoint])
+    topics = Topics("trk")
+    proc = processes.python(
+        "-m", "services.tracker", "--bus.site", "trk", "--bus.connect", router_endpoint, "--instance", "t1"
+    )
+    inbox = Inbox()
+    with open_bus(settings) as bus:
+        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("tracker", "t1"), 1.0)), 20.0)
+        bus.subscribe(topics.tracks(), inbox, depth=100)
+        publisher = bus.publisher(topics.detections("front"), DetectionList, congestion="block")
+        time.sleep(0.3)
+        now = time.time()
+        for k in range(15):
+            publisher.put(dets(now + k * 0.1, [(1.0 * k * 0.1, 3.0)], sensor="front"))
+            time.sleep(0.02)
+        lists = []
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len(lists) < 15:
+            sample = inbox.get(0.3)
+            if sample is not None:
+                lists.append(decode(sample.payload, TrackList))
+    assert len(lists) == 15
+    last = lists[-1].tracks
+    assert (
+        len(last) == 1
+        and last[0].state == "confirmed"
+        and last[0].velocity_mps[0] == pytest.approx(1.0, abs=0.3)
+    )
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0
+
+
+def test_eval_tracking_prints_the_mot_metrics(processes) -> None:
+    import json
+
+    proc = processes.python(
+        "-m", "arcas", "eval-tracking", "--scene", "ped_scooter", "--seeds", "1", "--duration", "8", "--json"
+    )
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    result = json.loads(out.strip().splitlines()[-1])
+    assert {
+        "mota",
+        "motp",
+        "id_switches",
+        "gt_tracks",
+        "pos_rmse_m",
+        "vel_rmse_mps",
+        "confirm_delay_revs_p90",
+    } <= set(result)
