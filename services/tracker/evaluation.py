@@ -2,7 +2,7 @@
 
 MOTA, MOTP and ID switches come from ``motmetrics`` (CLEAR MOT), per revolution: ground truth is every
 agent that returned at least ``min_visible`` points within ``max_range_m``, hypotheses are the
-confirmed and coasting tracks, matched within ``match_m`` (2D). Position and velocity RMSE are over
+confirmed and coasting tracks within the same range, matched within ``match_m`` (2D). Position and velocity RMSE are over
 those matches; the confirmation delay is the number of revolutions from an agent's first eligible
 revolution to the first one in which a confirmed track matches it.
 """
@@ -76,7 +76,16 @@ def evaluate(
                             gt_pos.append(centre[0, :2])
                             gt_vel.append(velocity[0, :2])
                             first_eligible.setdefault(k, revolution)
-                    hyp = [tr for tr in tracks.tracks if tr.state != "tentative"]
+                    # hypotheses are scored over the same disc as the truth
+                    hyp = [
+                        tr
+                        for tr in tracks.tracks
+                        if tr.state != "tentative"
+                        and np.hypot(
+                            tr.position_m[0] - spec.position_m[0], tr.position_m[1] - spec.position_m[1]
+                        )
+                        <= max_range_m
+                    ]
                     hyp_pos = [tracker.predict(tr.track_id, t)[:2] for tr in hyp]
                     dist = mm.distances.norm2squared_matrix(
                         np.array(gt_pos).reshape(-1, 2), np.array(hyp_pos).reshape(-1, 2), max_d2=match_m**2
