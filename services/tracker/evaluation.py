@@ -2,9 +2,10 @@
 
 MOTA, MOTP and ID switches come from ``motmetrics`` (CLEAR MOT), per revolution: ground truth is every
 agent that returned at least ``min_visible`` points within ``max_range_m``, hypotheses are the
-confirmed and coasting tracks within the same range, matched within ``match_m`` (2D). Position and velocity RMSE are over
-those matches; the confirmation delay is the number of revolutions from an agent's first eligible
-revolution to the first one in which a confirmed track matches it.
+confirmed and coasting tracks within the same range, matched within ``match_m`` (2D). Position and
+velocity RMSE are over those matches; the confirmation delay is the number of revolutions from an
+agent's first eligible revolution to the first one in which a confirmed track matches it (agents
+already tracked when scoring starts, after ``settle_s``, count as 0).
 """
 
 from __future__ import annotations
