@@ -262,3 +262,31 @@ def test_eval_detection_cli_prints_the_metrics(processes: Processes) -> None:
     assert proc.returncode == 0, out
     result = json.loads(out.strip().splitlines()[-1])
     assert {"recall", "precision", "center_error_m", "class_accuracy"} <= set(result)
+
+
+def test_a_car_seen_in_pieces_is_one_object_but_a_pedestrian_beside_it_stays_separate() -> None:
+    from services.detector.core import SensorState
+    from services.detector.ground import GroundGrid
+
+    rng = np.random.default_rng(0)
+    # a car's near side at y = 10: 3.6 m of it in one piece, and its far end cut off by a 0.6 m gap (an
+    # occluder); completing the car to 4.5 m away from the sensor covers that piece
+    xs = np.concatenate([np.linspace(-1.4, 2.2, 120), np.linspace(2.8, 3.0, 12)])
+    side = np.column_stack(
+        [xs, np.full(len(xs), 10.0) + rng.normal(0, 0.01, len(xs)), rng.uniform(0.2, 1.45, len(xs))]
+    )
+    walker = np.column_stack(
+        [rng.uniform(-0.2, 0.2, 30) + 4.3, rng.normal(9.8, 0.1, 30), rng.uniform(0.1, 1.7, 30)]
+    )
+    points = np.vstack([side, walker])
+    ground = GroundGrid()
+    ground.learn(np.array([[x, y, 0.0] for x in np.arange(-5, 6, 0.5) for y in np.arange(5, 15, 0.5)]))
+    state = SensorState(RangeImageBackground(16), ground)
+    cloud_stub = type("C", (), {"sensor_id": "s"})()
+    found = Detector()._objects(
+        points, np.linalg.norm(points, axis=1), np.zeros(len(points)), cloud_stub, state, np.zeros(3)
+    )
+    kinds = sorted(d.object_class for d, _ in found)
+    assert kinds == ["car", "pedestrian"]
+    car = next(d for d, _ in found if d.object_class == "car")
+    assert car.num_points == 132 and abs(car.box.center_m[1] - 10.9) < 0.15  # completed away from the sensor

@@ -20,6 +20,7 @@ CLASS_SIZES = {
     "car": ((2.2, 6.5), (0.0, 2.6), (1.0, 2.6)),
 }
 NOMINAL_CAR = (4.5, 1.8)
+NOMINAL_DEPTH_M = {"pedestrian": 0.45, "cyclist": 0.55}  # how deep such a body is along any beam
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,13 @@ def fit_box(xyz: np.ndarray, ground_z: float, sensor_xy: np.ndarray) -> FittedBo
                 extent[axis] = nominal
         size = np.array([extent[0], extent[1], height])
     centre_xy = mean + centre_local @ rot
+    if (
+        object_class in NOMINAL_DEPTH_M
+    ):  # only the near surface is seen: the centre lies further along the beam
+        los = centre_xy - sensor_xy
+        los /= max(float(np.linalg.norm(los)), 1e-6)
+        seen_depth = float(np.ptp((xy - centre_xy) @ los))
+        centre_xy = centre_xy + los * max(0.0, NOMINAL_DEPTH_M[object_class] - seen_depth) / 2
     if size[1] > size[0]:  # length along the yaw axis is the longer side
         size = size[[1, 0, 2]]
         yaw += np.pi / 2

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from services.detector.background import BackgroundSettings, RangeImageBackground
-from services.detector.boxes import fit_box
+from services.detector.boxes import FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
@@ -124,13 +124,28 @@ class Detector:
     ) -> list[tuple[Detection, int]]:
         s = self.settings
         labels = cluster(xyz[:, :2], range_m, s.eps_m, s.eps_per_m, s.min_points)
+        members = [np.nonzero(labels == label)[0] for label in range(labels.max() + 1 if len(labels) else 0)]
+        members.sort(key=len, reverse=True)
+        boxes: list[FittedBox | None] = [self._fit(xyz[m], state, origin) for m in members]
+        # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
+        # completed box are part of it
+        for i in range(len(members)):
+            car = boxes[i]
+            if car is None or car.object_class != "car":
+                continue
+            absorbed = [
+                j
+                for j in range(i + 1, len(members))
+                if (other := boxes[j]) is not None and _inside(other.center, car, margin_m=0.0)
+            ]
+            if absorbed:
+                members[i] = np.concatenate([members[i], *(members[j] for j in absorbed)])
+                boxes[i] = self._fit(xyz[members[i]], state, origin)
+                for j in absorbed:
+                    boxes[j] = None
         out = []
-        for label in range(labels.max() + 1 if len(labels) else 0):
-            member = labels == label
-            points = xyz[member]
-            ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
-            box = fit_box(points, float(ground) if np.isfinite(ground) else np.nan, origin[:2])
-            if box.size[2] > s.max_height_m:
+        for member, box in zip(members, boxes, strict=True):
+            if box is None or box.size[2] > s.max_height_m:
                 continue
             out.append(
                 (
@@ -140,13 +155,25 @@ class Detector:
                             size_m=tuple(box.size.tolist()),
                             yaw_rad=box.yaw,
                         ),
-                        num_points=int(member.sum()),
+                        num_points=len(member),
                         object_class=box.object_class,  # type: ignore[arg-type]
                         class_confidence=box.confidence,
                         sensor_id=cloud.sensor_id,
                         time_offset_s=float(times[member].mean()),
                     ),
-                    int(member.sum()),
+                    len(member),
                 )
             )
         return out
+
+    @staticmethod
+    def _fit(points: np.ndarray, state: SensorState, origin: np.ndarray) -> FittedBox:
+        ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
+        return fit_box(points, float(ground) if np.isfinite(ground) else np.nan, origin[:2])
+
+
+def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    dx, dy = point[0] - box.center[0], point[1] - box.center[1]
+    along, across = c * dx + s * dy, -s * dx + c * dy
+    return bool(abs(along) <= box.size[0] / 2 + margin_m and abs(across) <= box.size[1] / 2 + margin_m)
