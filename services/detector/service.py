@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Sequence
-
-import numpy as np
 
 from services.detector.background import BackgroundSettings
 from services.detector.core import Detector, DetectorSettingsCore
@@ -15,9 +12,9 @@ from shared.bus import RawSample, TypedPublisher
 from shared.schemas import DetectionList, PointCloud
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
+from shared.service.timings import Timings
 
 NAME = "detector"
-TIMING_WINDOW = 1000
 
 
 def core_settings(settings: DetectorSettings) -> DetectorSettingsCore:
@@ -30,13 +27,13 @@ def core_settings(settings: DetectorSettings) -> DetectorSettingsCore:
 
 def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
     detector = Detector(core_settings(ctx.settings), ctx.settings.model_dir)
-    timings_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
+    timings_ms = Timings()
     publishers: dict[str, TypedPublisher] = {}
 
     def on_cloud(cloud: PointCloud, sample: RawSample) -> None:
         started = time.perf_counter()
         detections = detector.detect(cloud)
-        timings_ms.append((time.perf_counter() - started) * 1e3)
+        timings_ms.add((time.perf_counter() - started) * 1e3)
         pub = publishers.get(cloud.sensor_id)
         if pub is None:
             pub = publishers[cloud.sensor_id] = ctx.bus.publisher(
@@ -47,15 +44,9 @@ def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
         ctx.board.count("dropped_targets", detections.dropped)
 
     def state() -> dict[str, object]:
-        t = np.asarray(timings_ms)
         return {
-            "background": {sid: s.background.state for sid, s in detector.sensors.items()},
-            "processing_ms": {
-                "p50": round(float(np.percentile(t, 50)), 3),
-                "p90": round(float(np.percentile(t, 90)), 3),
-            }
-            if len(t)
-            else None,
+            "background": {sid: st.background.state for sid, st in detector.sensors.items()},
+            "processing_ms": timings_ms.summary(),
         }
 
     handlers: dict[str, Handler] = {}

@@ -6,11 +6,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
-
-import numpy as np
 
 from services.lidar_ingest.clock import LiveClock
 from services.lidar_ingest.pipeline import Output, SensorPipeline, batch_message, model_by_name, scan_to_cloud
@@ -18,13 +15,13 @@ from services.lidar_ingest.settings import LidarIngestSettings, SensorSettings
 from services.lidar_ingest.sources import UdpSource, parse_source, replay
 from shared.schemas import PacketBatch, PointCloud
 from shared.service import Handler, ServiceContext, main_for
+from shared.service.timings import Timings
 from shared.velodyne import DATA_PACKET_BYTES
 
 NAME = "lidar_ingest"
 log = logging.getLogger(__name__)
 
 RETRY_AFTER_ERROR_S = 1.0
-LATENCY_WINDOW = 2000
 
 
 def _timestamp_us(payload: bytes) -> int:
@@ -39,10 +36,8 @@ class SensorRunner(threading.Thread):
         self.ctx = ctx
         self.sensor = sensor
         self.source = parse_source(sensor.source)
-        self.latencies_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
-        self.stage_ms: dict[str, deque[float]] = {
-            name: deque(maxlen=LATENCY_WINDOW) for name in ("assemble_decode", "build", "encode_put")
-        }
+        self.latency_ms = Timings()
+        self.stage_ms = {name: Timings() for name in ("assemble_decode", "build", "encode_put")}
         self.udp: UdpSource | None = None
         self.pipeline = SensorPipeline(
             sensor.id,
@@ -80,11 +75,11 @@ class SensorRunner(threading.Thread):
             put = time.perf_counter()
             self.cloud_pub.put(cloud)
             done = time.perf_counter()
-            self.stage_ms["build"].append((put - built) * 1e3)
-            self.stage_ms["encode_put"].append((done - put) * 1e3)
+            self.stage_ms["build"].add((put - built) * 1e3)
+            self.stage_ms["encode_put"].add((done - put) * 1e3)
             self.ctx.board.count("clouds_published")
             if trigger_recv_s is not None:
-                self.latencies_s.append(time.time() - trigger_recv_s)
+                self.latency_ms.add((time.time() - trigger_recv_s) * 1e3)
 
     def run(self) -> None:
         while not self.ctx.stop.is_set():
@@ -120,7 +115,7 @@ class SensorRunner(threading.Thread):
             fed = time.perf_counter()
             out = self.pipeline.feed(payload, stamp)
             if out.scans:
-                self.stage_ms["assemble_decode"].append((time.perf_counter() - fed) * 1e3)
+                self.stage_ms["assemble_decode"].add((time.perf_counter() - fed) * 1e3)
             self._publish(out, datagram.recv_s)
 
     def _run_replay(self) -> None:
@@ -142,26 +137,18 @@ class SensorRunner(threading.Thread):
             self.udp.close()
 
     def state(self) -> dict[str, Any]:
-        lat = np.asarray(self.latencies_s) * 1e3
         state: dict[str, Any] = {
             "model": self.pipeline.model.name if self.pipeline.model else "detecting",
             "source": self.sensor.source,
             **self.pipeline.counts,
         }
-        if len(lat):
-            state["publish_latency_ms"] = _p50_p90(lat)
-        state["stage_ms"] = {name: _p50_p90(np.asarray(v)) for name, v in self.stage_ms.items() if v}
+        if len(self.latency_ms):
+            state["publish_latency_ms"] = self.latency_ms.summary()
+        state["stage_ms"] = {name: t.summary() for name, t in self.stage_ms.items() if len(t)}
         if self.udp is not None:
             state["rcvbuf_bytes"] = self.udp.stats.rcvbuf_bytes
             state["kernel_drops"] = self.udp.stats.kernel_drops if self.udp.drops_supported else None
         return state
-
-
-def _p50_p90(values: np.ndarray) -> dict[str, float]:
-    return {
-        "p50": round(float(np.percentile(values, 50)), 3),
-        "p90": round(float(np.percentile(values, 90)), 3),
-    }
 
 
 def setup(ctx: ServiceContext[LidarIngestSettings]) -> dict[str, Handler]:

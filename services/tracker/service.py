@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Sequence
-
-import numpy as np
 
 from services.tracker.core import Tracker, TrackerSettingsCore
 from services.tracker.settings import TrackerSettings
@@ -14,6 +11,7 @@ from shared.bus import RawSample
 from shared.schemas import DetectionList, TrackList
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
+from shared.service.timings import Timings
 
 NAME = "tracker"
 
@@ -23,26 +21,20 @@ def setup(ctx: ServiceContext[TrackerSettings]) -> dict[str, Handler]:
     publisher = ctx.bus.publisher(
         ctx.bus.topics.tracks(), TrackList, priority="interactive_high", express=True
     )
-    timings_ms: deque[float] = deque(maxlen=1000)
+    timings_ms = Timings()
 
     def on_detections(detections: DetectionList, sample: RawSample) -> None:
         started = time.perf_counter()
         tracks = tracker.update(detections)
-        timings_ms.append((time.perf_counter() - started) * 1e3)
+        timings_ms.add((time.perf_counter() - started) * 1e3)
         publisher.put(tracks)
         ctx.board.count("track_lists_published")
 
     def state() -> dict[str, object]:
-        t = np.asarray(timings_ms)
         return {
             "tracks": len(tracker.tracks),
-            "confirmed": sum(tracker.state_of(t) != "tentative" for t in tracker.tracks),
-            "update_ms": {
-                "p50": round(float(np.percentile(t, 50)), 3),
-                "p90": round(float(np.percentile(t, 90)), 3),
-            }
-            if len(t)
-            else None,
+            "confirmed": sum(tracker.state_of(track) != "tentative" for track in tracker.tracks),
+            "update_ms": timings_ms.summary(),
         }
 
     handlers: dict[str, Handler] = {}

@@ -1,0 +1,42 @@
+"""What ``arcas eval-detection`` and ``arcas eval-tracking`` share: scene, seeds, duration, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+
+from shared.errors import ConfigError
+from simulator.scene import Scene, load_scene
+
+Evaluate = Callable[[Scene, list[int], float], dict[str, object]]
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``1-10``, ``3`` or ``1,4,7``."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        low, _, high = part.partition("-")
+        seeds += list(range(int(low), int(high or low) + 1))
+    return seeds
+
+
+def run_evaluation(
+    prog: str, description: str, argv: Sequence[str] | None, evaluate: Callable[[], Evaluate]
+) -> int:
+    """Parse the shared options, load the scene, run ``evaluate()`` (imported late) and print the result."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--scene", default="busy", help="shipped scene or YAML file")
+    parser.add_argument("--seeds", default="1-3", help="seeds, e.g. 1-10")
+    parser.add_argument("--duration", type=float, default=20.0, help="seconds per seed")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        scene = load_scene(args.scene)
+    except ConfigError as exc:
+        sys.stderr.write(f"{prog}: {exc}\n")
+        return 2
+    result = evaluate()(scene, parse_seeds(args.seeds), args.duration)
+    print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
+    return 0
