@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "decode": "arcas.decode",
     "bench": "arcas.bench",
     "sim": "arcas.sim",
+    "eval_calibration": "arcas.eval_calibration",
     "eval_detection": "arcas.eval_detection",
     "eval_tracking": "arcas.eval_tracking",
 }

@@ -9,8 +9,10 @@ one edit. Layout (``<site>`` defaults to ``demo``)::
     arcas/<site>/tracks                          fused tracks, site frame
     arcas/<site>/headsets/<headset>/pose         headset pose in its own SLAM frame
     arcas/<site>/headsets/<headset>/transform    calibration result, site -> headset frame
+    arcas/<site>/headsets/<headset>/calibrate    calibration commands from the headset
     arcas/<site>/groups/<group>/poses/<headset>       member pose in the group's shared frame
     arcas/<site>/groups/<group>/transforms/<headset>  member frame -> group frame
+    arcas/<site>/groups/<group>/commands/<headset>    join / leave / anchor
     arcas/<site>/alive/<service>/<instance>      liveliness token
     arcas/<site>/status/<service>/<instance>     status queryable (JSON)
 """
@@ -73,6 +75,13 @@ class Topics:
 
     def headset_transform(self, headset: str) -> str:
         return f"{self.prefix}/headsets/{_chunk_or_any(headset, 'headset id')}/transform"
+
+    def headset_command(self, headset: str) -> str:
+        return f"{self.prefix}/headsets/{_chunk_or_any(headset, 'headset id')}/calibrate"
+
+    def group_command(self, group: str, headset: str) -> str:
+        group = _chunk_or_any(group, "group id")
+        return f"{self.prefix}/groups/{group}/commands/{_chunk_or_any(headset, 'headset id')}"
 
     def group_pose(self, group: str, headset: str) -> str:
         group = _chunk_or_any(group, "group id")

@@ -10,7 +10,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
@@ -61,6 +61,20 @@ class TypedPublisher:
         return len(payload)
 
 
+class PublisherFamily:
+    """Typed publishers keyed by ids; each is declared once, when its key is first used."""
+
+    def __init__(self, declare: Callable[..., TypedPublisher]) -> None:
+        self._declare = declare
+        self._publishers: dict[tuple[str, ...], TypedPublisher] = {}
+
+    def put(self, ids: tuple[str, ...], message: Message) -> int:
+        publisher = self._publishers.get(ids)
+        if publisher is None:
+            publisher = self._publishers[ids] = self._declare(*ids)
+        return publisher.put(message)
+
+
 class Bus:
     """One Zenoh session and what is declared on it. Use ``open_bus`` to get one."""
 
@@ -90,6 +104,22 @@ class Bus:
         )
         self._stack.callback(pub.undeclare)
         return TypedPublisher(key, message_cls, pub)
+
+    def publishers(
+        self,
+        key_for: Callable[..., str],
+        message_cls: type[Message],
+        *,
+        congestion: Congestion = "drop",
+        priority: PriorityName = "data",
+        express: bool = False,
+    ) -> PublisherFamily:
+        """Publishers on keys made by ``key_for(*ids)`` (one per headset, group...), declared on first use."""
+        return PublisherFamily(
+            lambda *ids: self.publisher(
+                key_for(*ids), message_cls, congestion=congestion, priority=priority, express=express
+            )
+        )
 
     def subscribe(self, key: str, inbox: Inbox, *, name: str | None = None, depth: int = 16) -> str:
         """Route samples on ``key`` into ``inbox`` under ``name`` (default: the key). Returns the name."""

@@ -7,7 +7,14 @@ from shared.schemas.arrays import Array
 from shared.schemas.base import REGISTRY, Message
 from shared.schemas.codec import decode, encode, zenoh_encoding_string
 from shared.schemas.geometry import IDENTITY_QUAT, Pose, Quat, Vec3
-from shared.schemas.headset import FrameTransform, HeadsetPose, SharedPose, TransformQuality
+from shared.schemas.headset import (
+    CalibrationCommand,
+    FrameTransform,
+    GroupCommand,
+    HeadsetPose,
+    SharedPose,
+    TransformQuality,
+)
 from shared.schemas.lidar import (
     POINT_DTYPE,
     RETURN_BOTH,
@@ -30,9 +37,11 @@ __all__ = [
     "VELODYNE_DATA_PACKET_BYTES",
     "Array",
     "Box",
+    "CalibrationCommand",
     "Detection",
     "DetectionList",
     "FrameTransform",
+    "GroupCommand",
     "HeadsetPose",
     "Message",
     "PacketBatch",

@@ -79,3 +79,34 @@ class SharedPose(Message):
     needs_reanchor: bool = Field(
         default=False, description="the member's SLAM was reset since it was anchored"
     )
+
+
+CalibrationAction = Literal["start", "cancel", "reset"]
+GroupAction = Literal["join", "leave", "anchor"]
+
+
+class CalibrationCommand(Message):
+    """A headset asks calibration to start a walk, cancel it, or forget its transform (``reset``)."""
+
+    msg_type = "headset.CalibrationCommand"
+    schema_version = 1
+
+    headset_id: str
+    action: CalibrationAction
+
+
+class GroupCommand(Message):
+    """Group membership and the reference-point procedure of multi-headset operation.
+
+    ``join`` adds the headset to ``group_id`` (``primary`` makes it the group's frame), ``anchor`` says
+    every member stands at the reference point now, facing about the same way, and the calibration
+    motion starts; ``leave`` removes it.
+    """
+
+    msg_type = "headset.GroupCommand"
+    schema_version = 1
+
+    group_id: str
+    headset_id: str
+    action: GroupAction
+    primary: bool = False

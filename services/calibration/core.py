@@ -1,0 +1,445 @@
+"""Automatic LiDAR-to-headset calibration, pure: headset poses and track lists in, transforms out.
+
+While a wearer walks, every candidate track is aligned with the headset's path (``shared.alignment``)
+and the one with the clearly lowest residual is the wearer's own track (the paper assumed the first
+target; at a real crossing it is rarely so). The LiDAR-side point of the wearer is the track's box top
+less ``eye_below_top_m``, so the transform maps site coordinates to the headset's eye frame without a
+height bias. After calibration the wearer is re-identified in every track list by the transformed
+headset position; the residual is watched for drift, the pairs refine the transform, and a SLAM reset
+(new session id or a jump in poses) starts a new walk. Time is the messages' own stamps, so the same
+core runs in the service and, faster than real time, in ``arcas eval-calibration``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.calibration.store import TransformStore
+from shared.alignment import (
+    Alignment,
+    AlignmentLimits,
+    AlignmentRefused,
+    ModeChoice,
+    RigidTransform,
+    align_streams,
+    interpolate,
+    msac_cost,
+    path_length,
+    robust_fit,
+)
+from shared.schemas import CalibrationCommand, FrameTransform, HeadsetPose, TrackList, TransformQuality
+from shared.schemas.headset import CalibrationStatus
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    auto_start: bool = True  # a headset without a stored transform starts collecting on its first pose
+    mode: ModeChoice = "auto"
+    history_s: float = 40.0
+    min_walk_s: float = 8.0
+    max_collect_s: float = 90.0
+    attempt_every_s: float = 1.0
+    max_rmse_m: float = 0.15
+    ego_margin: float = 2.0  # the runner-up's MSAC cost must be this many times the best's
+    min_track_overlap: float = 0.7
+    eye_below_top_m: float = 0.11
+    reid_gate_m: float = 0.6
+    drift_threshold_m: float = 0.35
+    drift_hold_s: float = 3.0
+    jump_m: float = 1.0
+    jump_within_s: float = 0.5
+    refine_every_s: float = 3.0
+    refine_pairs: int = 600
+    full_refines: int = 3  # refinements after a calibration that redo the whole solve
+    limits: AlignmentLimits = field(default_factory=AlignmentLimits)
+
+
+@dataclass
+class HeadsetCalibration:
+    headset_id: str
+    slam_session_id: str
+    status: CalibrationStatus = "uncalibrated"
+    poses: deque[tuple[float, np.ndarray]] = field(default_factory=deque)
+    collect_start_s: float | None = None
+    last_attempt_s: float = -np.inf
+    progress: float = 0.0
+    transform: RigidTransform | None = None
+    quality: TransformQuality | None = None
+    time_offset_s: float = 0.0
+    failure_reason: str | None = None
+    residuals: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=256))
+    pairs: deque[tuple[np.ndarray, np.ndarray]] = field(default_factory=deque)  # (site eye point, headset)
+    last_refine_s: float = -np.inf
+    full_refines_left: int = 0
+    last_pose: tuple[float, np.ndarray] | None = None
+    pending: deque[tuple[float, dict[int, np.ndarray]]] = field(default_factory=lambda: deque(maxlen=64))
+
+
+def eye_point(
+    track_position: tuple[float, float, float], box_height_m: float, centre_z: float, eye_below_top_m: float
+) -> np.ndarray:
+    x, y, _ = track_position
+    return np.array([x, y, centre_z + box_height_m / 2.0 - eye_below_top_m])
+
+
+class CalibrationCore:
+    def __init__(self, config: CalibrationConfig | None = None, store: TransformStore | None = None) -> None:
+        self.config = config or CalibrationConfig()
+        self.store = store
+        self.headsets: dict[str, HeadsetCalibration] = {}
+        self.track_history: dict[int, deque[tuple[float, np.ndarray]]] = {}
+        self.counters: dict[str, int] = {}
+
+    def _count(self, name: str) -> None:
+        self.counters[name] = self.counters.get(name, 0) + 1
+
+    # --- inputs -------------------------------------------------------------------------------------
+
+    def on_pose(self, pose: HeadsetPose) -> list[FrameTransform]:
+        out: list[FrameTransform] = []
+        st = self.headsets.get(pose.headset_id)
+        position = np.asarray(pose.position_m, dtype=np.float64)
+        if st is None:
+            st = self.headsets[pose.headset_id] = HeadsetCalibration(pose.headset_id, pose.slam_session_id)
+            if not self._restore(st) and self.config.auto_start:
+                self._start(st, pose.stamp_s)
+            out.append(self.message(st, pose.stamp_s))
+        elif pose.slam_session_id != st.slam_session_id:
+            self._count("slam_resets")
+            st.slam_session_id = pose.slam_session_id
+            self._reset(st, pose.stamp_s, "slam_reset: a new SLAM session id")
+            out.append(self.message(st, pose.stamp_s))
+        elif st.last_pose is not None:
+            dt = pose.stamp_s - st.last_pose[0]
+            if (
+                0 <= dt <= self.config.jump_within_s
+                and np.linalg.norm(position - st.last_pose[1]) > self.config.jump_m
+            ):
+                self._count("pose_jumps")
+                self._reset(st, pose.stamp_s, "pose_jump: the headset jumped, its SLAM frame moved")
+                out.append(self.message(st, pose.stamp_s))
+        if st.last_pose is not None and pose.stamp_s < st.last_pose[0]:
+            self._count("poses_out_of_order")
+            return out
+        st.last_pose = (pose.stamp_s, position)
+        if pose.tracking_state != "lost":
+            st.poses.append((pose.stamp_s, position))
+            while st.poses and st.poses[0][0] < pose.stamp_s - self.config.history_s:
+                st.poses.popleft()
+        return out
+
+    def on_tracks(self, tracks: TrackList) -> list[FrameTransform]:
+        now = tracks.stamp_s
+        current: dict[int, np.ndarray] = {}
+        for track in tracks.tracks:
+            if track.state == "tentative":
+                continue
+            point = eye_point(
+                track.position_m, track.box.size_m[2], track.box.center_m[2], self.config.eye_below_top_m
+            )
+            current[track.track_id] = point
+            self.track_history.setdefault(track.track_id, deque()).append((now, point))
+        for tid in list(self.track_history):
+            hist = self.track_history[tid]
+            while hist and hist[0][0] < now - self.config.history_s:
+                hist.popleft()
+            if not hist:
+                del self.track_history[tid]
+        out: list[FrameTransform] = []
+        for st in self.headsets.values():
+            if st.transform is not None and st.status in ("calibrated", "drifting"):
+                out.extend(self._follow_ego(st, now, current))
+            if (
+                st.status in ("collecting", "drifting")
+                and now - st.last_attempt_s >= self.config.attempt_every_s
+            ):
+                st.last_attempt_s = now
+                out.extend(self._attempt(st, now))
+        return out
+
+    def on_command(self, command: CalibrationCommand) -> list[FrameTransform]:
+        st = self.headsets.get(command.headset_id)
+        if st is None:
+            return []  # it has sent no pose yet; its first pose starts it
+        now = command.stamp_s
+        if command.action == "start":
+            self._start(st, now)
+        elif command.action == "cancel":
+            st.collect_start_s = None
+            st.status = "calibrated" if st.transform is not None else "uncalibrated"
+        elif command.action == "reset":
+            if self.store is not None:
+                self.store.forget(st.headset_id)
+            st.transform, st.quality = None, None
+            self._start(st, now)
+        return [self.message(st, now)]
+
+    def snapshot(self, now: float) -> list[FrameTransform]:
+        """The current state of every headset (republished periodically for late subscribers)."""
+        return [self.message(st, now) for st in self.headsets.values()]
+
+    # --- lifecycle ----------------------------------------------------------------------------------
+
+    def _restore(self, st: HeadsetCalibration) -> bool:
+        if self.store is None:
+            return False
+        stored = self.store.load(st.headset_id, st.slam_session_id)
+        if stored is None or stored.quality is None:
+            return False
+        st.transform = RigidTransform.from_quaternion(stored.rotation_xyzw, stored.translation_m)
+        st.quality = stored.quality
+        st.status, st.progress, st.failure_reason = "calibrated", 1.0, None
+        self._count("restored")
+        return True
+
+    def _start(self, st: HeadsetCalibration, now: float) -> None:
+        st.status = "collecting"
+        st.collect_start_s = now
+        st.progress = 0.0
+        st.last_attempt_s = -np.inf
+        st.poses.clear()
+
+    def _reset(self, st: HeadsetCalibration, now: float, reason: str) -> None:
+        st.transform, st.quality, st.pairs = None, None, deque()
+        st.residuals.clear()
+        st.pending.clear()
+        st.last_pose = None
+        if self._restore(st):
+            return
+        self._start(st, now)
+        st.failure_reason = reason
+
+    # --- collecting ---------------------------------------------------------------------------------
+
+    def _attempt(self, st: HeadsetCalibration, now: float) -> list[FrameTransform]:
+        cfg, limits = self.config, self.config.limits
+        start = st.collect_start_s if st.collect_start_s is not None else now
+        walk = [(t, p) for t, p in st.poses if t >= start]
+        if len(walk) < 2:
+            return [self.message(st, now)]
+        times = np.array([t for t, _ in walk])
+        points = np.array([p for _, p in walk])
+        duration = times[-1] - times[0]
+        walked = path_length(points)
+        st.progress = 0.95 * min(1.0, duration / cfg.min_walk_s, walked / limits.min_path_m)
+        if duration < cfg.min_walk_s or walked < limits.min_path_m:
+            return self._maybe_fail(st, now, "keep walking")
+        candidates: list[tuple[int, np.ndarray, np.ndarray]] = []
+        for tid, hist in self.track_history.items():
+            ts = np.array([t for t, _ in hist])
+            inside = (ts >= times[0]) & (ts <= times[-1])
+            if inside.sum() < limits.min_samples:
+                continue
+            covered = ts[inside][-1] - ts[inside][0]
+            if covered < cfg.min_track_overlap * duration:
+                continue
+            candidates.append(
+                (tid, ts[inside], np.array([p for (_, p), ok in zip(hist, inside, strict=True) if ok]))
+            )
+        if not candidates:
+            return self._maybe_fail(st, now, "no_ego_track: no track followed the walk")
+        # Screen every candidate at zero clock offset, then search the offset for the best two only.
+        screened: list[tuple[float, int, np.ndarray, np.ndarray]] = []
+        refusal: AlignmentRefused | None = None
+        for tid, ts, pts in candidates:
+            try:
+                result = align_streams(ts, pts, times, points, cfg.mode, limits, search_offset=False)
+            except AlignmentRefused as exc:
+                refusal = refusal or exc
+                continue
+            screened.append((msac_cost(result, limits), tid, ts, pts))
+        if not screened:
+            assert refusal is not None
+            return self._maybe_fail(st, now, str(refusal))
+        screened.sort(key=lambda item: item[0])
+        finals: list[tuple[float, int, Alignment]] = []
+        for _, tid, ts, pts in screened[:2]:
+            try:
+                result = align_streams(ts, pts, times, points, cfg.mode, limits)
+            except AlignmentRefused as exc:
+                refusal = refusal or exc
+                continue
+            finals.append((msac_cost(result, limits), tid, result))
+        if not finals:
+            assert refusal is not None
+            return self._maybe_fail(st, now, str(refusal))
+        finals.sort(key=lambda item: item[0])
+        best_cost, ego_id, best = finals[0]
+        runner_up = finals[1][0] if len(finals) > 1 else (screened[1][0] if len(screened) > 1 else None)
+        if best.rmse_m > cfg.max_rmse_m:
+            return self._maybe_fail(
+                st, now, f"residual_too_high: best track {ego_id} rmse {best.rmse_m:.3f} m"
+            )
+        if runner_up is not None and runner_up < cfg.ego_margin * best_cost:
+            return self._maybe_fail(st, now, "ambiguous_ego: two tracks fit the walk about as well")
+        st.transform = best.transform
+        st.time_offset_s = best.time_offset_s
+        st.quality = TransformQuality(
+            rmse_m=best.rmse_m,
+            samples=best.samples,
+            path_length_m=best.path_length_m,
+            mode=best.mode,
+            ego_track_id=ego_id,
+            singular_values=best.singular_values,
+        )
+        st.status, st.progress, st.failure_reason = "calibrated", 1.0, None
+        st.collect_start_s = None
+        st.residuals.clear()
+        st.last_refine_s = now
+        st.pairs = deque(best.pairs, maxlen=self.config.refine_pairs)
+        st.full_refines_left = self.config.full_refines
+        self._count("calibrations")
+        message = self.message(st, now)
+        if self.store is not None:
+            self.store.save(message)
+        return [message]
+
+    def _maybe_fail(self, st: HeadsetCalibration, now: float, reason: str) -> list[FrameTransform]:
+        start = st.collect_start_s if st.collect_start_s is not None else now
+        if now - start <= self.config.max_collect_s:
+            st.failure_reason = None if reason == "keep walking" else reason
+            return [self.message(st, now)]
+        self._count("calibration_failures")
+        failed = self.message(st, now)
+        failed.status, failed.failure_reason = "failed", reason
+        self._start(st, now)  # keep trying with a fresh walk
+        return [failed]
+
+    # --- calibrated ---------------------------------------------------------------------------------
+
+    def _follow_ego(
+        self, st: HeadsetCalibration, now: float, current: dict[int, np.ndarray]
+    ) -> list[FrameTransform]:
+        assert st.transform is not None and st.quality is not None
+        # A track list is paired once the headset poses around its time (plus the clock offset) are in.
+        st.pending.append((now, current))
+        out: list[FrameTransform] = []
+        if not st.poses:
+            return out
+        latest = st.poses[-1][0]
+        while st.pending and st.pending[0][0] + st.time_offset_s <= latest:
+            stamp, tracks = st.pending.popleft()
+            out += self._follow_one(st, stamp, tracks)
+            if st.status != "calibrated":
+                break
+        return out
+
+    def _follow_one(
+        self, st: HeadsetCalibration, now: float, current: dict[int, np.ndarray]
+    ) -> list[FrameTransform]:
+        assert st.transform is not None and st.quality is not None
+        cfg = self.config
+        recent = [(t, p) for t, p in list(st.poses)[-128:] if abs(t - now - st.time_offset_s) <= 1.0]
+        if len(recent) < 2 or not current:
+            return []
+        times = np.array([t for t, _ in recent])
+        values, valid = interpolate(
+            times,
+            np.array([p for _, p in recent]),
+            np.array([now + st.time_offset_s]),
+            cfg.limits.max_pair_gap_s,
+        )
+        if not valid[0]:
+            return []
+        headset_point = values[0]
+        in_site = st.transform.inverse().apply(headset_point)
+        ids = list(current)
+        dists = np.linalg.norm(np.array([current[i] for i in ids]) - in_site, axis=1)
+        nearest = int(np.argmin(dists))
+        out: list[FrameTransform] = []
+        if dists[nearest] <= cfg.reid_gate_m:
+            ego = ids[nearest]
+            st.pairs.append((current[ego], headset_point))
+            if ego != st.quality.ego_track_id:
+                self._count("ego_reidentified")
+                st.quality = st.quality.model_copy(update={"ego_track_id": ego})
+                out.append(self.message(st, now))
+        st.residuals.append((now, float(dists[nearest])))
+        held = [r for t, r in st.residuals if t >= now - cfg.drift_hold_s]
+        span = now - next(t for t, _ in st.residuals if t >= now - cfg.drift_hold_s)
+        settling = st.full_refines_left > 0  # the first refinements may still move the transform
+        if st.status == "calibrated" and not settling and len(held) >= 5 and span >= 0.8 * cfg.drift_hold_s:
+            median = float(np.median(held))
+            if median > cfg.drift_threshold_m:
+                self._count("drift_detected")
+                st.status = "drifting"
+                st.failure_reason = (
+                    f"drift: the wearer is {median:.2f} m from the transformed headset position"
+                )
+                st.collect_start_s, st.last_attempt_s, st.progress = now, -np.inf, 0.0
+                st.pairs.clear()
+                out.append(self.message(st, now))
+                return out
+        every = cfg.attempt_every_s if settling else cfg.refine_every_s
+        if (
+            st.status == "calibrated"
+            and now - st.last_refine_s >= every
+            and len(st.pairs) >= 2 * cfg.limits.min_samples
+        ):
+            st.last_refine_s = now
+            out.extend(self._refine(st, now))
+        return out
+
+    def _refine(self, st: HeadsetCalibration, now: float) -> list[FrameTransform]:
+        """Refit on the pairs gathered since; the first few times redo the whole solve, clock offset
+        included, over the ego track's history (a walk that was straight at first has turned since)."""
+        assert st.quality is not None
+        result: Alignment | None = None
+        ego = st.quality.ego_track_id
+        if st.full_refines_left > 0 and ego is not None and ego in self.track_history:
+            st.full_refines_left -= 1
+            hist = self.track_history[ego]
+            try:
+                result = align_streams(
+                    np.array([t for t, _ in hist]),
+                    np.array([p for _, p in hist]),
+                    np.array([t for t, _ in st.poses]),
+                    np.array([p for _, p in st.poses]),
+                    st.quality.mode,
+                    self.config.limits,
+                )
+                st.time_offset_s = result.time_offset_s
+                st.pairs = deque(result.pairs, maxlen=self.config.refine_pairs)
+            except AlignmentRefused:
+                result = None
+        try:
+            if result is None:
+                src = np.array([a for a, _ in st.pairs])
+                dst = np.array([b for _, b in st.pairs])
+                result = robust_fit(src, dst, st.quality.mode, self.config.limits)
+        except AlignmentRefused:
+            return []
+        if result.rmse_m > self.config.max_rmse_m:
+            return []
+        st.transform = result.transform
+        st.quality = st.quality.model_copy(
+            update={
+                "rmse_m": result.rmse_m,
+                "samples": result.samples,
+                "singular_values": result.singular_values,
+            }
+        )
+        self._count("refinements")
+        message = self.message(st, now)
+        if self.store is not None:
+            self.store.save(message)
+        return [message]
+
+    def message(self, st: HeadsetCalibration, now: float) -> FrameTransform:
+        transform = st.transform or RigidTransform.identity()
+        return FrameTransform(
+            stamp_s=now,
+            frame_id=st.headset_id,
+            headset_id=st.headset_id,
+            source_frame="site",
+            slam_session_id=st.slam_session_id,
+            status=st.status,
+            progress=min(max(st.progress, 0.0), 1.0),
+            rotation_xyzw=transform.quaternion_xyzw(),
+            translation_m=transform.translation_tuple(),
+            quality=st.quality,
+            failure_reason=st.failure_reason,
+        )

@@ -1,0 +1,287 @@
+"""Calibration and multi-headset sync: the pure cores on seeded walks, then both services on a real bus."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.calibration.core import CalibrationConfig, CalibrationCore
+from services.calibration.evaluation import _pose, calibration_walk, multi_headset_trial
+from services.calibration.store import TransformStore
+from services.multi_headset_sync.core import MultiHeadsetCore, SyncConfig
+from shared.alignment import RigidTransform, rotation_angle_deg
+from shared.schemas import (
+    CalibrationCommand,
+    FrameTransform,
+    GroupCommand,
+    HeadsetPose,
+    SharedPose,
+    TrackList,
+    decode,
+)
+
+
+def run(core: CalibrationCore, events: list) -> list[FrameTransform]:
+    out: list[FrameTransform] = []
+    for _, message in events:
+        out += core.on_pose(message) if isinstance(message, HeadsetPose) else core.on_tracks(message)
+    return out
+
+
+def last_calibrated(messages: list[FrameTransform]) -> FrameTransform:
+    calibrated = [m for m in messages if m.status == "calibrated"]
+    assert calibrated, (
+        f"never calibrated; last states: {[(m.status, m.failure_reason) for m in messages[-3:]]}"
+    )
+    return calibrated[-1]
+
+
+def errors(message: FrameTransform, truth: RigidTransform) -> tuple[float, float]:
+    got = RigidTransform.from_quaternion(message.rotation_xyzw, message.translation_m)
+    return rotation_angle_deg(got.rotation, truth.rotation), float(
+        np.linalg.norm(got.translation - truth.translation)
+    )
+
+
+def test_the_wearer_is_found_among_five_walkers() -> None:
+    truth, events = calibration_walk("five_walkers", 3)
+    out = run(CalibrationCore(), events)
+    final = last_calibrated(out)
+    assert final.quality is not None and final.quality.ego_track_id == 0
+    rot, trans = errors(final, truth)
+    assert rot < 0.5 and trans < 0.05
+    progress = [m.progress for m in out if m.status == "collecting"]
+    assert progress == sorted(progress) and 0.5 < max(progress) < 1.0  # "keep walking — 60 %"
+
+
+def test_two_tracks_that_fit_equally_well_are_not_guessed_between() -> None:
+    _, events = calibration_walk("clean", 4)
+    doubled = []
+    for t, message in events:
+        if isinstance(message, TrackList):
+            twin = message.tracks[0].model_copy(update={"track_id": 7})
+            message = message.model_copy(update={"tracks": [*message.tracks, twin]})
+        doubled.append((t, message))
+    out = run(CalibrationCore(), doubled)
+    assert not [m for m in out if m.status == "calibrated"]
+    assert any((m.failure_reason or "").startswith("ambiguous_ego") for m in out)
+
+
+def test_a_restart_serves_the_stored_transform_for_the_same_slam_session(tmp_path: Path) -> None:
+    _, events = calibration_walk("clean", 5)
+    final = last_calibrated(run(CalibrationCore(store=TransformStore(tmp_path)), events))
+    again = CalibrationCore(store=TransformStore(tmp_path))
+    first = again.on_pose(_pose("hs1", 100.0, np.zeros(3), 0.0, session="s1"))
+    assert first[0].status == "calibrated" and first[0].rotation_xyzw == final.rotation_xyzw
+    other_map = CalibrationCore(store=TransformStore(tmp_path)).on_pose(
+        _pose("hs1", 100.0, np.zeros(3), 0.0, session="s2")
+    )
+    assert other_map[0].status == "collecting"
+
+
+def test_a_slam_reset_or_a_pose_jump_starts_a_new_walk() -> None:
+    _, events = calibration_walk("clean", 6)
+    core = CalibrationCore()
+    last_calibrated(run(core, events))
+    t = events[-1][0]
+    reset = core.on_pose(_pose("hs1", t + 0.02, np.zeros(3), 0.0, session="s2"))
+    assert reset[0].status == "collecting" and reset[0].failure_reason.startswith("slam_reset")
+
+    core = CalibrationCore()
+    last_calibrated(run(core, events))
+    last_pose = next(m for _, m in reversed(events) if isinstance(m, HeadsetPose))
+    jumped = core.on_pose(_pose("hs1", last_pose.stamp_s + 0.014, np.array(last_pose.position_m) + 3.0, 0.0))
+    assert jumped[0].status == "collecting" and jumped[0].failure_reason.startswith("pose_jump")
+    assert core.counters["pose_jumps"] == 1
+
+
+def test_drift_between_headset_and_ego_track_is_flagged() -> None:
+    _, events = calibration_walk("clean", 8)
+    core = CalibrationCore(CalibrationConfig(full_refines=0))
+    last_calibrated(run(core, events[: len(events) * 2 // 3]))
+    drifted = []
+    for t, message in events[len(events) * 2 // 3 :]:
+        if isinstance(message, HeadsetPose):  # the SLAM map slides away slowly, no jump
+            shift = np.array([0.3, 0.3, 0.0]) * (t - events[len(events) * 2 // 3][0])
+            message = message.model_copy(update={"position_m": tuple(np.array(message.position_m) + shift)})
+        drifted.append((t, message))
+    out = run(core, drifted)
+    assert any(m.status == "drifting" and m.failure_reason.startswith("drift") for m in out)
+
+
+def test_commands_start_cancel_and_reset() -> None:
+    _, events = calibration_walk("clean", 9)
+    core = CalibrationCore(CalibrationConfig(auto_start=False))
+    assert core.on_pose(events[0][1])[0].status == "uncalibrated"  # type: ignore[arg-type]
+    command = CalibrationCommand(stamp_s=0.1, frame_id="hs1", headset_id="hs1", action="start")
+    assert core.on_command(command)[0].status == "collecting"
+    cancel = command.model_copy(update={"action": "cancel"})
+    assert core.on_command(cancel)[0].status == "uncalibrated"
+
+
+# --- multi-headset -----------------------------------------------------------------------------------
+
+
+def test_a_member_is_aligned_to_the_primary_by_the_reference_point_procedure() -> None:
+    result = multi_headset_trial(2)
+    assert result["ok"] and result["pose_err_m"] < 0.05 and result["rot_err_deg"] < 0.5
+
+
+def site_transform(headset: str, transform: RigidTransform, stamp: float = 0.0) -> FrameTransform:
+    return FrameTransform(
+        stamp_s=stamp,
+        frame_id=headset,
+        headset_id=headset,
+        source_frame="site",
+        slam_session_id="s1",
+        status="calibrated",
+        progress=1.0,
+        rotation_xyzw=transform.quaternion_xyzw(),
+        translation_m=transform.translation_tuple(),
+    )
+
+
+def test_when_every_member_is_lidar_calibrated_the_group_frame_is_the_site() -> None:
+    core = MultiHeadsetCore(SyncConfig(groups={"team": ("a", "b")}))
+    frames = {"a": RigidTransform.from_yaw(0.5, [1, 2, 0]), "b": RigidTransform.from_yaw(-2.0, [-4, 3, 0])}
+    for hid, frame in frames.items():
+        core.on_transform(site_transform(hid, frame))
+    site_point = np.array([3.0, 4.0, 1.6])
+    out = core.on_pose(_pose("b", 1.0, frames["b"].apply(site_point), 0.0))
+    shared = [m for m in out if isinstance(m, SharedPose)]
+    assert shared and shared[0].frame_id == "site"
+    assert np.allclose(shared[0].position_m, site_point, atol=1e-9)
+
+
+def test_a_slam_reset_marks_the_member_as_needing_re_anchoring() -> None:
+    core = MultiHeadsetCore(SyncConfig(groups={"team": ("a", "b")}))
+    for t in np.arange(0, 1, 1 / 72):
+        core.on_pose(_pose("a", t, np.array([t, 0, 1.6]), 0.0))
+        core.on_pose(_pose("b", t, np.array([t, 0, 1.6]), 0.0))
+    core.on_command(
+        GroupCommand(stamp_s=1.0, frame_id="team", group_id="team", headset_id="a", action="anchor")
+    )
+    out = core.on_pose(_pose("b", 1.01, np.array([1.0, 0, 1.6]), 0.0, session="s2"))
+    flagged = [m for m in out if isinstance(m, SharedPose)]
+    transforms = [m for m in out if isinstance(m, FrameTransform) and m.headset_id == "b"]
+    assert flagged and flagged[0].needs_reanchor
+    assert transforms[-1].status == "uncalibrated" and "reference point" in (
+        transforms[-1].failure_reason or ""
+    )
+
+
+def test_shared_pose_velocity_comes_from_the_member_poses() -> None:
+    core = MultiHeadsetCore(SyncConfig(groups={"solo": ("a",)}))
+    out = []
+    for t in np.arange(0, 1, 1 / 72):
+        out = core.on_pose(_pose("a", t, np.array([1.2 * t, -0.5 * t, 1.6]), 0.0))
+    shared = [m for m in out if isinstance(m, SharedPose)][-1]
+    assert shared.velocity_mps == pytest.approx((1.2, -0.5, 0.0), abs=1e-6)
+
+
+# --- the services on a real bus ------------------------------------------------------------------------
+
+
+def test_calibration_service_calibrates_and_serves_the_transform_after_a_restart(
+    processes, router_endpoint: str, tmp_path: Path
+) -> None:
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.topics import Topics
+    from tests.conftest import wait_until
+
+    topics = Topics("cal")
+    args = [
+        "--bus.site",
+        "cal",
+        "--bus.connect",
+        router_endpoint,
+        "--state_dir",
+        str(tmp_path),
+        "--instance",
+        "c1",
+    ]
+    truth, events = calibration_walk("clean", 10)
+    inbox = Inbox()
+    with open_bus(BusSettings(site="cal", connect=[router_endpoint])) as bus:
+        proc = processes.python("-m", "services.calibration", *args)
+        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("calibration", "c1"), 1.0)), 20.0)
+        bus.subscribe(topics.headset_transform("hs1"), inbox, depth=1000)
+        poses = bus.publisher(topics.headset_pose("hs1"), HeadsetPose, congestion="block")
+        tracks = bus.publisher(topics.tracks(), TrackList, congestion="block")
+        time.sleep(0.3)
+        started = time.monotonic()
+        for t, message in events:  # at four times real time
+            while time.monotonic() - started < t / 4:
+                time.sleep(0.002)
+            (poses if isinstance(message, HeadsetPose) else tracks).put(message)
+        received: list[FrameTransform] = []
+
+        def calibrated() -> bool:
+            while (sample := inbox.get(0.05)) is not None:
+                received.append(decode(sample.payload, FrameTransform))
+            return any(m.status == "calibrated" for m in received)
+
+        assert wait_until(calibrated, 15.0)
+        rot, trans = errors(last_calibrated(received), truth)
+        assert rot < 0.5 and trans < 0.05
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+        assert list(tmp_path.glob("hs1__s1.json"))
+
+        processes.python("-m", "services.calibration", *args)
+        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("calibration", "c1"), 1.0)), 20.0)
+        received.clear()
+        time.sleep(0.3)
+        poses.put(_pose("hs1", 1000.0, np.zeros(3), 0.0, session="s1"))
+        assert wait_until(calibrated, 10.0)
+
+
+def test_multi_headset_sync_service_publishes_shared_poses(processes, router_endpoint: str) -> None:
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.topics import Topics
+    from tests.conftest import wait_until
+
+    topics = Topics("mhs")
+    env = {"ARCAS_MULTI_HEADSET_SYNC__GROUPS": json.dumps({"team": ["a", "b"]})}
+    proc = processes.python(
+        "-m", "services.multi_headset_sync", "--bus.site", "mhs", "--bus.connect", router_endpoint, env=env
+    )
+    frames = {"a": RigidTransform.from_yaw(0.5, [1, 2, 0]), "b": RigidTransform.from_yaw(-2.0, [-4, 3, 0])}
+    inbox = Inbox()
+    with open_bus(BusSettings(site="mhs", connect=[router_endpoint])) as bus:
+        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("multi_headset_sync", "*"), 1.0)), 20.0)
+        bus.subscribe(topics.group_pose("team", "*"), inbox, depth=100)
+        pubs = {hid: bus.publisher(topics.headset_transform(hid), FrameTransform) for hid in frames}
+        poses = {hid: bus.publisher(topics.headset_pose(hid), HeadsetPose) for hid in frames}
+        time.sleep(0.3)
+        for hid, frame in frames.items():
+            pubs[hid].put(site_transform(hid, frame))
+        time.sleep(0.3)
+        site_point = np.array([2.0, -1.0, 1.6])
+        got: list[SharedPose] = []
+
+        def shared() -> bool:
+            poses["b"].put(_pose("b", time.time(), frames["b"].apply(site_point), 0.0))
+            while (sample := inbox.get(0.05)) is not None:
+                got.append(decode(sample.payload, SharedPose))
+            return bool(got)
+
+        assert wait_until(shared, 10.0)
+    assert got[-1].frame_id == "site" and np.allclose(got[-1].position_m, site_point, atol=1e-6)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0
+
+
+def test_eval_calibration_prints_every_case(processes) -> None:
+    proc = processes.python("-m", "arcas", "eval-calibration", "--seeds", "1", "--json")
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    report = json.loads(out.strip().splitlines()[-1])
+    assert set(report) == {"clean", "outliers", "clock_offset", "five_walkers", "multi_headset"}
+    assert report["clean"]["failures"] == 0 and report["clean"]["rot_err_deg_max"] < 0.5
+    assert report["multi_headset"]["pose_err_m_max"] < 0.05
