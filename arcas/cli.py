@@ -3,6 +3,8 @@
 arcas up                     router + all services, with liveliness and restarts
 arcas router                 an embedded Zenoh router
 arcas status [--json]        who is alive on a site, with counters
+arcas headset [options]      a reference headset client of the tcp_gateway
+arcas eval-calibration       calibration and group-sync errors on seeded walks
 arcas <service> [settings]   one service (lidar_ingest, detector, tracker, calibration,
                              multi_headset_sync, tcp_gateway); `arcas <service> --help` lists settings
 """
@@ -25,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "eval_calibration": "arcas.eval_calibration",
     "eval_detection": "arcas.eval_detection",
     "eval_tracking": "arcas.eval_tracking",
+    "headset": "arcas.headset",
 }
 
 

@@ -1,26 +1,129 @@
-"""Bus adapter of the gateway: tracks, transforms and shared poses in (TCP server: its own issue)."""
+"""Bus adapter of the gateway: tracks, transforms and shared poses in; headset poses and commands out.
+
+The headset server runs on its own asyncio loop in a thread; bus messages are handed to it with
+``call_soon_threadsafe``, so a slow headset never holds up the bus and the bus never blocks a socket.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import threading
 from collections.abc import Sequence
 
+from services.tcp_gateway.hazards import CueSettings
+from services.tcp_gateway.server import Gateway, GatewayConfig
 from services.tcp_gateway.settings import TcpGatewaySettings
-from shared.schemas import FrameTransform, SharedPose, TrackList
+from shared.bus import Bus, RawSample
+from shared.errors import ConfigError
+from shared.schemas import (
+    CalibrationCommand,
+    FrameTransform,
+    GroupCommand,
+    HeadsetPose,
+    SharedPose,
+    TrackList,
+)
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
 
 NAME = "tcp_gateway"
 
 
+class ZenohBusOut:
+    def __init__(self, bus: Bus) -> None:
+        topics = bus.topics
+        self._poses = bus.publishers(
+            topics.headset_pose, HeadsetPose, priority="interactive_high", express=True
+        )
+        self._calibrate = bus.publishers(topics.headset_command, CalibrationCommand, congestion="block")
+        self._group = bus.publishers(topics.group_command, GroupCommand, congestion="block")
+
+    def pose(self, pose: HeadsetPose) -> None:
+        self._poses.put((pose.headset_id,), pose)
+
+    def calibrate(self, command: CalibrationCommand) -> None:
+        self._calibrate.put((command.headset_id,), command)
+
+    def group(self, command: GroupCommand) -> None:
+        self._group.put((command.group_id, command.headset_id), command)
+
+
+def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
+    return GatewayConfig(
+        host=settings.host,
+        port=settings.port,
+        max_frame=settings.max_frame_bytes,
+        auth_timeout_s=settings.auth_timeout_s,
+        silence_timeout_s=settings.silence_timeout_s,
+        tokens=dict(settings.tokens),
+        open_access=settings.open_access,
+        cue=CueSettings(arrow_ttc_s=settings.arrow_ttc_s),
+    )
+
+
 def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
     topics = ctx.bus.topics
+    gateway = Gateway(config_from(ctx.settings), ZenohBusOut(ctx.bus), ctx.board)
+    loop = asyncio.new_event_loop()
+    started = threading.Event()
+    failure: list[BaseException] = []
+
+    def run() -> None:
+        asyncio.set_event_loop(loop)
+        try:
+            port = loop.run_until_complete(gateway.start())
+            ctx.board.set_state(port=port)
+        except OSError as exc:
+            failure.append(exc)
+            return
+        finally:
+            started.set()
+        loop.run_forever()
+        loop.close()
+
+    thread = threading.Thread(target=run, name="headset-server", daemon=True)
+    thread.start()
+    started.wait(10.0)
+    if failure:
+        raise ConfigError(f"cannot listen on {ctx.settings.host}:{ctx.settings.port}: {failure[0]}")
+
+    def shutdown() -> None:
+        if loop.is_running():
+            asyncio.run_coroutine_threadsafe(gateway.stop(), loop).result(5.0)
+            loop.call_soon_threadsafe(loop.stop)
+        thread.join(5.0)
+
+    ctx.on_shutdown(shutdown)
+
+    def on_tracks(tracks: TrackList, sample: RawSample) -> None:
+        loop.call_soon_threadsafe(gateway.on_tracks, tracks, sample.received_s)
+
+    def on_transform(transform: FrameTransform, sample: RawSample) -> None:
+        loop.call_soon_threadsafe(gateway.on_transform, transform)
+
+    def on_group_transform(transform: FrameTransform, sample: RawSample) -> None:
+        loop.call_soon_threadsafe(gateway.on_group_transform, transform)
+
+    def on_shared(pose: SharedPose, sample: RawSample) -> None:
+        loop.call_soon_threadsafe(gateway.on_shared_pose, pose)
+
+    def state() -> dict[str, object]:
+        return {
+            "connections": len(gateway.connections),
+            "headsets_calibrated": sum(s.site_to_headset is not None for s in gateway.headsets.values()),
+            "hazard_latency_ms": gateway.latency_ms.summary(),
+        }
+
+    ctx.board.add_state_provider(state)
     tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=4)
-    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=16)
-    shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=256)
+    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64)
+    group_transforms = ctx.bus.subscribe(topics.group_transform("*", "*"), ctx.inbox, depth=64)
+    shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512)
     return {
-        tracks: typed(ctx, TrackList, "track_lists_received"),
-        transforms: typed(ctx, FrameTransform, "transforms_received"),
-        shared: typed(ctx, SharedPose, "shared_poses_received"),
+        tracks: typed(ctx, TrackList, "track_lists_received", on_tracks),
+        transforms: typed(ctx, FrameTransform, "transforms_received", on_transform),
+        group_transforms: typed(ctx, FrameTransform, "group_transforms_received", on_group_transform),
+        shared: typed(ctx, SharedPose, "shared_poses_received", on_shared),
     }
 
 

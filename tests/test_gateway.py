@@ -1,0 +1,499 @@
+"""The headset gateway: hazard math against hand-computed cases, conventions, and the TCP server itself."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import struct
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from services.tcp_gateway import conventions
+from services.tcp_gateway.client import HeadsetClient
+from services.tcp_gateway.hazards import CueSettings, Targets, arrow, compute
+from services.tcp_gateway.protocol import HEADER, encode_frame
+from services.tcp_gateway.server import Gateway, GatewayConfig
+from shared.alignment import RigidTransform
+from shared.bus import StatusBoard
+from shared.schemas import Box, FrameTransform, SharedPose, Track, TrackList, TransformQuality
+
+# --- hazards -----------------------------------------------------------------------------------------
+
+
+def one(wearer_p, wearer_v, forward, p, v, cue=None):
+    return compute(
+        np.array(wearer_p, float),
+        np.array(wearer_v, float),
+        np.array(forward, float),
+        Targets(np.array([p], float), np.array([v], float)),
+        cue or CueSettings(),
+    )
+
+
+def test_ttc_and_eip_of_a_right_angle_crossing() -> None:
+    # Wearer walks +x at 1.5 m/s from the origin; a scooter comes down -y at 4 m/s from (6, 10).
+    cols = one([0, 0, 1.6], [1.5, 0, 0], [1, 0, 0], [6, 10, 1.0], [0, -4, 0])
+    assert cols.eip[0][:2] == pytest.approx([6.0, 0.0])
+    assert cols.ttc_s[0] == pytest.approx(6.0 / 1.5)
+    assert cols.ttc_other_s[0] == pytest.approx(10.0 / 4.0)
+    # Closest approach of the relative motion r = (6, 10), w = (-1.5, -4).
+    r, w = np.array([6.0, 10.0]), np.array([-1.5, -4.0])
+    t_star = -(r @ w) / (w @ w)
+    assert cols.closest_t_s[0] == pytest.approx(t_star)
+    assert cols.closest_dist_m[0] == pytest.approx(np.linalg.norm(r + w * t_star))
+
+
+def test_paths_that_do_not_cross_ahead_have_no_ttc() -> None:
+    parallel = one([0, 0, 0], [1, 0, 0], [1, 0, 0], [0, 3, 0], [1, 0, 0])
+    behind = one([0, 0, 0], [1, 0, 0], [1, 0, 0], [-5, 5, 0], [0, 1, 0])  # crossing point behind the wearer
+    assert math.isnan(parallel.ttc_s[0]) and math.isnan(behind.ttc_s[0])
+
+
+def test_a_standing_wearer_gets_the_target_ttc_to_the_nearest_point_of_its_path() -> None:
+    cols = one([0, 0, 0], [0, 0, 0], [1, 0, 0], [10, 2, 0], [-5, 0, 0])
+    assert math.isnan(cols.ttc_s[0]) and cols.ttc_other_s[0] == pytest.approx(2.0)
+    assert cols.eip[0][:2] == pytest.approx([0.0, 2.0])
+
+
+@pytest.mark.parametrize(
+    ("d", "theta", "expected"),
+    [
+        (2.0, 10.0, (False, None, None)),  # close, in view: the box is enough
+        (2.0, 60.0, (True, "right", "up")),  # close, just out of view on the right
+        (2.0, -60.0, (True, "left", "up")),
+        (2.0, 130.0, (True, "right", "down")),  # behind: |θ| ≥ 180 - 53
+        (2.0, -127.0, (True, "left", "down")),
+        (2.0, 126.9, (True, "right", "up")),
+        (3.0, 90.0, (True, "right", "up")),  # d ≤ 3 is close
+        (3.01, 90.0, (False, None, None)),  # far and out of view: no arrow (the paper's rule)
+        (1.0, 53.0, (False, None, None)),  # |θ| ≤ FoV/2 is in view
+    ],
+)
+def test_arrow_logic_follows_the_papers_algorithm(d: float, theta: float, expected: tuple) -> None:
+    assert arrow(d, theta, 106.0) == expected
+
+
+def test_bearing_is_positive_to_the_right_and_cues_follow() -> None:
+    right = one([0, 0, 0], [0, 0, 0], [1, 0, 0], [0, -2, 0], [0, 0, 0], CueSettings(arrow_ttc_s=None))
+    ahead = one([0, 0, 0], [0, 0, 0], [1, 0, 0], [5, 0.5, 0], [0, 0, 0], CueSettings(arrow_ttc_s=None))
+    assert right.bearing_deg[0] == pytest.approx(90.0) and right.cue == ["arrow"] and right.side == ["right"]
+    assert ahead.cue == ["box"]
+
+
+def test_an_out_of_view_hazard_beyond_3m_gets_an_arrow_when_its_ttc_is_short() -> None:
+    # Approaching from the left at 8 m, out of view, crossing the wearer's path in 2 s.
+    args = ([0, 0, 0], [1.4, 0, 0], [1, 0, 0], [2.8, 8, 0], [0, -4, 0])
+    assert one(*args, CueSettings(arrow_ttc_s=None)).cue == ["none"]
+    with_option = one(*args, CueSettings(arrow_ttc_s=4.0))
+    assert with_option.cue == ["arrow"] and with_option.side == ["left"]
+
+
+# --- conventions ---------------------------------------------------------------------------------------
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_unity_conversions_round_trip_and_agree_with_the_matrices(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    p_u = tuple(rng.normal(size=3) * 10)
+    q_u = tuple(Rotation.random(random_state=seed).as_quat())
+    p_rh = conventions.point_to_rh("unity", p_u)
+    assert np.allclose(conventions.points_from_rh("unity", np.array([p_rh]))[0], p_u)
+    q_rh = conventions.quat_to_rh("unity", q_u)
+    assert np.allclose(conventions.quat_from_rh("unity", q_rh), q_u)
+    m = conventions.UNITY_TO_RH
+    r_rh = m @ Rotation.from_quat(q_u).as_matrix() @ m.T
+    assert np.allclose(Rotation.from_quat(q_rh).as_matrix(), r_rh, atol=1e-9)
+    # The rotated point agrees whichever side of the boundary it is rotated on.
+    assert np.allclose(m @ (Rotation.from_quat(q_u).apply(p_u)), Rotation.from_quat(q_rh).apply(p_rh))
+    assert conventions.point_to_rh("rh_zup", p_rh) == pytest.approx(p_rh)
+
+
+def test_unity_forward_is_body_x_and_up_is_z() -> None:
+    assert conventions.point_to_rh("unity", (0, 0, 1)) == (1, 0, 0)  # forward
+    assert conventions.point_to_rh("unity", (0, 1, 0)) == (0, 0, 1)  # up
+    assert conventions.point_to_rh("unity", (1, 0, 0)) == (0, -1, 0)  # right
+    yaw = conventions.yaw_quats_from_rh("unity", np.array([0.7]))[0]
+    assert np.allclose(yaw, conventions.quat_from_rh("unity", tuple(Rotation.from_euler("z", 0.7).as_quat())))
+
+
+# --- the server ------------------------------------------------------------------------------------------
+
+
+class RecordingBus:
+    def __init__(self) -> None:
+        self.poses: list[Any] = []
+        self.commands: list[Any] = []
+        self.groups: list[Any] = []
+
+    def pose(self, pose: Any) -> None:
+        self.poses.append(pose)
+
+    def calibrate(self, command: Any) -> None:
+        self.commands.append(command)
+
+    def group(self, command: Any) -> None:
+        self.groups.append(command)
+
+
+def run_gateway(test: Callable[[Gateway, int, RecordingBus], Awaitable[None]], **config: Any) -> StatusBoard:
+    board = StatusBoard("tcp_gateway", "test")
+    bus = RecordingBus()
+
+    async def main() -> None:
+        cfg = GatewayConfig(host="127.0.0.1", port=0, tokens={"hs1": "secret", "hs2": "other"}, **config)
+        gateway = Gateway(cfg, bus, board)
+        port = await gateway.start()
+        try:
+            await asyncio.wait_for(test(gateway, port, bus), 30)
+        finally:
+            while RAW_WRITERS:
+                RAW_WRITERS.pop().close()
+            await gateway.stop()
+            await asyncio.sleep(0)
+
+    asyncio.run(main())
+    return board
+
+
+RAW_WRITERS: list[asyncio.StreamWriter] = []
+
+
+async def raw_connection(port: int) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    RAW_WRITERS.append(writer)  # closed when the test's gateway stops
+    return reader, writer
+
+
+async def read_frame(reader: asyncio.StreamReader, timeout: float = 5.0) -> dict[str, Any]:
+    (length,) = HEADER.unpack(await asyncio.wait_for(reader.readexactly(4), timeout))
+    return msgpack.unpackb(await asyncio.wait_for(reader.readexactly(length), timeout), raw=False)
+
+
+async def read_until(reader: asyncio.StreamReader, kind: str, timeout: float = 5.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while True:
+        frame = await read_frame(reader, max(0.05, deadline - time.monotonic()))
+        if frame["type"] == kind:
+            return frame
+
+
+def hello(headset_id: str = "hs1", token: str = "secret", **extra: Any) -> bytes:
+    return encode_frame({"type": "hello", "headset_id": headset_id, "token": token, "versions": [1], **extra})
+
+
+def standing(t: float) -> tuple[np.ndarray, float]:
+    return np.array([0.0, 0.0, 1.6]), 0.0
+
+
+@pytest.mark.parametrize(
+    ("garbage", "code"),
+    [
+        (struct.pack(">I", 10_000_000), "frame_too_large"),
+        (struct.pack(">I", 3) + b"\xc1\xc1\xc1", "bad_msgpack"),
+        (encode_frame([1, 2, 3]), "not_a_map"),  # type: ignore[arg-type]
+        (encode_frame({"kind": "hello"}), "no_type"),
+        (encode_frame({"type": "pose", "t": 0}), "hello_expected"),
+        (encode_frame({"type": "hello", "headset_id": "hs1", "versions": "one"}), "bad_field"),
+        (encode_frame({"type": "hello", "headset_id": "hs/1", "token": "x", "versions": [1]}), "bad_field"),
+        (hello(versions=[7]), "unsupported_version"),
+    ],
+)
+def test_malformed_frames_close_that_connection_only_with_a_reason(garbage: bytes, code: str) -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        good = HeadsetClient("hs1", standing, token="secret")
+        await good.connect("127.0.0.1", port)
+        reader, writer = await raw_connection(port)
+        writer.write(garbage)
+        error = await read_until(reader, "error")
+        assert error["code"] == code
+        assert await reader.read() == b""  # closed by the server
+        await asyncio.sleep(0.2)
+        assert not good.stats.closed and good.stats.welcome is not None
+        await good.close()
+
+    board = run_gateway(test)
+    assert board.rejected(code) == 1
+
+
+def test_bad_frames_after_hello_close_the_connection_and_are_counted() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        for bad in (
+            {"type": "pose", "t": 1.0, "p": [0, 0], "q": [0, 0, 0, 1]},
+            {"type": "pose", "t": 1.0, "p": [0, 0, float("nan")], "q": [0, 0, 0, 1]},
+            {"type": "pose", "t": 1.0, "p": [0, 0, 0], "q": [0, 0, 0, 2]},
+            {"type": "teleport"},
+            {"type": "calibrate", "action": "explode"},
+        ):
+            reader, writer = await raw_connection(port)
+            writer.write(hello() + encode_frame(bad))
+            await read_until(reader, "welcome")
+            assert (await read_until(reader, "error"))["code"] in ("bad_field", "unknown_type")
+            writer.close()
+
+    board = run_gateway(test)
+    assert board.rejected("bad_field") == 4 and board.rejected("unknown_type") == 1
+
+
+@settings(max_examples=30, deadline=None)
+@given(blob=st.binary(min_size=1, max_size=300))
+def test_random_bytes_never_break_the_server(blob: bytes) -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(blob)
+        writer.write_eof()
+        try:
+            while await asyncio.wait_for(reader.read(4096), 5):
+                pass
+        except ConnectionError:
+            pass
+        # The server still serves a proper client afterwards.
+        reader2, writer2 = await raw_connection(port)
+        writer2.write(hello())
+        assert (await read_until(reader2, "welcome"))["version"] == 1
+        writer2.close()
+
+    run_gateway(test, auth_timeout_s=0.5)
+
+
+def test_a_wrong_token_is_refused_and_a_silent_connection_gets_nothing() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello(token="guess"))
+        assert (await read_frame(reader))["code"] == "auth_failed"
+        silent_reader, _ = await raw_connection(port)
+        started = time.monotonic()
+        assert await asyncio.wait_for(silent_reader.read(), 5) == b""  # closed, not a byte sent
+        assert 0.4 < time.monotonic() - started < 3.0
+
+    board = run_gateway(test, auth_timeout_s=0.5)
+    assert board.rejected("auth_failed") == 1 and board.rejected("no_hello") == 1
+
+
+def test_a_headset_that_goes_silent_is_closed() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello())
+        await read_until(reader, "welcome")
+        heartbeat = await read_until(reader, "heartbeat", timeout=3)
+        assert heartbeat["t"] > 0
+        error = await read_until(reader, "error", timeout=5)
+        assert error["code"] == "heartbeat_timeout"
+
+    run_gateway(test, heartbeat_every_s=0.2, silence_timeout_s=1.0)
+
+
+def test_poses_reach_the_bus_in_server_time_and_right_handed_z_up() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs1", standing, token="secret", clock_offset_s=-50.0)
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(2.5)  # two pings for the clock offset
+        await client.close()
+        late = [p for p in bus.poses if p.stamp_s > bus.poses[0].stamp_s + 1.5]
+        assert late and all(abs(p.stamp_s - (p.device_stamp_s + 50.0)) < 0.05 for p in late)
+        expected = client.slam_frame.apply(np.array([0.0, 0.0, 1.6]))
+        assert np.allclose(late[-1].position_m, expected, atol=1e-6)
+        assert 60 < len(bus.poses) / 2.5 < 80  # 72 Hz
+
+    run_gateway(test)
+
+
+def tracks_at(
+    stamp: float, targets: list[tuple[int, tuple[float, float, float], tuple[float, float, float]]]
+) -> TrackList:
+    return TrackList(
+        stamp_s=stamp,
+        frame_id="site",
+        tracks=[
+            Track(
+                track_id=tid,
+                state="confirmed",
+                object_class="cyclist",
+                class_confidence=0.8,
+                position_m=p,
+                velocity_mps=v,
+                covariance=np.eye(6) * 0.01,
+                box=Box(center_m=p, size_m=(1.6, 0.6, 1.7), yaw_rad=0.3),
+                age_s=1.0,
+                hits=5,
+                misses=0,
+            )
+            for tid, p, v in targets
+        ],
+    )
+
+
+def calibrated(headset: str, frame: RigidTransform, ego: int | None = None) -> FrameTransform:
+    return FrameTransform(
+        stamp_s=time.time(),
+        frame_id=headset,
+        headset_id=headset,
+        source_frame="site",
+        slam_session_id="s1",
+        status="calibrated",
+        progress=1.0,
+        rotation_xyzw=frame.quaternion_xyzw(),
+        translation_m=frame.translation_tuple(),
+        quality=TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof", ego_track_id=ego),
+    )
+
+
+@pytest.mark.parametrize("convention", ["unity", "rh_zup"])
+def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(convention: str) -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs1", standing, token="secret", convention=convention)  # type: ignore[arg-type]
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.3)
+        gateway.on_transform(calibrated("hs1", client.slam_frame, ego=1))
+        now = time.time()
+        gateway.on_tracks(
+            tracks_at(now, [(1, (0.0, 0.0, 0.9), (0, 0, 0)), (2, (4.0, 1.0, 0.85), (0, 0, 0))]), now
+        )
+        await asyncio.sleep(0.2)
+        frame = client.stats.last_hazards
+        assert frame is not None and [i["id"] for i in frame["items"]] == [2]
+        item = frame["items"][0]
+        expected_rh = client.slam_frame.apply(np.array([4.0, 1.0, 0.85]))
+        got_rh = conventions.point_to_rh(convention, item["p"])  # type: ignore[arg-type]
+        assert np.allclose(got_rh, expected_rh, atol=1e-6)
+        assert item["distance_m"] == pytest.approx(math.hypot(4.0, 1.0), abs=1e-6)
+        assert item["cue"]["kind"] == "box" and item["source"] == "lidar" and item["class"] == "cyclist"
+        assert client.stats.calibration is not None and client.stats.calibration["status"] == "calibrated"
+        await client.close()
+
+    run_gateway(test)
+
+
+def test_tracks_are_predicted_to_the_send_time() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs1", standing, token="secret", convention="rh_zup")
+        client.slam_frame = RigidTransform.identity()
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.4)
+        gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
+        stamp = time.time() - 0.5  # half a second old
+        gateway.on_tracks(tracks_at(stamp, [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))]), time.time())
+        await asyncio.sleep(0.2)
+        frame = client.stats.last_hazards
+        assert frame is not None
+        x = frame["items"][0]["p"][0]
+        assert x == pytest.approx(10.0 - 4.0 * (frame["t"] - stamp), abs=1e-6)
+        assert frame["items"][0]["ttc_other_s"] == pytest.approx(x / 4.0, abs=0.1)
+        await client.close()
+
+    run_gateway(test)
+
+
+def test_teammates_come_as_hazards_and_are_not_duplicated_by_lidar_tracks() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs1", standing, token="secret", group="team", convention="rh_zup")
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.3)
+        assert bus.groups and bus.groups[0].action == "join"
+        member_to_group = client.slam_frame.inverse()  # the group frame is the site here
+        gateway.on_group_transform(
+            calibrated("hs1", member_to_group).model_copy(update={"frame_id": "site", "group_id": "team"})
+        )
+
+        def teammate(p: tuple[float, float, float]) -> SharedPose:
+            return SharedPose(
+                stamp_s=time.time(),
+                frame_id="site",
+                group_id="team",
+                headset_id="hs2",
+                position_m=p,
+                orientation_xyzw=(0, 0, 0, 1),
+                velocity_mps=(0.0, -1.0, 0.0),
+            )
+
+        gateway.on_shared_pose(teammate((2.0, 5.0, 1.6)))
+        await asyncio.sleep(0.3)  # no LiDAR: the idle timer sends teammates
+        items = client.stats.last_hazards["items"]  # type: ignore[index]
+        assert [i["source"] for i in items] == ["teammate"] and items[0]["id"] == "hs2"
+        gateway.on_transform(calibrated("hs1", client.slam_frame))
+        now = time.time()
+        gateway.on_tracks(tracks_at(now, [(9, (2.2, 5.1, 0.9), (0.0, -1.0, 0.0))]), now)
+        await asyncio.sleep(0.1)
+        items = client.stats.last_hazards["items"]  # type: ignore[index]
+        assert [i["source"] for i in items] == ["lidar"]
+        await client.close()
+
+    run_gateway(test)
+
+
+def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello(convention="rh_zup"))
+        await read_until(reader, "welcome")
+        for _k in range(5):
+            writer.write(
+                encode_frame({"type": "pose", "t": time.time(), "p": [0, 0, 1.6], "q": [0, 0, 0, 1]})
+            )
+            await asyncio.sleep(0.01)
+        gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
+        targets = [(k, (5.0 + k, 1.0, 0.9), (0.0, 0.0, 0.0)) for k in range(40)]
+        for n in range(3000):  # far more than the socket buffers hold while nobody reads
+            gateway.on_tracks(tracks_at(time.time(), targets), time.time())
+            if n % 50 == 0:
+                writer.write(encode_frame({"type": "heartbeat"}))
+                await asyncio.sleep(0)
+        conn = gateway.connections["hs1"]
+        assert conn.writer.transport.get_write_buffer_size() < 4 * gateway.config.write_buffer_limit
+        assert gateway.board.counter("hazard_frames_dropped") > 0
+        # Reading again, the last frame is the newest one.
+        seqs = []
+        while True:
+            try:
+                frame = await read_frame(reader, timeout=1.0)
+            except TimeoutError:
+                break
+            if frame["type"] == "hazards":
+                seqs.append(frame["seq"])
+        assert seqs[-1] == conn.seq
+
+    run_gateway(test)
+
+
+def test_a_reconnecting_headset_resumes_its_session_and_calibration() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs1", standing, token="secret")
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.3)
+        gateway.on_transform(calibrated("hs1", client.slam_frame))
+        await asyncio.sleep(0.1)
+        first = client.stats.welcome
+        await client.close()
+        client.stats.calibration = None
+        await client.connect("127.0.0.1", port, resume=True)
+        await asyncio.sleep(0.3)
+        assert client.stats.welcome["resumed"] and client.stats.welcome["session_id"] == first["session_id"]  # type: ignore[index]
+        assert client.stats.calibration is not None and client.stats.calibration["status"] == "calibrated"
+        await client.close()
+
+    board = run_gateway(test)
+    assert board.counter("sessions_resumed") == 1
+
+
+def test_calibrate_and_group_frames_become_bus_commands() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello(group="team", primary=True))
+        await read_until(reader, "welcome")
+        writer.write(encode_frame({"type": "calibrate", "action": "start"}))
+        writer.write(encode_frame({"type": "group", "action": "anchor"}))
+        writer.write(encode_frame({"type": "ping", "t0": 5.0}))
+        pong = await read_until(reader, "pong")
+        assert pong["t0"] == 5.0 and pong["t2"] >= pong["t1"]
+        assert [c.action for c in bus.commands] == ["start"]
+        assert [(g.action, g.primary) for g in bus.groups] == [("join", True), ("anchor", False)]
+
+    run_gateway(test)
