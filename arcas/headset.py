@@ -5,8 +5,8 @@ calibration walk), sends poses at 72 Hz in its own random SLAM frame (Unity conv
 lets the gateway calibrate it, and logs what it would show (boxes in view, arrows, TTC) with
 timestamps. Examples:
 
-  arcas headset --gateway 127.0.0.1:7400 --id hs1 --token secret --walk 2,3
-  arcas headset --gateway 127.0.0.1:7400 --id hs1 --scene ped_scooter --agent pedestrian --seed 4
+  arcas headset --gateway 127.0.0.1:7800 --id hs1 --token secret --walk 2,3
+  arcas headset --gateway 127.0.0.1:7800 --id hs1 --scene ped_scooter --agent pedestrian --seed 4
 """
 
 from __future__ import annotations
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="arcas headset", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--gateway", default="127.0.0.1:7400", help="HOST:PORT of the tcp_gateway")
+    parser.add_argument("--gateway", default="127.0.0.1:7800", help="HOST:PORT of the tcp_gateway")
     parser.add_argument("--id", default="hs1", help="headset id (letters, digits, _ - .)")
     parser.add_argument("--token", default="", help="auth token the gateway has for this id")
     parser.add_argument("--scene", help="follow an agent of this simulator scene (shipped name or YAML)")

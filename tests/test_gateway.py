@@ -365,7 +365,7 @@ def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(c
         got_rh = conventions.point_to_rh(convention, item["p"])  # type: ignore[arg-type]
         assert np.allclose(got_rh, expected_rh, atol=1e-6)
         assert item["distance_m"] == pytest.approx(math.hypot(4.0, 1.0), abs=1e-6)
-        assert item["cue"]["kind"] == "box" and item["source"] == "lidar" and item["class"] == "cyclist"
+        assert item["cue"] == "box" and item["source"] == "lidar" and item["class"] == "cyclist"
         assert client.stats.calibration is not None and client.stats.calibration["status"] == "calibrated"
         await client.close()
 
@@ -497,3 +497,48 @@ def test_calibrate_and_group_frames_become_bus_commands() -> None:
         assert [(g.action, g.primary) for g in bus.groups] == [("join", True), ("anchor", False)]
 
     run_gateway(test)
+
+
+def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoint: str) -> None:
+    import signal
+
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.schemas import HeadsetPose, decode
+    from shared.topics import Topics
+    from tests.conftest import free_port, wait_until
+
+    topics = Topics("gw")
+    port = free_port()
+    proc = processes.python(
+        "-m", "services.tcp_gateway", "--bus.site", "gw", "--bus.connect", router_endpoint,
+        "--port", str(port), "--host", "127.0.0.1", "--tokens", '{"hs1": "secret"}',
+    )  # fmt: skip
+    inbox = Inbox()
+    with open_bus(BusSettings(site="gw", connect=[router_endpoint])) as bus:
+        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("tcp_gateway", "*"), 1.0)), 20.0)
+        bus.subscribe(topics.headset_pose("hs1"), inbox, depth=1000)
+        transforms = bus.publisher(topics.headset_transform("hs1"), FrameTransform)
+        tracks = bus.publisher(topics.tracks(), TrackList)
+
+        async def headset() -> HeadsetClient:
+            client = HeadsetClient("hs1", standing, token="secret")
+            await client.connect("127.0.0.1", port)
+            await asyncio.sleep(0.5)
+            transforms.put(calibrated("hs1", client.slam_frame))
+            for _ in range(10):
+                now = time.time()
+                tracks.put(tracks_at(now, [(3, (6.0, 2.0, 0.9), (-2.0, 0.0, 0.0))]))
+                await asyncio.sleep(0.1)
+            await client.close()
+            return client
+
+        client = asyncio.run(headset())
+        poses = []
+        while (sample := inbox.get(0.2)) is not None:
+            poses.append(decode(sample.payload, HeadsetPose))
+    assert client.stats.calibration is not None and client.stats.calibration["status"] == "calibrated"
+    assert client.stats.hazard_frames >= 5 and client.stats.last_hazards is not None
+    assert client.stats.last_hazards["items"][0]["id"] == 3
+    assert len(poses) > 50 and poses[-1].headset_id == "hs1"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0

@@ -5,6 +5,7 @@ arcas bench ingest --rate 1508 --duration 60   UDP -> lidar_ingest process -> bu
 arcas bench sim [--scene busy]                 simulator speed as a factor of real time, one core
 arcas bench detector                           detector ms per revolution vs clustering all non-ground points
 arcas bench tracker                            tracker ms per update, 50 tracks x 50 detections
+arcas bench gateway --clients 100 --duration 60   headset gateway: bus -> hazards on 100 sockets vs a relay
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ BENCHES = {
     "sim": "arcas.bench.sim",
     "detector": "arcas.bench.detector",
     "tracker": "arcas.bench.tracker",
+    "gateway": "arcas.bench.gateway",
 }
 
 

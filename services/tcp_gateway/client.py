@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,10 +18,9 @@ from typing import Any
 
 import msgpack
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from services.tcp_gateway import conventions
-from services.tcp_gateway.protocol import HEADER, Convention, encode_frame
+from services.tcp_gateway.protocol import HEADER, ITEM_FIELDS, Convention, encode_frame
 from shared.alignment import RigidTransform
 
 log = logging.getLogger(__name__)
@@ -59,6 +59,7 @@ class HeadsetClient:
         slam_session: str = "s1",
         on_hazards: Callable[[dict[str, Any]], None] | None = None,
         keep_latency: bool = True,
+        decode_items: bool = True,
     ) -> None:
         rng = np.random.default_rng(seed)
         self.headset_id = headset_id
@@ -73,6 +74,7 @@ class HeadsetClient:
         self.slam_session = slam_session
         self.on_hazards = on_hazards
         self.keep_latency = keep_latency
+        self.decode_items = decode_items  # items as dicts keyed by the welcome's hazard_fields
         self.slam_frame = RigidTransform.from_yaw(rng.uniform(-np.pi, np.pi), [*rng.uniform(-10, 10, 2), 0.0])
         self._slam_yaw = float(np.arctan2(self.slam_frame.rotation[1, 0], self.slam_frame.rotation[0, 0]))
         self.stats = ClientStats()
@@ -89,13 +91,14 @@ class HeadsetClient:
 
     def pose_frame(self, t_server: float) -> dict[str, Any]:
         eye, yaw = self.trajectory(t_server)
-        p_rh = self.slam_frame.apply(eye)
-        q_rh = Rotation.from_euler("z", yaw + self._slam_yaw).as_quat()
+        x, y, z = (float(c) for c in self.slam_frame.rotation @ eye + self.slam_frame.translation)
+        half = (yaw + self._slam_yaw) / 2.0  # a gravity-aligned headset: yaw only, in closed form
+        q_rh = (0.0, 0.0, math.sin(half), math.cos(half))
         if self.convention == "unity":
-            p = conventions.points_from_rh("unity", p_rh[None])[0].tolist()
-            q = list(conventions.quat_from_rh("unity", tuple(q_rh)))
+            p = [-y, z, x]  # conventions.RH_TO_UNITY, written out: this runs 72 times a second
+            q = list(conventions.quat_from_rh("unity", q_rh))
         else:
-            p, q = p_rh.tolist(), q_rh.tolist()
+            p, q = [x, y, z], list(q_rh)
         return {
             "type": "pose",
             "t": t_server + self.clock_offset_s,
@@ -153,6 +156,9 @@ class HeadsetClient:
                 await asyncio.sleep(max(0.0, next_t - time.monotonic()))
         except (ConnectionError, OSError):
             return
+        except Exception:
+            log.exception("%s: the pose loop failed", self.headset_id)
+            raise
 
     async def _receive(self, reader: asyncio.StreamReader) -> None:
         try:
@@ -178,11 +184,15 @@ class HeadsetClient:
             )
         elif kind == "hazards":
             self.stats.hazard_frames += 1
-            self.stats.last_hazards = message
             if self.keep_latency:
                 self.stats.receive_latency_ms.append((now - message["t"]) * 1e3)
+            if not self.decode_items:
+                return
+            fields = (self.stats.welcome or {}).get("hazard_fields", ITEM_FIELDS)
+            message["items"] = [dict(zip(fields, item, strict=True)) for item in message["items"]]
+            self.stats.last_hazards = message
             for item in message["items"]:
-                if item["cue"]["kind"] != "none":
+                if item["cue"] != "none":
                     self.stats.first_hazard_s.setdefault(item["id"], now)
             if self.on_hazards is not None:
                 self.on_hazards(message)
@@ -195,14 +205,11 @@ class HeadsetClient:
 
 def describe(message: dict[str, Any]) -> str:
     """One line of what the wearer would see: boxes in view, arrows, the nearest TTC."""
-    boxes = [i for i in message["items"] if i["cue"]["kind"] == "box"]
-    arrows = [i for i in message["items"] if i["cue"]["kind"] == "arrow"]
+    boxes = [i for i in message["items"] if i["cue"] == "box"]
+    arrows = [i for i in message["items"] if i["cue"] == "arrow"]
     ttcs = [i["ttc_s"] for i in message["items"] if i["ttc_s"] is not None]
     parts = [f"{len(boxes)} box(es)"]
-    parts += [
-        f"arrow {a['cue']['side']}/{a['cue']['vertical']} {a['class']} {a['distance_m']:.1f} m"
-        for a in arrows
-    ]
+    parts += [f"arrow {a['side']}/{a['vertical']} {a['class']} {a['distance_m']:.1f} m" for a in arrows]
     if ttcs:
         parts.append(f"TTC {min(ttcs):.1f} s")
     return ", ".join(parts)

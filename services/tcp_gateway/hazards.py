@@ -1,10 +1,10 @@
-"""What each headset is warned about, pure: targets and the wearer in, hazard items out.
+"""What each headset is warned about, pure: targets and wearers in, hazard columns out.
 
-All geometry is in the headset's own SLAM frame (right-handed, z up, body x forward) and in the
+All geometry is in each headset's own SLAM frame (right-handed, z up, body x forward) and in the
 horizontal plane, where people and vehicles meet. Definitions (the paper's where it gives one):
 
 - EIP: where the two straight-line extrapolations of wearer and target cross; ``ttc_s = d_EIP / v``
-  for the wearer and ``ttc_other_s`` for the target (the paper's TTC). None when the paths do not
+  for the wearer and ``ttc_other_s`` for the target (the paper's TTC). NaN when the paths do not
   cross ahead of both. A standing wearer (under 0.2 m/s) has no TTC; the EIP is then the point of the
   target's path nearest the wearer.
 - Closest approach: of the relative motion, ``t* = max(0, -r·w / |w|²)``, ``d* = |r + w t*|``.
@@ -13,6 +13,9 @@ horizontal plane, where people and vehicles meet. Definitions (the paper's where
   within 3 m and |θ| > FoV/2 gets an arrow (side right if θ > 0, vertical up if |θ| < 180° − FoV/2,
   else down); optionally also an out-of-view target beyond 3 m whose TTC is under a threshold. A
   target in view gets its world-locked box; others ``none``.
+
+``compute_batch`` does every headset × target pair of one track update in one pass of array
+operations: the gateway's cost per update is then nearly independent of the number of headsets.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import numpy as np
 
 STANDING_MPS = 0.2
 CLOSE_M = 3.0
+RISKS = ("low", "medium", "high")
+CUES = ("none", "box", "arrow")
 
 
 @dataclass(frozen=True)
@@ -44,24 +49,19 @@ class Targets:
 
 @dataclass(frozen=True)
 class HazardColumns:
+    """(H, M) arrays: one row per headset, one column per target."""
+
     distance_m: np.ndarray
     bearing_deg: np.ndarray
     ttc_s: np.ndarray  # nan where undefined
     ttc_other_s: np.ndarray
-    eip: np.ndarray  # (n, 3), nan rows where undefined
+    eip: np.ndarray  # (H, M, 3), nan where undefined
     closest_dist_m: np.ndarray
     closest_t_s: np.ndarray
-    risk: list[str]
-    cue: list[str]  # "box", "arrow" or "none"
-    side: list[str | None]
-    vertical: list[str | None]
-
-
-def bearing_deg(forward: np.ndarray, rel: np.ndarray) -> np.ndarray:
-    """Signed horizontal angle from ``forward`` to each ``rel``, degrees, positive to the right."""
-    dot = forward[0] * rel[:, 0] + forward[1] * rel[:, 1]
-    cross = forward[0] * rel[:, 1] - forward[1] * rel[:, 0]  # positive: to the left (counter-clockwise)
-    return np.asarray(-np.degrees(np.arctan2(cross, dot)))
+    risk: np.ndarray  # index into RISKS
+    cue: np.ndarray  # index into CUES
+    side_right: np.ndarray  # bool: arrow on the right
+    vertical_up: np.ndarray  # bool: arrow up
 
 
 def arrow(
@@ -77,69 +77,121 @@ def arrow(
     return True, side, vertical
 
 
+def compute_batch(
+    wearer_p: np.ndarray,
+    wearer_v: np.ndarray,
+    forward: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    fov_deg: np.ndarray,
+    close_m: float = CLOSE_M,
+    arrow_ttc_s: float | None = 4.0,
+) -> HazardColumns:
+    """wearer_p, wearer_v, forward (H, 3); targets p, v (H, M, 3); fov_deg (H,)."""
+    with np.errstate(divide="ignore", invalid="ignore"):  # undefined cases become NaN, then masks
+        return _compute_batch(wearer_p, wearer_v, forward, p, v, fov_deg, close_m, arrow_ttc_s)
+
+
+def _compute_batch(
+    wearer_p: np.ndarray,
+    wearer_v: np.ndarray,
+    forward: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    fov_deg: np.ndarray,
+    close_m: float,
+    arrow_ttc_s: float | None,
+) -> HazardColumns:
+    wx, wy, wz = wearer_p[:, 0:1], wearer_p[:, 1:2], wearer_p[:, 2:3]
+    ux, uy = wearer_v[:, 0:1], wearer_v[:, 1:2]
+    fx, fy = forward[:, 0:1], forward[:, 1:2]
+    px, py = p[:, :, 0], p[:, :, 1]
+    vx, vy = v[:, :, 0], v[:, :, 1]
+    rx, ry = px - wx, py - wy
+    distance = np.hypot(rx, ry)
+    # Positive to the right: clockwise from forward, seen from above.
+    theta = -np.degrees(np.arctan2(fx * ry - fy * rx, fx * rx + fy * ry))
+
+    # Walking wearer: wearer_p + s wearer_v = p + u v, Cramer's rule.
+    det = -ux * vy + uy * vx
+    s = (-rx * vy + ry * vx) / det
+    u = (ux * ry - uy * rx) / det
+    crossing = (np.abs(det) > 1e-6) & (s >= 0) & (u >= 0)
+    # Standing wearer: the point of the target's path nearest the wearer.
+    speed2 = vx * vx + vy * vy
+    u_near = -(rx * vx + ry * vy) / speed2
+    nearest = (speed2 > STANDING_MPS**2) & (u_near >= 0)
+    walking = np.hypot(ux, uy) >= STANDING_MPS  # (H, 1)
+    ttc = np.where(walking & crossing, s, np.nan)
+    ttc_other = np.where(walking, np.where(crossing, u, np.nan), np.where(nearest, u_near, np.nan))
+    eip_x = np.where(walking, wx + s * ux, px + u_near * vx)
+    eip_y = np.where(walking, wy + s * uy, py + u_near * vy)
+    defined = ~np.isnan(ttc_other)
+    eip = np.where(
+        defined[:, :, None], np.stack([eip_x, eip_y, np.broadcast_to(wz, eip_x.shape)], axis=2), np.nan
+    )
+
+    wrx, wry = vx - ux, vy - uy
+    w2 = wrx * wrx + wry * wry
+    t_star = np.where(w2 > 1e-9, -(rx * wrx + ry * wry) / w2, 0.0)
+    t_star = np.maximum(t_star, 0.0)
+    closest = np.hypot(rx + wrx * t_star, ry + wry * t_star)
+    risk = np.where((closest <= 1.5) & (t_star <= 3.0), 2, np.where((closest <= 3.0) & (t_star <= 6.0), 1, 0))
+
+    half = (fov_deg / 2.0)[:, None]
+    abs_theta = np.abs(theta)
+    out_of_view = abs_theta > half
+    active = (distance <= close_m) & out_of_view
+    if arrow_ttc_s is not None:
+        soonest = np.fmin(ttc, ttc_other)  # NaN only where both are
+        active |= out_of_view & (soonest < arrow_ttc_s)
+    cue = np.where(active, 2, np.where(out_of_view, 0, 1))
+    return HazardColumns(
+        distance, theta, ttc, ttc_other, eip, closest, t_star, risk, cue, theta > 0, abs_theta < 180.0 - half
+    )
+
+
+@dataclass(frozen=True)
+class HazardList:
+    """One headset's hazards with the cue as names, for callers that want one headset at a time."""
+
+    distance_m: np.ndarray
+    bearing_deg: np.ndarray
+    ttc_s: np.ndarray
+    ttc_other_s: np.ndarray
+    eip: np.ndarray
+    closest_dist_m: np.ndarray
+    closest_t_s: np.ndarray
+    risk: list[str]
+    cue: list[str]
+    side: list[str | None]
+    vertical: list[str | None]
+
+
 def compute(
     wearer_p: np.ndarray, wearer_v: np.ndarray, forward: np.ndarray, targets: Targets, cue: CueSettings
-) -> HazardColumns:
-    p = targets.position
-    v = targets.velocity
-    rel = p - wearer_p
-    distance = np.hypot(rel[:, 0], rel[:, 1])
-    theta = bearing_deg(forward, rel)
-    n = len(p)
-
-    # EIP: wearer_p + s wearer_v = p + u v (horizontal), solved by Cramer's rule.
-    ttc = np.full(n, np.nan)
-    ttc_other = np.full(n, np.nan)
-    eip = np.full((n, 3), np.nan)
-    wearer_speed = float(np.hypot(wearer_v[0], wearer_v[1]))
-    if wearer_speed >= STANDING_MPS:
-        det = -wearer_v[0] * v[:, 1] + wearer_v[1] * v[:, 0]
-        ok = np.abs(det) > 1e-6
-        safe = np.where(ok, det, 1.0)
-        s = (-rel[:, 0] * v[:, 1] + rel[:, 1] * v[:, 0]) / safe
-        u = (wearer_v[0] * rel[:, 1] - wearer_v[1] * rel[:, 0]) / safe
-        ok &= (s >= 0) & (u >= 0)
-        ttc = np.where(ok, s, np.nan)
-        ttc_other = np.where(ok, u, np.nan)
-        eip = np.where(ok[:, None], wearer_p + np.outer(s, wearer_v), np.nan)
-        eip[:, 2] = np.where(ok, wearer_p[2], np.nan)
-    else:
-        speed2 = v[:, 0] ** 2 + v[:, 1] ** 2
-        moving = speed2 > STANDING_MPS**2
-        u = np.where(
-            moving, -(rel[:, 0] * v[:, 0] + rel[:, 1] * v[:, 1]) / np.where(moving, speed2, 1.0), np.nan
-        )
-        ok = moving & (u >= 0)
-        ttc_other = np.where(ok, u, np.nan)
-        eip = np.where(ok[:, None], p + v * np.where(ok, u, 0.0)[:, None], np.nan)
-        eip[:, 2] = np.where(ok, wearer_p[2], np.nan)
-
-    w = v - wearer_v
-    w2 = w[:, 0] ** 2 + w[:, 1] ** 2
-    t_star = np.where(
-        w2 > 1e-9, -(rel[:, 0] * w[:, 0] + rel[:, 1] * w[:, 1]) / np.where(w2 > 1e-9, w2, 1.0), 0.0
+) -> HazardList:
+    cols = compute_batch(
+        wearer_p[None],
+        wearer_v[None],
+        forward[None],
+        targets.position[None],
+        targets.velocity[None],
+        np.array([cue.fov_deg]),
+        cue.close_m,
+        cue.arrow_ttc_s,
     )
-    t_star = np.maximum(t_star, 0.0)
-    closest = np.hypot(rel[:, 0] + w[:, 0] * t_star, rel[:, 1] + w[:, 1] * t_star)
-
-    risks: list[str] = []
-    cues: list[str] = []
-    sides: list[str | None] = []
-    verticals: list[str | None] = []
-    half = cue.fov_deg / 2
-    for i in range(n):
-        d_star, t_s = closest[i], t_star[i]
-        risks.append(
-            "high" if d_star <= 1.5 and t_s <= 3.0 else "medium" if d_star <= 3.0 and t_s <= 6.0 else "low"
-        )
-        active, side, vertical = arrow(float(distance[i]), float(theta[i]), cue.fov_deg, cue.close_m)
-        if not active and cue.arrow_ttc_s is not None and abs(theta[i]) > half:
-            soonest = np.nanmin([ttc[i], ttc_other[i], np.inf])
-            if soonest < cue.arrow_ttc_s:
-                active = True
-                side = "right" if theta[i] > 0 else "left"
-                vertical = "up" if abs(theta[i]) < 180.0 - half else "down"
-        cues.append("arrow" if active else "box" if abs(theta[i]) <= half else "none")
-        sides.append(side)
-        verticals.append(vertical)
-    return HazardColumns(distance, theta, ttc, ttc_other, eip, closest, t_star, risks, cues, sides, verticals)
+    arrows = cols.cue[0] == 2
+    return HazardList(
+        cols.distance_m[0],
+        cols.bearing_deg[0],
+        cols.ttc_s[0],
+        cols.ttc_other_s[0],
+        cols.eip[0],
+        cols.closest_dist_m[0],
+        cols.closest_t_s[0],
+        [RISKS[r] for r in cols.risk[0]],
+        [CUES[c] for c in cols.cue[0]],
+        [("right" if r else "left") if a else None for a, r in zip(arrows, cols.side_right[0], strict=True)],
+        [("up" if u else "down") if a else None for a, u in zip(arrows, cols.vertical_up[0], strict=True)],
+    )

@@ -22,6 +22,28 @@ DEFAULT_MAX_FRAME = 64 * 1024
 
 Convention = Literal["unity", "rh_zup"]
 
+# One hazard item is a msgpack array in this order (docs/protocol.md; also sent in ``welcome``).
+ITEM_FIELDS = (
+    "id",
+    "source",
+    "class",
+    "p",
+    "v",
+    "size",
+    "q",
+    "distance_m",
+    "bearing_deg",
+    "ttc_s",
+    "ttc_other_s",
+    "eip",
+    "closest_dist_m",
+    "closest_t_s",
+    "risk",
+    "cue",
+    "side",
+    "vertical",
+)
+
 
 class ProtocolError(Exception):
     """A frame or a session step the server refuses; ``code`` goes into the ``error`` frame."""

@@ -16,19 +16,18 @@ import logging
 import time
 import uuid
 from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from services.tcp_gateway import conventions
-from services.tcp_gateway.hazards import CueSettings, Targets, compute
+from services.tcp_gateway.hazards import CUES, RISKS, CueSettings, compute_batch
 from services.tcp_gateway.protocol import (
     CLIENT_FRAMES,
     DEFAULT_MAX_FRAME,
     HEADER,
+    ITEM_FIELDS,
     PROTOCOL_VERSIONS,
     Calibrate,
     Convention,
@@ -56,7 +55,7 @@ from shared.service.timings import Timings
 
 log = logging.getLogger(__name__)
 
-TEAMMATE_SIZE_M = (0.5, 0.5, 1.8)
+TEAMMATE_SIZE_M = [0.5, 0.5, 1.8]
 
 
 class BusOut(Protocol):
@@ -68,7 +67,7 @@ class BusOut(Protocol):
 @dataclass(frozen=True)
 class GatewayConfig:
     host: str = "0.0.0.0"
-    port: int = 7400
+    port: int = 7800
     max_frame: int = DEFAULT_MAX_FRAME
     auth_timeout_s: float = 3.0
     heartbeat_every_s: float = 1.0
@@ -100,7 +99,9 @@ class HeadsetState:
     calibration: dict[str, Any] | None = None
     group_frame: str | None = None
     member_to_group: RigidTransform | None = None
-    poses: deque[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=lambda: deque(maxlen=32))
+    poses: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = field(
+        default_factory=lambda: deque(maxlen=32)
+    )
 
 
 class Connection:
@@ -127,7 +128,9 @@ class Gateway:
         self.headsets: dict[str, HeadsetState] = {}
         self.connections: dict[str, Connection] = {}  # by headset id, authenticated only
         self.teammates: dict[tuple[str, str], SharedPose] = {}
-        self.latency_ms = Timings()
+        self.latency_ms = Timings(window=200_000)  # a whole benchmark run of frames
+        self.queue_ms = Timings()  # track list on the bus -> its broadcast starts
+        self.broadcast_ms = Timings()  # one broadcast to every headset
         self.last_tracks_s = 0.0
         self.server: asyncio.AbstractServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -227,6 +230,7 @@ class Gateway:
                 "server_time": time.time(),
                 "version": max(common),
                 "resumed": resumed,
+                "hazard_fields": list(ITEM_FIELDS),
             },
         )
         if state.calibration is not None:
@@ -299,7 +303,7 @@ class Gateway:
             stamp = now
         p_rh = conventions.point_to_rh(state.convention, p)
         q_rh = conventions.quat_to_rh(state.convention, q)
-        state.poses.append((stamp, np.array(p_rh), np.array(q_rh)))
+        state.poses.append((stamp, p_rh, q_rh))
         self.bus.pose(
             HeadsetPose.model_construct(  # validated by hand above, on the 72 Hz path
                 stamp_s=stamp,
@@ -426,139 +430,188 @@ class Gateway:
     # --- hazards ------------------------------------------------------------------------------------
 
     def broadcast(self, tracks: TrackList, arrived_s: float) -> None:
+        """One hazards frame per connected headset, every headset × target pair in one array pass."""
         send_t = time.time()
+        self.queue_ms.add((send_t - arrived_s) * 1e3)
+        live: list[tuple[Connection, HeadsetState, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
+        for conn in list(self.connections.values()):
+            if conn.closed or conn.state is None:
+                continue
+            wearer = self._wearer(conn.state, send_t)
+            if wearer is not None:
+                live.append((conn, conn.state, wearer))
+        if not live:
+            return
         n = len(tracks.tracks)
         site_p = np.array([tr.position_m for tr in tracks.tracks], dtype=np.float64).reshape(n, 3)
         site_v = np.array([tr.velocity_mps for tr in tracks.tracks], dtype=np.float64).reshape(n, 3)
         site_p = site_p + site_v * (send_t - tracks.stamp_s)  # predicted to the send time
-        sizes = np.array([tr.box.size_m for tr in tracks.tracks], dtype=np.float64).reshape(n, 3)
-        yaws = np.array([tr.box.yaw_rad for tr in tracks.tracks], dtype=np.float64)
-        ids = [tr.track_id for tr in tracks.tracks]
+        sizes = [list(tr.box.size_m) for tr in tracks.tracks]
+        site_yaw = np.array([tr.box.yaw_rad for tr in tracks.tracks], dtype=np.float64)
+        ids: list[int | str] = [tr.track_id for tr in tracks.tracks]
         classes = [tr.object_class for tr in tracks.tracks]
-        for conn in list(self.connections.values()):
-            if conn.closed:
-                continue
-            state = conn.state
-            assert state is not None
-            frame = self._hazards_for(
-                state, conn, send_t, tracks.stamp_s, ids, classes, site_p, site_v, sizes, yaws
-            )
-            if frame is None:
-                continue
-            self._deliver(conn, frame, arrived_s)
 
-    def _wearer(self, state: HeadsetState, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        if not state.poses or t - state.poses[-1][0] > self.config.pose_stale_s:
-            return None
-        t_last, p_last, q_last = state.poses[-1]
-        window = [(tt, pp) for tt, pp, _ in state.poses if tt >= t_last - 0.3]
-        velocity = np.zeros(3)
-        if len(window) >= 2 and window[-1][0] > window[0][0]:
-            times = np.array([tt for tt, _ in window])
-            points = np.array([pp for _, pp in window])
-            centred = times - times.mean()
-            velocity = (centred[:, None] * (points - points.mean(axis=0))).sum(axis=0) / (centred**2).sum()
-        forward = Rotation.from_quat(q_last).apply([1.0, 0.0, 0.0])
-        return p_last + velocity * (t - t_last), velocity, forward
-
-    def _hazards_for(
-        self,
-        state: HeadsetState,
-        conn: Connection,
-        send_t: float,
-        track_stamp: float,
-        ids: list[int],
-        classes: Sequence[str],
-        site_p: np.ndarray,
-        site_v: np.ndarray,
-        sizes: np.ndarray,
-        yaws: np.ndarray,
-    ) -> bytes | None:
-        wearer = self._wearer(state, send_t)
-        if wearer is None:
-            return None
-        wearer_p, wearer_v, forward = wearer
-        sources: list[str] = []
-        item_ids: list[int | str] = []
-        item_classes: list[str] = []
-        parts_p, parts_v, parts_size, parts_yaw = [], [], [], []
-        if state.site_to_headset is not None and len(ids):
-            transform = state.site_to_headset
-            keep = np.array([tid != state.ego_track_id for tid in ids])
-            p_h = transform.apply(site_p[keep])
-            # The wearer's own track is left out by id, and by place when its id is not known yet.
-            far = np.hypot(p_h[:, 0] - wearer_p[0], p_h[:, 1] - wearer_p[1]) > 0.5
-            p_h = p_h[far]
-            kept = np.flatnonzero(keep)[far]
-            yaw_of_frame = float(np.arctan2(transform.rotation[1, 0], transform.rotation[0, 0]))
-            parts_p.append(p_h)
-            parts_v.append(transform.rotate(site_v[kept]))
-            parts_size.append(sizes[kept])
-            parts_yaw.append(yaws[kept] + yaw_of_frame)
-            sources += ["lidar"] * len(kept)
-            item_ids += [ids[i] for i in kept]
-            item_classes += [classes[i] for i in kept]
-        teammates = self._teammates_for(state, send_t)
-        if teammates:
-            lidar_p = parts_p[0] if parts_p else np.zeros((0, 3))
-            for hid, p, v in teammates:
-                if (
-                    len(lidar_p)
-                    and np.min(np.hypot(*(lidar_p[:, :2] - p[:2]).T)) < self.config.teammate_dedup_m
-                ):
+        h_count = len(live)
+        rotations = np.empty((h_count, 3, 3))
+        translations = np.zeros((h_count, 3))
+        calibrated = np.zeros(h_count, dtype=bool)
+        ego = np.full(h_count, -1)
+        for h, (_, state, _) in enumerate(live):
+            if state.site_to_headset is not None:
+                rotations[h] = state.site_to_headset.rotation
+                translations[h] = state.site_to_headset.translation
+                calibrated[h] = True
+                ego[h] = -1 if state.ego_track_id is None else state.ego_track_id
+            else:
+                rotations[h] = np.eye(3)
+        wearer_p = np.array([w[0] for _, _, w in live])
+        wearer_v = np.array([w[1] for _, _, w in live])
+        forward = np.array([w[2] for _, _, w in live])
+        teams = [self._teammates_for(state, send_t) for _, state, _ in live]
+        m_count = n + max((len(t) for t in teams), default=0)
+        p = np.zeros((h_count, m_count, 3))
+        v = np.zeros((h_count, m_count, 3))
+        yaw = np.zeros((h_count, m_count))
+        valid = np.zeros((h_count, m_count), dtype=bool)
+        if n:
+            p[:, :n] = np.einsum("hij,nj->hni", rotations, site_p) + translations[:, None, :]
+            v[:, :n] = np.einsum("hij,nj->hni", rotations, site_v)
+            yaw[:, :n] = site_yaw[None] + np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])[:, None]
+            track_ids = np.array([tr.track_id for tr in tracks.tracks])
+            # The wearer's own track is left out by id, and by place while its id is not known.
+            off_wearer = np.hypot(p[:, :n, 0] - wearer_p[:, :1], p[:, :n, 1] - wearer_p[:, 1:2]) > 0.5
+            valid[:, :n] = calibrated[:, None] & (track_ids[None] != ego[:, None]) & off_wearer
+        for h, team in enumerate(teams):
+            for k, (_, tp, tv) in enumerate(team):
+                lidar = p[h, :n][valid[h, :n]]
+                if len(lidar) and np.hypot(*(lidar[:, :2] - tp[:2]).T).min() < self.config.teammate_dedup_m:
                     continue  # already a LiDAR target: one item per person
-                parts_p.append(p[None])
-                parts_v.append(v[None])
-                parts_size.append(np.array([TEAMMATE_SIZE_M]))
-                parts_yaw.append(np.array([float(np.arctan2(v[1], v[0]))]))
-                sources.append("teammate")
-                item_ids.append(hid)
-                item_classes.append("pedestrian")
-        conn.seq += 1
-        header = {"type": "hazards", "seq": conn.seq, "t": send_t, "track_stamp": track_stamp}
-        if not sources:
-            return encode_frame({**header, "items": []})
-        p_all = np.vstack(parts_p)
-        v_all = np.vstack(parts_v)
-        cols = compute(
-            wearer_p, wearer_v, forward, Targets(p_all, v_all), conventions_cue(state, self.config)
+                p[h, n + k] = tp
+                v[h, n + k] = tv
+                valid[h, n + k] = True
+                yaw[h, n + k] = np.arctan2(tv[1], tv[0])
+        fov = np.array([state.fov_deg for _, state, _ in live])
+        cue = self.config.cue
+        cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s)
+
+        unity = np.array([state.convention == "unity" for _, state, _ in live])[:, None, None]
+        m = conventions.UNITY_TO_RH
+        half_s, half_c = np.sin(yaw / 2), np.cos(yaw / 2)
+        zeros = np.zeros_like(yaw)
+        q = np.where(
+            unity,
+            np.stack([zeros, -half_s, zeros, half_c], axis=2),
+            np.stack([zeros, zeros, half_s, half_c], axis=2),
         )
-        conv = state.convention
-        p_out = conventions.points_from_rh(conv, p_all)
-        v_out = conventions.points_from_rh(conv, v_all)
-        eip_out = conventions.points_from_rh(conv, cols.eip)
-        q_out = conventions.yaw_quats_from_rh(conv, np.concatenate(parts_yaw))
-        size_all = np.vstack(parts_size)
-        items = []
-        for i in range(len(sources)):
-            ttc = cols.ttc_s[i]
-            ttc_other = cols.ttc_other_s[i]
-            items.append(
+        # One array, one tolist: Python float objects are what this loop costs.
+        floats = np.concatenate(
+            [
+                np.where(unity, p @ m, p),
+                np.where(unity, v @ m, v),
+                q,
+                np.where(unity, cols.eip @ m, cols.eip),
+                np.stack(
+                    [
+                        cols.distance_m,
+                        cols.bearing_deg,
+                        cols.ttc_s,
+                        cols.ttc_other_s,
+                        cols.closest_dist_m,
+                        cols.closest_t_s,
+                    ],
+                    axis=2,
+                ),
+            ],
+            axis=2,
+        ).tolist()
+        # risk (0-2), cue (0-2), arrow side and vertical, as one small code per item
+        codes = (cols.risk * 12 + cols.cue * 4 + cols.side_right * 2 + cols.vertical_up).tolist()
+        labels = [
+            (
+                RISKS[r],
+                CUES[c],
+                ("right" if sr else "left") if c == 2 else None,
+                ("up" if up else "down") if c == 2 else None,
+            )
+            for r in range(3)
+            for c in range(3)
+            for sr in (0, 1)
+            for up in (0, 1)
+        ]
+        valid_l = valid.tolist()
+        for h, (conn, _, _) in enumerate(live):
+            items = []
+            team = teams[h]
+            row_f, row_c, row_v = floats[h], codes[h], valid_l[h]
+            for k in range(m_count):
+                if not row_v[k]:
+                    continue
+                f = row_f[k]
+                other = f[16]
+                risk, kind, side, vertical = labels[row_c[k]]
+                if k < n:
+                    head = [ids[k], "lidar", classes[k], f[0:3], f[3:6], sizes[k], f[6:10]]
+                else:
+                    head = [
+                        team[k - n][0],
+                        "teammate",
+                        "pedestrian",
+                        f[0:3],
+                        f[3:6],
+                        TEAMMATE_SIZE_M,
+                        f[6:10],
+                    ]
+                # the order of protocol.ITEM_FIELDS: an array, not a map, is what 100 headsets cost
+                items.append(
+                    [
+                        *head,
+                        f[13],
+                        f[14],
+                        None if f[15] != f[15] else f[15],
+                        None if other != other else other,
+                        None if other != other else f[10:13],
+                        f[17],
+                        f[18],
+                        risk,
+                        kind,
+                        side,
+                        vertical,
+                    ]
+                )
+            conn.seq += 1
+            frame = encode_frame(
                 {
-                    "id": item_ids[i],
-                    "source": sources[i],
-                    "class": item_classes[i],
-                    "p": p_out[i].tolist(),
-                    "v": v_out[i].tolist(),
-                    "size": size_all[i].tolist(),
-                    "q": q_out[i].tolist(),
-                    "distance_m": float(cols.distance_m[i]),
-                    "bearing_deg": float(cols.bearing_deg[i]),
-                    "ttc_s": None if ttc != ttc else float(ttc),
-                    "ttc_other_s": None if ttc_other != ttc_other else float(ttc_other),
-                    "eip": None if ttc_other != ttc_other else eip_out[i].tolist(),
-                    "closest_dist_m": float(cols.closest_dist_m[i]),
-                    "closest_t_s": float(cols.closest_t_s[i]),
-                    "risk": cols.risk[i],
-                    "cue": {
-                        "kind": cols.cue[i],
-                        "side": cols.side[i],
-                        "vertical": cols.vertical[i],
-                        "angle_deg": float(cols.bearing_deg[i]),
-                    },
+                    "type": "hazards",
+                    "seq": conn.seq,
+                    "t": send_t,
+                    "track_stamp": tracks.stamp_s,
+                    "items": items,
                 }
             )
-        return encode_frame({**header, "items": items})
+            self._deliver(conn, frame, arrived_s)
+        self.broadcast_ms.add((time.time() - send_t) * 1e3)
+
+    def _wearer(self, state: HeadsetState, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Wearer position (predicted to ``t``), velocity over the last 0.2 s, and forward axis."""
+        poses = state.poses
+        if not poses or t - poses[-1][0] > self.config.pose_stale_s:
+            return None
+        t1, p1, q1 = poses[-1]
+        vx = vy = vz = 0.0
+        for k in range(len(poses) - 2, -1, -1):
+            t0, p0, _ = poses[k]
+            if t1 - t0 >= 0.2 or k == 0:
+                if t1 - t0 > 0.05:
+                    dt = t1 - t0
+                    vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
+                break
+        x, y, z, w = q1
+        ahead = t - t1
+        return (
+            np.array([p1[0] + vx * ahead, p1[1] + vy * ahead, p1[2] + vz * ahead]),
+            np.array([vx, vy, vz]),
+            np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)]),
+        )
 
     def _teammates_for(self, state: HeadsetState, t: float) -> list[tuple[str, np.ndarray, np.ndarray]]:
         if state.group is None or state.member_to_group is None:
@@ -590,9 +643,3 @@ class Gateway:
             self.board.count("hazard_frames_dropped")  # a slow reader gets only the newest
         conn.pending_hazards = (frame, arrived_s)
         conn.wake.set()
-
-
-def conventions_cue(state: HeadsetState, config: GatewayConfig) -> CueSettings:
-    if state.fov_deg == config.cue.fov_deg:
-        return config.cue
-    return CueSettings(fov_deg=state.fov_deg, close_m=config.cue.close_m, arrow_ttc_s=config.cue.arrow_ttc_s)

@@ -112,6 +112,8 @@ def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
             "connections": len(gateway.connections),
             "headsets_calibrated": sum(s.site_to_headset is not None for s in gateway.headsets.values()),
             "hazard_latency_ms": gateway.latency_ms.summary(),
+            "bus_to_broadcast_ms": gateway.queue_ms.summary(),
+            "broadcast_ms": gateway.broadcast_ms.summary(),
         }
 
     ctx.board.add_state_provider(state)

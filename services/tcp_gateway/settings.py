@@ -12,7 +12,7 @@ class TcpGatewaySettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="ARCAS_TCP_GATEWAY__")
 
     host: str = Field(default="0.0.0.0", description="address the headset server listens on")
-    port: int = Field(default=7400, ge=0, le=65535, description="headset TCP port (0: any free port)")
+    port: int = Field(default=7800, ge=0, le=65535, description="headset TCP port (0: any free port)")
     tokens: dict[str, str] = Field(default_factory=dict, description="headset id -> its auth token")
     open_access: bool = Field(default=False, description="accept any token (a lab bench only)")
     max_frame_bytes: int = Field(default=64 * 1024, ge=256, description="largest frame a headset may send")
