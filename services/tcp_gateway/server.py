@@ -19,6 +19,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import msgpack
 import numpy as np
 
 from services.tcp_gateway import conventions
@@ -131,6 +132,7 @@ class Gateway:
         self.latency_ms = Timings(window=200_000)  # a whole benchmark run of frames
         self.queue_ms = Timings()  # track list on the bus -> its broadcast starts
         self.broadcast_ms = Timings()  # one broadcast to every headset
+        self._packer = msgpack.Packer(use_bin_type=True)  # reused: packb builds one per call
         self.last_tracks_s = 0.0
         self.server: asyncio.AbstractServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -539,6 +541,7 @@ class Gateway:
             for up in (0, 1)
         ]
         valid_l = valid.tolist()
+        pack = self._packer.pack
         for h, (conn, _, _) in enumerate(live):
             items = []
             team = teams[h]
@@ -547,39 +550,30 @@ class Gateway:
                 if not row_v[k]:
                     continue
                 f = row_f[k]
-                other = f[16]
-                risk, kind, side, vertical = labels[row_c[k]]
-                if k < n:
-                    head = [ids[k], "lidar", classes[k], f[0:3], f[3:6], sizes[k], f[6:10]]
-                else:
-                    head = [
-                        team[k - n][0],
-                        "teammate",
-                        "pedestrian",
-                        f[0:3],
-                        f[3:6],
-                        TEAMMATE_SIZE_M,
-                        f[6:10],
-                    ]
+                ttc, other = f[15], f[16]
+                is_lidar = k < n
                 # the order of protocol.ITEM_FIELDS: an array, not a map, is what 100 headsets cost
                 items.append(
                     [
-                        *head,
+                        ids[k] if is_lidar else team[k - n][0],
+                        "lidar" if is_lidar else "teammate",
+                        classes[k] if is_lidar else "pedestrian",
+                        f[0:3],
+                        f[3:6],
+                        sizes[k] if is_lidar else TEAMMATE_SIZE_M,
+                        f[6:10],
                         f[13],
                         f[14],
-                        None if f[15] != f[15] else f[15],
+                        None if ttc != ttc else ttc,
                         None if other != other else other,
                         None if other != other else f[10:13],
                         f[17],
                         f[18],
-                        risk,
-                        kind,
-                        side,
-                        vertical,
+                        *labels[row_c[k]],
                     ]
                 )
             conn.seq += 1
-            frame = encode_frame(
+            body = pack(
                 {
                     "type": "hazards",
                     "seq": conn.seq,
@@ -588,6 +582,7 @@ class Gateway:
                     "items": items,
                 }
             )
+            frame = HEADER.pack(len(body)) + body
             self._deliver(conn, frame, arrived_s)
         self.broadcast_ms.add((time.time() - send_t) * 1e3)
 
