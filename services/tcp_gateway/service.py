@@ -32,9 +32,8 @@ NAME = "tcp_gateway"
 class ZenohBusOut:
     def __init__(self, bus: Bus) -> None:
         topics = bus.topics
-        self._poses = bus.publishers(
-            topics.headset_pose, HeadsetPose, priority="interactive_high", express=True
-        )
+        # Not express: 72 Hz poses from every headset batch well; unbatched, each put is a syscall.
+        self._poses = bus.publishers(topics.headset_pose, HeadsetPose, priority="interactive_high")
         self._calibrate = bus.publishers(topics.headset_command, CalibrationCommand, congestion="block")
         self._group = bus.publishers(topics.group_command, GroupCommand, congestion="block")
 
