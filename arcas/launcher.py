@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import secrets
 import signal
 import socket
 import sys
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import zenoh
 
+from arcas.live_view import LiveView
 from arcas.paths import default_router_config
 from arcas.supervisor import Child, Supervisor
 from services import SERVICE_NAMES
@@ -30,6 +33,14 @@ log = logging.getLogger("arcas.up")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_LIDAR = "sim://ped_scooter"
 SIM_UDP_PORT = 2368
+
+
+GATEWAY_PORT = 7800
+
+
+def default_state_dir(site: str) -> Path:
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    return base / "arcas" / site
 
 
 def lidar_wiring(lidar: str) -> tuple[dict[str, str], list[str] | None]:
@@ -115,12 +126,63 @@ def build_parser() -> argparse.ArgumentParser:
             "default %(default)s), udp://HOST:PORT (a real sensor) or pcap://FILE (a capture, looped)"
         ),
     )
+    parser.add_argument(
+        "--gateway-port",
+        type=int,
+        default=GATEWAY_PORT,
+        help="headset TCP port of tcp_gateway (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--no-headsets",
+        action="store_true",
+        help="with sim://: do not connect the scene's simulated headsets to the gateway",
+    )
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        metavar="DIR",
+        help="calibrations, the headset log and (with the live view) the services' log "
+        "(default: $XDG_STATE_HOME/arcas/<site>, else ~/.local/state/arcas/<site>)",
+    )
+    parser.add_argument(
+        "--view",
+        choices=["auto", "live", "lines"],
+        default="auto",
+        help="live: a status panel redrawn in place; lines: one line per change (auto: live on a terminal)",
+    )
     return parser
 
 
-def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str], dict[str, str]]]:
+def headset_wiring(
+    args: argparse.Namespace, simulator: list[str] | None, state_dir: Path
+) -> tuple[dict[str, str], list[str] | None]:
+    """The gateway's tokens and the simulator's headset options, for the scene's headset wearers."""
+    if simulator is None or args.no_headsets:
+        return {}, simulator
+    from simulator.scene import load_scene
+
+    scene = load_scene(args.lidar.partition("://")[2] or "ped_scooter")
+    wearers = [a.id for a in scene.agents if a.wears_headset]
+    if not wearers:
+        return {}, simulator
+    token = secrets.token_urlsafe(16)  # one per run: the demo's headsets know it, nobody else does
+    tokens = {"ARCAS_TCP_GATEWAY__TOKENS": json.dumps(dict.fromkeys(wearers, token))}
+    options = ["--headsets", f"127.0.0.1:{args.gateway_port}", "--headset-token", token]
+    return tokens, [*simulator, *options, "--headset-log", str(state_dir / "headsets.jsonl")]
+
+
+def child_commands(
+    args: argparse.Namespace, state_dir: Path | None = None
+) -> list[tuple[str, list[str], dict[str, str]]]:
     commands: list[tuple[str, list[str], dict[str, str]]] = []
+    state_dir = state_dir or args.state_dir or default_state_dir(args.site)
     ingest_env, simulator = lidar_wiring(args.lidar)
+    gateway_env, simulator = headset_wiring(args, simulator, state_dir)
+    service_env = {
+        "lidar_ingest": ingest_env,
+        "tcp_gateway": {**gateway_env, "ARCAS_TCP_GATEWAY__PORT": str(args.gateway_port)},
+        "calibration": {"ARCAS_CALIBRATION__STATE_DIR": str(state_dir / "calibration")},
+    }
     if not args.no_router:
         router = [
             sys.executable,
@@ -153,7 +215,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str], dict[
         ]
         if args.service_config is not None:
             argv += ["--config", str(args.service_config)]
-        commands.append((name, argv, ingest_env if name == "lidar_ingest" else {}))
+        commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, {}))
     return commands
@@ -223,8 +285,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
 
-    supervisor = Supervisor(on_event=on_event)
-    commands = child_commands(args)
+    state_dir = args.state_dir or default_state_dir(args.site)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    headset_log = state_dir / "headsets.jsonl"
+    headset_log.unlink(missing_ok=True)  # this run's headsets only
+    live = args.view == "live" or (args.view == "auto" and sys.stdout.isatty())
+    service_log = (state_dir / "arcas-up.log").open("ab") if live else None
+    if live:
+        say(f"services log to {state_dir / 'arcas-up.log'}")
+    supervisor = Supervisor(on_event=on_event, log=service_log)
+    commands = child_commands(args, state_dir)
     for name, command, env in commands:
         supervisor.add(name, command, env)
     expected = {
@@ -247,19 +317,45 @@ def main(argv: Sequence[str] | None = None) -> int:
                 Topics(args.site).alive("*", "*"), view.on_sample, history=True
             )
             all_up_reported = False
+            panel = LiveView(
+                bus, args.site, [name for name, _, _ in commands if name != "simulator"], headset_log
+            )
+            printed: dict[str, str] = {}
+            next_refresh = time.monotonic() + 2.0
             while not stop.wait(0.25):
                 supervisor.poll()
                 alive, changes = view.take_changes()
-                for service, instance, up in changes:
-                    say(f"{'alive' if up else 'gone '}  {service}/{instance}")
+                if not live:
+                    for service, instance, up in changes:
+                        say(f"{'alive' if up else 'gone '}  {service}/{instance}")
                 if expected <= alive and not all_up_reported:
-                    say(f"all {len(expected)} processes alive — `arcas status` shows their counters")
+                    if not live:
+                        say(f"all {len(expected)} processes alive — `arcas status` shows their counters")
                     all_up_reported = True
                 elif not expected <= alive:
                     all_up_reported = False
+                if time.monotonic() < next_refresh:
+                    continue
+                next_refresh = time.monotonic() + 2.0
+                panel.refresh()
+                lines = panel.lines({service for service, _ in alive})
+                if live:
+                    header = f"ARCAS — site {args.site} — {time.monotonic() - started:5.0f} s — Ctrl-C stops"
+                    sys.stdout.write("\x1b[H\x1b[J" + "\n".join([header, *lines]) + "\n")
+                    sys.stdout.flush()
+                    continue
+                for line in lines[1:]:  # services are reported as they come and go, above
+                    key = line.split(":")[0] if not line.startswith("  hazards") else "hazards"
+                    is_hazard = key == "hazards"
+                    stale = time.monotonic() - float(printed.get(key + "@", "0")) > 5.0
+                    if printed.get(key) != line and (not is_hazard or stale):
+                        say(line.strip())
+                        printed[key], printed[key + "@"] = line, str(time.monotonic())
             watcher.undeclare()
     finally:
         say("stopping")
         supervisor.stop_all()
+        if service_log is not None:
+            service_log.close()
         say("stopped")
     return 0

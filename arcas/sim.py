@@ -20,9 +20,11 @@ from pathlib import Path
 from shared.bus import Bus, BusSettings, open_bus
 from shared.errors import ConfigError
 from simulator.bus_sink import BusSink
+from simulator.headsets import SimulatedHeadsets
+from simulator.motion import trial
 from simulator.outputs import Pacer, PcapWriter, UdpSender
 from simulator.run import Sink, simulate
-from simulator.scene import Scene, load_scene, shipped_scenes
+from simulator.scene import Scene, SensorSpec, load_scene, shipped_scenes
 from simulator.truth import TruthWriter
 
 FILE_EPOCH_S = 1_700_000_000.0  # file output starts at one fixed instant, so a seed gives the same bytes
@@ -50,6 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--loop", action="store_true", help="live output: play again with the next seed, forever"
     )
     parser.add_argument("--sensor", help="sensor id, for a scene with several (default: the first)")
+    parser.add_argument(
+        "--headsets",
+        metavar="HOST:PORT",
+        help="live output: agents that wear a headset connect to this tcp_gateway as reference headsets",
+    )
+    parser.add_argument("--headset-token", default="", help="the token the gateway has for them")
+    parser.add_argument("--headset-log", type=Path, help="append what each headset would show (JSON lines)")
     return parser
 
 
@@ -83,6 +92,26 @@ def _run(args: argparse.Namespace, scene: Scene, bus: Bus | None) -> int:
         return 2
     live = bool(args.udp or bus)
     seed = args.seed
+    headsets = None
+    if args.headsets and live:
+        headsets = SimulatedHeadsets(scene, args.headsets, args.headset_token, args.headset_log)
+        headsets.start()
+    try:
+        return _play(args, scene, bus, spec, live, seed, headsets)
+    finally:
+        if headsets is not None:
+            headsets.stop()
+
+
+def _play(
+    args: argparse.Namespace,
+    scene: Scene,
+    bus: Bus | None,
+    spec: SensorSpec,
+    live: bool,
+    seed: int,
+    headsets: SimulatedHeadsets | None,
+) -> int:
     while True:
         host, _, port = (args.udp or "").rpartition(":")
         outputs: list[Sink | TruthWriter | None] = [
@@ -94,6 +123,8 @@ def _run(args: argparse.Namespace, scene: Scene, bus: Bus | None) -> int:
         sinks: list[Sink] = [s for s in outputs if s is not None]  # type: ignore[misc]
         truth = TruthWriter(args.truth) if args.truth else None
         start = time.time() + 0.2 if live else FILE_EPOCH_S
+        if headsets is not None:
+            headsets.set_trial(trial(scene, seed), start)
         summary = simulate(scene, seed, args.duration, start, sinks, truth, spec.id)
         for sink in [*sinks, truth]:
             if sink is not None:

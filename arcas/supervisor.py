@@ -16,6 +16,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import IO
 
 log = logging.getLogger("arcas.supervisor")
 
@@ -57,11 +58,15 @@ class Child:
 
 class Supervisor:
     def __init__(
-        self, env: dict[str, str] | None = None, on_event: Callable[[str, Child], None] | None = None
+        self,
+        env: dict[str, str] | None = None,
+        on_event: Callable[[str, Child], None] | None = None,
+        log: IO[bytes] | None = None,
     ) -> None:
         self.children: list[Child] = []
         self._env = env
         self._on_event = on_event or (lambda event, child: None)
+        self._log = log  # children's output goes here when given (the live view owns the terminal)
 
     def add(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None) -> Child:
         """A child; ``env`` is added to the launcher's environment for it."""
@@ -72,7 +77,12 @@ class Supervisor:
     def start(self, child: Child) -> None:
         env = {**(self._env if self._env is not None else os.environ), **child.env}
         child.process = subprocess.Popen(
-            child.argv, env=env, start_new_session=True, preexec_fn=_die_with_parent
+            child.argv,
+            env=env,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+            stdout=self._log,
+            stderr=subprocess.STDOUT if self._log is not None else None,
         )
         child.started_at = time.monotonic()
         child.restart_at = None

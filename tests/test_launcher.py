@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import sys
+from pathlib import Path
 
 import psutil
 import pytest
@@ -43,10 +44,15 @@ def _status_cli(processes: Processes, endpoint: str, site: str) -> dict:
 
 
 @pytest.mark.slow
-def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(processes: Processes) -> None:
+def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
+    processes: Processes, tmp_path: Path
+) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     settings = BusSettings(site="uptest", connect=[endpoint])
-    launcher = processes.python("-m", "arcas", "up", "--listen", endpoint, "--site", "uptest")
+    launcher = processes.python(
+        "-m", "arcas", "up", "--listen", endpoint, "--site", "uptest", "--state-dir", str(tmp_path),
+        "--gateway-port", str(free_port()), "--view", "lines",
+    )  # fmt: skip
     assert wait_until(lambda: _alive(settings) == EXPECTED, 40.0), launcher.poll()
 
     report = _status_cli(processes, endpoint, "uptest")
@@ -103,3 +109,39 @@ def test_unknown_command_exits_2(processes: Processes) -> None:
     proc = processes.start([sys.executable, "-m", "arcas", "fly"])
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 2 and "unknown command" in out
+
+
+@pytest.mark.slow
+def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
+    processes: Processes, tmp_path: Path
+) -> None:
+    import threading
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    launcher = processes.python(
+        "-m", "arcas", "up", "--listen", endpoint, "--site", "demotest", "--state-dir", str(tmp_path),
+        "--gateway-port", str(free_port()), "--view", "lines",
+    )  # fmt: skip
+    lines: list[str] = []
+
+    def read() -> None:
+        assert launcher.stdout is not None
+        for line in launcher.stdout:
+            lines.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+
+    def shown(text: str) -> bool:
+        return any(text in line for line in list(lines))
+
+    # The wearer walks, the calibration service finds its track among the others, then hazards flow.
+    assert wait_until(lambda: shown("pedestrian: calibrated (rmse"), 90.0, interval_s=0.5), "".join(lines)
+    assert wait_until(lambda: shown("hazards  ") and shown("TTC"), 40.0, interval_s=0.5), "".join(lines)
+    assert shown("background: vlp16 ready")
+    calibrated = next(line for line in lines if "pedestrian: calibrated (rmse" in line)
+    rmse = float(calibrated.split("rmse ")[1].split(" m")[0])
+    assert rmse < 0.15
+    launcher.send_signal(signal.SIGINT)
+    assert launcher.wait(20) == 0
+    assert (tmp_path / "calibration").is_dir() and list((tmp_path / "calibration").glob("pedestrian__*.json"))

@@ -82,6 +82,10 @@ class HeadsetClient:
         self._writer: asyncio.StreamWriter | None = None
         self._tasks: list[asyncio.Task[None]] = []
 
+    @property
+    def connected(self) -> bool:
+        return bool(self._tasks) and not self.stats.closed
+
     def device_time(self) -> float:
         return time.time() + self.clock_offset_s
 

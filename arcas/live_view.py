@@ -1,0 +1,115 @@
+"""What ``arcas up`` shows: services alive, LiDAR and background, tracks, headset calibration, live hazards.
+
+The facts come from the services' status queryables (one ``get`` on ``status/**``) and from the
+simulated headsets' log of what each would show; ``render`` turns them into a few lines, redrawn in
+place on a terminal, or printed when they change otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from shared.bus import Bus
+from shared.topics import Topics, parse_alive_key
+
+
+class LiveView:
+    def __init__(self, bus: Bus, site: str, expected: list[str], headset_log: Path | None) -> None:
+        self.bus = bus
+        self.topics = Topics(site)
+        self.site = site
+        self.expected = expected
+        self.headset_log = headset_log
+        self._log_offset = 0
+        self.headsets: dict[str, dict[str, Any]] = {}  # headset -> {"calibration": ..., "hazards": ...}
+        self.statuses: dict[str, dict[str, Any]] = {}
+        self._clouds: tuple[float, int] | None = None
+        self.cloud_rate_hz = 0.0
+
+    def refresh(self) -> None:
+        self.statuses = {}
+        for key, body in self.bus.get_json(f"{self.topics.prefix}/status/**", 1.5):
+            try:
+                _, service, _ = parse_alive_key(key)
+            except ValueError:
+                continue
+            self.statuses[service] = body
+        clouds = self.counter("lidar_ingest", "clouds_published")
+        now = time.monotonic()
+        if self._clouds is not None and now > self._clouds[0]:
+            self.cloud_rate_hz = max(0.0, (clouds - self._clouds[1]) / (now - self._clouds[0]))
+        self._clouds = (now, clouds)
+        self._read_headset_log()
+
+    def counter(self, service: str, name: str) -> int:
+        return int(self.statuses.get(service, {}).get("counters", {}).get(name, 0))
+
+    def state(self, service: str) -> dict[str, Any]:
+        state: dict[str, Any] = self.statuses.get(service, {}).get("state", {})
+        return state
+
+    def _read_headset_log(self) -> None:
+        if self.headset_log is None or not self.headset_log.exists():
+            return
+        with self.headset_log.open() as f:
+            f.seek(self._log_offset)
+            for line in f:
+                if not line.endswith("\n"):
+                    break  # a line still being written: read it next time
+                self._log_offset += len(line.encode())
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                entry = self.headsets.setdefault(record.get("headset", "?"), {})
+                for key in ("calibration", "hazards"):
+                    if key in record:
+                        entry[key] = record[key]
+                        entry[f"{key}_t"] = record.get("t", 0.0)
+
+    def lines(self, alive: set[str]) -> list[str]:
+        marks = " ".join(f"{name} {'✓' if name in alive else '·'}" for name in self.expected)
+        out = [f"services   {marks}"]
+        background = self.state("detector").get("background", {})
+        bg = ", ".join(f"{sensor} {state}" for sensor, state in background.items()) or "waiting for clouds"
+        out.append(f"lidar      {self.cloud_rate_hz:4.1f} revolutions/s; background: {bg}")
+        tracker = self.state("tracker")
+        out.append(f"tracks     {tracker.get('confirmed', 0)} confirmed of {tracker.get('tracks', 0)}")
+        gateway = self.state("tcp_gateway")
+        out.append(f"gateway    {gateway.get('connections', 0)} headset(s) connected")
+        calibration = self.state("calibration").get("headsets", {})
+        for headset in sorted(set(calibration) | set(self.headsets)):
+            cal = calibration.get(headset) or self.headsets.get(headset, {}).get("calibration") or {}
+            status = cal.get("status", "?")
+            text = f"headset    {headset}: {status}"
+            if status == "collecting":
+                text += f" — keep walking {cal.get('progress', 0.0):.0%}"
+            if cal.get("rmse_m") is not None and status in ("calibrated", "drifting"):
+                text += f" (rmse {cal['rmse_m']:.3f} m, ego track {cal.get('ego_track_id')})"
+            if cal.get("failure_reason"):
+                text += f" [{cal['failure_reason']}]"
+            out.append(text)
+            hazards = self.headsets.get(headset, {})
+            if time.time() - hazards.get("hazards_t", 0.0) < 3.0:
+                out.append(f"  hazards  {describe_hazards(hazards.get('hazards', []))}")
+        return out
+
+
+def describe_hazards(items: list[dict[str, Any]]) -> str:
+    if not items:
+        return "none"
+    parts = []
+    for item in sorted(items, key=lambda i: i.get("distance_m", 0.0))[:4]:
+        text = f"{item.get('class')} #{item.get('id')} {item.get('distance_m', 0.0):.1f} m"
+        ttc = item.get("ttc_other_s") if item.get("ttc_s") is None else item.get("ttc_s")
+        if ttc is not None:
+            text += f" TTC {ttc:.1f} s"
+        cue = item.get("cue")
+        text += f" {cue}" + (f" {item.get('side')}" if cue == "arrow" else "")
+        if item.get("risk") != "low":
+            text += f" ({item.get('risk')} risk)"
+        parts.append(text)
+    return "; ".join(parts)

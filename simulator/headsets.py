@@ -1,0 +1,117 @@
+"""Simulated headsets: every agent that ``wears_headset`` connects to a gateway as the reference client.
+
+They run on their own asyncio thread beside a live simulation and follow their agent in whichever
+trial is playing (``set_trial``), at the eye height of the agent, so the LiDAR and the headset see
+the same walk: the calibration service aligns them as it would a real wearer. What each headset
+would show is appended as JSON lines to ``log_path`` (``arcas up`` reads it for its live view).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.tcp_gateway.client import HeadsetClient
+from simulator.motion import Trajectory
+from simulator.scene import Scene
+
+EYE_BELOW_TOP_M = 0.11
+
+
+class SimulatedHeadsets:
+    def __init__(self, scene: Scene, gateway: str, token: str, log_path: Path | None, seed: int = 0) -> None:
+        self.scene = scene
+        host, _, port = gateway.rpartition(":")
+        self.host, self.port = host or "127.0.0.1", int(port)
+        self.token = token
+        self.log_path = log_path
+        self.seed = seed
+        self.wearers = [a.id for a in scene.agents if a.wears_headset]
+        self._trial: dict[str, Trajectory] = {}
+        self._epoch = time.time()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="simulated-headsets", daemon=True)
+
+    def start(self) -> None:
+        if self.wearers:
+            self._thread.start()
+
+    def set_trial(self, trajectories: list[Trajectory], epoch_s: float) -> None:
+        with self._lock:
+            self._trial = {tr.agent.id: tr for tr in trajectories}
+            self._epoch = epoch_s
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(5.0)
+
+    def _where(self, agent_id: str):
+        def where(t: float) -> tuple[np.ndarray, float]:
+            with self._lock:
+                trajectory, epoch = self._trial.get(agent_id), self._epoch
+            if trajectory is None:
+                return np.array([0.0, 0.0, 1.6]), 0.0
+            centre, _, heading = trajectory.state(np.array([t - epoch]), self.scene.ground)
+            height = trajectory.agent.size[2]
+            return centre[0] + np.array([0.0, 0.0, height / 2 - EYE_BELOW_TOP_M]), float(heading[0])
+
+        return where
+
+    def _log(self, record: dict[str, Any]) -> None:
+        if self.log_path is None:
+            return
+        with self.log_path.open("a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def _run(self) -> None:
+        asyncio.run(self._main())
+
+    async def _main(self) -> None:
+        clients: dict[str, HeadsetClient] = {}
+        last: dict[str, float] = {}
+
+        def on_hazards(agent: str):
+            def handle(message: dict[str, Any]) -> None:
+                now = time.time()
+                if now - last.get(agent, 0.0) < 0.5:  # the view refreshes twice a second
+                    return
+                last[agent] = now
+                items = [
+                    {
+                        k: item[k]
+                        for k in ("id", "class", "distance_m", "ttc_s", "ttc_other_s", "risk", "cue", "side")
+                    }
+                    for item in message["items"]
+                ]
+                self._log({"t": now, "headset": agent, "hazards": items})
+
+            return handle
+
+        for k, agent in enumerate(self.wearers):
+            clients[agent] = HeadsetClient(
+                agent, self._where(agent), token=self.token, seed=self.seed + k, on_hazards=on_hazards(agent)
+            )
+        seen_calibration: dict[str, Any] = {}
+        while not self._stop.is_set():
+            for agent, client in clients.items():
+                if not client.connected:
+                    try:
+                        await client.close()
+                        await client.connect(self.host, self.port, resume=client.session_id is not None)
+                    except OSError:
+                        continue  # the gateway is not up yet: try again
+                calibration = client.stats.calibration
+                if calibration is not None and calibration != seen_calibration.get(agent):
+                    seen_calibration[agent] = calibration
+                    self._log({"t": time.time(), "headset": agent, "calibration": calibration})
+            await asyncio.sleep(0.5)
+        for client in clients.values():
+            await client.close()
