@@ -143,11 +143,20 @@ async def _drain(reader: asyncio.StreamReader) -> None:
         pass
 
 
-def _publish_tracks(bus: object, publisher: object, rate_hz: float, duration_s: float, targets: int) -> int:
+def _publish_tracks(
+    bus: object,
+    publisher: object,
+    rate_hz: float,
+    duration_s: float,
+    targets: int,
+    every_10_s: object = None,
+) -> int:
     start = time.monotonic()
     next_t = start
     sent = 0
     while time.monotonic() - start < duration_s:
+        if every_10_s is not None and sent % int(10 * rate_hz) == 0:
+            every_10_s()  # type: ignore[operator]
         publisher.put(_tracks(time.time(), targets))  # type: ignore[attr-defined]
         sent += 1
         next_t += 1.0 / rate_hz
@@ -229,7 +238,12 @@ def run(clients: int, duration_s: float, rate_hz: float, targets: int) -> dict[s
                 time.sleep(1.0)
                 gw = psutil.Process(gateway.pid)
                 result["rss_mb_start"] = round(gw.memory_info().rss / 2**20, 1)
-                sent = _publish_tracks(bus, tracks_pub, rate_hz, duration_s, targets)
+                trace: list[float] = []
+                sent = _publish_tracks(
+                    bus, tracks_pub, rate_hz, duration_s, targets,
+                    lambda: trace.append(round(gw.memory_info().rss / 2**20, 1)),
+                )  # fmt: skip
+                result["rss_mb_every_10_s"] = trace
                 result["rss_mb_end"] = round(gw.memory_info().rss / 2**20, 1)
                 status = bus.get_json(topics.status("tcp_gateway", "bench"), 3.0)
                 proc.join(30)
