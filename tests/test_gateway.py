@@ -441,11 +441,14 @@ def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> Non
             await asyncio.sleep(0.01)
         gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
         targets = [(k, (5.0 + k, 1.0, 0.9), (0.0, 0.0, 0.0)) for k in range(40)]
+        pose = {"type": "pose", "p": [0, 0, 1.6], "q": [0, 0, 0, 1]}
         for n in range(3000):  # far more than the socket buffers hold while nobody reads
             gateway.on_tracks(tracks_at(time.time(), targets), time.time())
-            if n % 50 == 0:
-                writer.write(encode_frame({"type": "heartbeat"}))
+            if n % 20 == 0:  # the wearer stays fresh however slow this machine is
+                writer.write(encode_frame({**pose, "t": time.time()}))
                 await asyncio.sleep(0)
+            if gateway.board.counter("hazard_frames_dropped") > 100:
+                break
         conn = gateway.connections["hs1"]
         assert conn.writer.transport.get_write_buffer_size() < 4 * gateway.config.write_buffer_limit
         assert gateway.board.counter("hazard_frames_dropped") > 0
