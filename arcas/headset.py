@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-EYE_BELOW_TOP_M = 0.11
+from shared.schemas.headset import EYE_BELOW_TOP_M
 
 
 def l_walk(at: tuple[float, float], start_s: float, speed: float = 1.3, height: float = 1.75):

@@ -18,10 +18,9 @@ from typing import Any
 import numpy as np
 
 from services.tcp_gateway.client import HeadsetClient
+from shared.schemas.headset import EYE_BELOW_TOP_M
 from simulator.motion import Trajectory
 from simulator.scene import Scene
-
-EYE_BELOW_TOP_M = 0.11
 
 
 class SimulatedHeadsets:

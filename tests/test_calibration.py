@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.calibration.core import CalibrationConfig, CalibrationCore
+from services.calibration.core import CalibrationConfig, CalibrationCore, site_transform_message
 from services.calibration.evaluation import _pose, calibration_walk, multi_headset_trial
 from services.calibration.store import TransformStore
 from services.multi_headset_sync.core import MultiHeadsetCore, SyncConfig
@@ -133,17 +133,7 @@ def test_a_member_is_aligned_to_the_primary_by_the_reference_point_procedure() -
 
 
 def site_transform(headset: str, transform: RigidTransform, stamp: float = 0.0) -> FrameTransform:
-    return FrameTransform(
-        stamp_s=stamp,
-        frame_id=headset,
-        headset_id=headset,
-        source_frame="site",
-        slam_session_id="s1",
-        status="calibrated",
-        progress=1.0,
-        rotation_xyzw=transform.quaternion_xyzw(),
-        translation_m=transform.translation_tuple(),
-    )
+    return site_transform_message(headset, transform, stamp_s=stamp, slam_session_id="s1")
 
 
 def test_when_every_member_is_lidar_calibrated_the_group_frame_is_the_site() -> None:

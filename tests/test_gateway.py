@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from services.calibration.core import site_transform_message
 from services.tcp_gateway import conventions
 from services.tcp_gateway.client import HeadsetClient
 from services.tcp_gateway.hazards import CueSettings, Targets, arrow, compute
@@ -332,18 +333,8 @@ def tracks_at(
 
 
 def calibrated(headset: str, frame: RigidTransform, ego: int | None = None) -> FrameTransform:
-    return FrameTransform(
-        stamp_s=time.time(),
-        frame_id=headset,
-        headset_id=headset,
-        source_frame="site",
-        slam_session_id="s1",
-        status="calibrated",
-        progress=1.0,
-        rotation_xyzw=frame.quaternion_xyzw(),
-        translation_m=frame.translation_tuple(),
-        quality=TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof", ego_track_id=ego),
-    )
+    quality = TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof", ego_track_id=ego)
+    return site_transform_message(headset, frame, stamp_s=time.time(), slam_session_id="s1", quality=quality)
 
 
 @pytest.mark.parametrize("convention", ["unity", "rh_zup"])

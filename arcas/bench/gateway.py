@@ -190,15 +190,12 @@ def _tracks(t: float, n: int) -> TrackList:
 
 
 def _transform(headset: str) -> FrameTransform:
-    return FrameTransform(
-        stamp_s=time.time(),
-        frame_id=headset,
-        headset_id=headset,
-        source_frame="site",
-        slam_session_id="s1",
-        status="calibrated",
-        progress=1.0,
-        quality=TransformQuality(rmse_m=0.05, samples=100, path_length_m=10.0, mode="4dof"),
+    from services.calibration.core import site_transform_message
+    from shared.alignment import RigidTransform
+
+    quality = TransformQuality(rmse_m=0.05, samples=100, path_length_m=10.0, mode="4dof")
+    return site_transform_message(
+        headset, RigidTransform.identity(), stamp_s=time.time(), slam_session_id="s1", quality=quality
     )
 
 

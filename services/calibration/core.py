@@ -31,7 +31,7 @@ from shared.alignment import (
     robust_fit,
 )
 from shared.schemas import CalibrationCommand, FrameTransform, HeadsetPose, TrackList, TransformQuality
-from shared.schemas.headset import CalibrationStatus
+from shared.schemas.headset import EYE_BELOW_TOP_M, CalibrationStatus
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class CalibrationConfig:
     max_rmse_m: float = 0.15
     ego_margin: float = 2.0  # the runner-up's MSAC cost must be this many times the best's
     min_track_overlap: float = 0.7
-    eye_below_top_m: float = 0.11
+    eye_below_top_m: float = EYE_BELOW_TOP_M
     reid_gate_m: float = 0.6
     drift_threshold_m: float = 0.35
     drift_hold_s: float = 3.0
@@ -83,6 +83,33 @@ def eye_point(
 ) -> np.ndarray:
     x, y, _ = track_position
     return np.array([x, y, centre_z + box_height_m / 2.0 - eye_below_top_m])
+
+
+def site_transform_message(
+    headset_id: str,
+    transform: RigidTransform,
+    *,
+    stamp_s: float,
+    slam_session_id: str | None,
+    status: CalibrationStatus = "calibrated",
+    progress: float = 1.0,
+    quality: TransformQuality | None = None,
+    failure_reason: str | None = None,
+) -> FrameTransform:
+    """The site -> headset transform as calibration publishes it on ``headsets/<id>/transform``."""
+    return FrameTransform(
+        stamp_s=stamp_s,
+        frame_id=headset_id,
+        headset_id=headset_id,
+        source_frame="site",
+        slam_session_id=slam_session_id,
+        status=status,
+        progress=min(max(progress, 0.0), 1.0),
+        rotation_xyzw=transform.quaternion_xyzw(),
+        translation_m=transform.translation_tuple(),
+        quality=quality,
+        failure_reason=failure_reason,
+    )
 
 
 class CalibrationCore:
@@ -429,17 +456,13 @@ class CalibrationCore:
         return [message]
 
     def message(self, st: HeadsetCalibration, now: float) -> FrameTransform:
-        transform = st.transform or RigidTransform.identity()
-        return FrameTransform(
+        return site_transform_message(
+            st.headset_id,
+            st.transform or RigidTransform.identity(),
             stamp_s=now,
-            frame_id=st.headset_id,
-            headset_id=st.headset_id,
-            source_frame="site",
             slam_session_id=st.slam_session_id,
             status=st.status,
-            progress=min(max(st.progress, 0.0), 1.0),
-            rotation_xyzw=transform.quaternion_xyzw(),
-            translation_m=transform.translation_tuple(),
+            progress=st.progress,
             quality=st.quality,
             failure_reason=st.failure_reason,
         )

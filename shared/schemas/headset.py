@@ -10,6 +10,10 @@ from shared.schemas.base import Message
 from shared.schemas.geometry import IDENTITY_QUAT, Quat, Vec3
 
 TrackingState = Literal["tracking", "limited", "lost"]
+
+# Where a wearer's eyes (the headset's tracked point) are below the top of the head: the one body
+# measure that ties a LiDAR box (its top) to a headset pose. Calibration and simulated headsets use it.
+EYE_BELOW_TOP_M = 0.11
 CalibrationStatus = Literal["uncalibrated", "collecting", "calibrated", "failed", "drifting"]
 AlignmentMode = Literal["6dof", "4dof"]
 
