@@ -536,3 +536,11 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
     assert len(poses) > 50 and poses[-1].headset_id == "hs1"
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(10) == 0
+
+
+def test_broadcast_only_benchmark_times_the_real_broadcast() -> None:
+    from arcas.bench.gateway import broadcast_only
+
+    result = broadcast_only(clients=5, targets=3, rounds=10)
+    assert result["broadcast_p50_ms"] > 0 and result["baseline_relay_p50_ms"] > 0  # type: ignore[operator]
+    assert result["broadcast_p90_ms"] >= result["broadcast_p50_ms"]  # type: ignore[operator]

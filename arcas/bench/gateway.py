@@ -301,15 +301,91 @@ def run(clients: int, duration_s: float, rate_hz: float, targets: int) -> dict[s
     return result
 
 
+def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, object]:
+    """The hazard work alone, one process, no sockets: one broadcast to ``clients`` headsets, timed,
+    against relaying the same track list's bytes to every headset."""
+    from services.calibration.core import site_transform_message
+    from services.tcp_gateway.protocol import HEADER
+    from services.tcp_gateway.server import Connection, Gateway, GatewayConfig, HeadsetState
+    from shared.alignment import RigidTransform
+    from shared.bus import StatusBoard
+    from shared.schemas import encode
+
+    class Sink:  # a socket that takes everything at once
+        class transport:
+            @staticmethod
+            def get_write_buffer_size() -> int:
+                return 0
+
+        def write(self, data: bytes) -> None:
+            pass
+
+        def get_extra_info(self, name: str) -> None:
+            return None
+
+    class NoBus:
+        def pose(self, pose: object) -> None: ...
+        def calibrate(self, command: object) -> None: ...
+        def group(self, command: object) -> None: ...
+
+    async def run_rounds() -> tuple[list[float], list[float]]:
+        gateway = Gateway(GatewayConfig(), NoBus(), StatusBoard("tcp_gateway", "bench"))
+        for i in range(clients):
+            state = HeadsetState(f"h{i:03d}")
+            frame = RigidTransform.from_yaw(0.1 * i, [i % 10 * 2.0, i // 10 * 2.0, 0.0])
+            gateway.on_transform(
+                site_transform_message(state.headset_id, frame, stamp_s=0.0, slam_session_id="s1")
+            )
+            state.site_to_headset = frame
+            conn = Connection(None, Sink(), gateway.config)  # type: ignore[arg-type]
+            conn.state = state
+            gateway.connections[state.headset_id] = conn
+        ours, baseline = [], []
+        for _ in range(rounds):
+            now = time.time()
+            for conn in gateway.connections.values():  # fresh wearer poses, walking
+                assert conn.state is not None
+                conn.state.poses.clear()
+                for k in range(30):
+                    conn.state.poses.append(
+                        (now - 0.3 + k * 0.01, (k * 0.014, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
+                    )
+            tracks = _tracks(now, targets)
+            started = time.perf_counter()
+            gateway.broadcast(tracks, now)
+            ours.append((time.perf_counter() - started) * 1e3)
+            started = time.perf_counter()
+            payload = encode(tracks)  # a relay: the track list's bytes, framed for every headset
+            for conn in gateway.connections.values():
+                conn.writer.write(HEADER.pack(len(payload)) + payload)
+            baseline.append((time.perf_counter() - started) * 1e3)
+        return ours, baseline
+
+    ours, baseline = asyncio.run(run_rounds())
+    return {
+        "clients": clients,
+        "targets": targets,
+        "broadcast_p50_ms": round(float(np.percentile(ours, 50)), 3),
+        "broadcast_p90_ms": round(float(np.percentile(ours, 90)), 3),
+        "baseline_relay_p50_ms": round(float(np.percentile(baseline, 50)), 3),
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas bench gateway", description=__doc__)
     parser.add_argument("--clients", type=int, default=100)
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of track lists")
     parser.add_argument("--rate", type=float, default=20.0, help="track lists per second")
     parser.add_argument("--targets", type=int, default=10, help="objects per track list")
+    parser.add_argument(
+        "--broadcast-only", action="store_true", help="time the hazard work alone, in one process, no sockets"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.clients, args.duration, args.rate, args.targets)
+    if args.broadcast_only:
+        result = broadcast_only(args.clients, args.targets)
+    else:
+        result = run(args.clients, args.duration, args.rate, args.targets)
     if args.json:
         print(json.dumps(result))
     else:
