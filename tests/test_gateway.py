@@ -544,3 +544,11 @@ def test_broadcast_only_benchmark_times_the_real_broadcast() -> None:
     result = broadcast_only(clients=5, targets=3, rounds=10)
     assert result["broadcast_p50_ms"] > 0 and result["baseline_relay_p50_ms"] > 0  # type: ignore[operator]
     assert result["broadcast_p90_ms"] >= result["broadcast_p50_ms"]  # type: ignore[operator]
+
+
+def test_arcas_headset_help_says_how_to_point_it_at_a_gateway_and_a_trajectory(processes) -> None:
+    proc = processes.python("-m", "arcas", "headset", "--help")
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0
+    for option in ("--gateway", "--token", "--scene", "--agent", "--walk", "--convention"):
+        assert option in out
