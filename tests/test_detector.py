@@ -241,12 +241,18 @@ def test_detector_service_publishes_detections(processes: Processes, router_endp
         sink.close()
         lists = []
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and len(lists) < sink.published - 2:
-            sample = inbox.get(0.5)
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - quiet_since < 2.0:
+            sample = inbox.get(0.2)
             if sample is not None:
                 lists.append(decode(sample.payload, DetectionList))
+                quiet_since = time.monotonic()
         status = bus.get_json(Topics("det").status("detector", "d1"), 2.0)[0][1]
-    assert len(lists) >= sink.published - 2
+    # The clouds came as fast as the simulator made them; the detector keeps the newest two queued
+    # and counts the ones it had to drop: every cloud is either a detection list or counted.
+    dropped = sum(status["state"]["inbox_dropped"].values())
+    assert len(lists) + dropped >= sink.published - 2
+    assert len(lists) >= 0.8 * sink.published
     assert any(len(d.detections) >= 1 for d in lists[-20:])
     assert status["state"]["background"] == {"vlp16": "ready"}
     assert set(status["state"]["processing_ms"]) == {"p50", "p90"}
