@@ -117,7 +117,8 @@ class Tracker:
         for j in unmatched_dets:
             self._birth(dets[j], z[j], t_meas)
         self._prune(t_meas)
-        return self.track_list(detections.stamp_s, [detections.sensor_id])
+        # Stamped when the states are: the detections' mean firing time, not the revolution's first firing.
+        return self.track_list(t_meas, [detections.sensor_id])
 
     def _hit(self, track: _Track, det: Detection, x: np.ndarray, p: np.ndarray, t: float) -> None:
         track.x, track.p, track.t = x, p, t

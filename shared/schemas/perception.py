@@ -71,7 +71,8 @@ class Track(BaseModel):
 
 
 class TrackList(Message):
-    """The fused track set after one update. ``frame_id`` is ``"site"``."""
+    """The fused track set after one update. ``frame_id`` is ``"site"``; ``stamp_s`` is the time the
+    updated states describe (the detections' mean firing time), which is what predictions start from."""
 
     msg_type = "perception.TrackList"
     schema_version = 1
