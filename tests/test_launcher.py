@@ -145,3 +145,14 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
     launcher.send_signal(signal.SIGINT)
     assert launcher.wait(20) == 0
     assert (tmp_path / "calibration").is_dir() and list((tmp_path / "calibration").glob("pedestrian__*.json"))
+
+
+@pytest.mark.slow
+def test_bench_e2e_times_every_stage_of_a_short_run(processes: Processes) -> None:
+    proc = processes.python("-m", "arcas", "bench", "e2e", "--rate", "10", "--duration", "4", "--json")
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["revolutions_timed"] >= 20 and result["p50_ms"] > 0 and result["baseline_p50_ms"] > 0
+    assert set(result["stages"]) == {"ingest", "detector", "tracker", "gateway_and_transport"}
+    assert result["p90_ms"] >= result["p50_ms"]

@@ -6,6 +6,7 @@ arcas bench sim [--scene busy]                 simulator speed as a factor of re
 arcas bench detector                           detector ms per revolution vs clustering all non-ground points
 arcas bench tracker                            tracker ms per update, 50 tracks x 50 detections
 arcas bench gateway --clients 100 --duration 60   headset gateway: bus -> hazards on 100 sockets vs a relay
+arcas bench e2e --rate 10 --duration 30          last packet of a revolution -> hazards at a headset, by stage
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ BENCHES = {
     "detector": "arcas.bench.detector",
     "tracker": "arcas.bench.tracker",
     "gateway": "arcas.bench.gateway",
+    "e2e": "arcas.bench.e2e",
 }
 
 

@@ -1,0 +1,305 @@
+"""``arcas bench e2e --rate 10 --duration 30``: from a revolution's last packet to a headset's hazards frame.
+
+Every stage is its own process, as in ``arcas up``: the simulator plays ``ped_scooter`` as a VLP-16
+over UDP (``--rate`` 10 or 20 Hz), then lidar_ingest, detector, tracker and tcp_gateway, through one
+Zenoh router; a reference headset, calibrated with a known transform, reads the hazards. The
+simulator's packets carry their send time as the device clock (it paces them), so a cloud's
+``end_stamp_s`` is when the revolution's last packet left. This process also listens to the clouds,
+detections and tracks, which splits the time into stages: ingest (last packet → cloud on the bus),
+detector (→ detections), tracker (→ tracks), gateway + transport (→ hazards frame read by the headset).
+
+The baseline, in the same run, is a plain relay over the same path: the raw packet batches that
+lidar_ingest puts on the bus, forwarded by a process that only frames them onto a TCP socket to a
+reader here (UDP → ingest → bus → relay → TCP, no detection, tracking or hazard work).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import multiprocessing as mp
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import yaml
+import zenoh
+
+from shared.bus import BusSettings, open_bus
+from shared.schemas import DetectionList, PacketBatch, PointCloud, TrackList, decode
+from shared.topics import Topics
+
+SITE = "benche2e"
+
+
+def _free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _scene_at(rate_hz: float, directory: Path) -> Path:
+    """ped_scooter with its VLP-16 spinning at ``rate_hz`` revolutions per second."""
+    from simulator.scene import load_scene
+
+    scene = load_scene("ped_scooter")
+    data = scene.model_dump(mode="json")
+    data["sensors"][0]["rpm"] = 60.0 * rate_hz
+    path = directory / "scene.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float) -> None:
+    """Baseline process: packet batches from the bus, framed onto one TCP socket."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    server = socket.create_server(("127.0.0.1", port))
+    conn, _ = server.accept()
+    lock = threading.Lock()
+
+    def forward(sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with lock, contextlib.suppress(OSError):  # the reader leaves first at the end
+            conn.sendall(struct.pack(">I", len(payload)) + payload)
+
+    session = zenoh.open(conf)
+    sub = session.declare_subscriber(Topics(SITE).lidar_packets(sensor), forward)
+    time.sleep(stop_after_s)
+    sub.undeclare()
+    session.close()
+    conn.close()
+    server.close()
+
+
+def run(rate_hz: float, duration_s: float) -> dict[str, object]:
+    from services.calibration.core import site_transform_message
+    from services.tcp_gateway.client import HeadsetClient
+    from shared.alignment import RigidTransform
+    from shared.schemas import FrameTransform, TransformQuality
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    udp_port = _free_port(socket.SOCK_DGRAM)
+    gw_port = _free_port()
+    relay_port = _free_port()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(conf)
+    topics = Topics(SITE)
+    common = ["--bus.site", SITE, "--bus.connect", endpoint, "--instance", "e2e", "--log_level", "WARNING"]
+    sensors = json.dumps([{"id": "vlp16", "source": f"udp://127.0.0.1:{udp_port}"}])
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(argv: list[str], env: dict[str, str] | None = None) -> None:
+        procs.append(subprocess.Popen(argv, env={**os.environ, **(env or {})}, start_new_session=True))
+
+    tmp = Path(tempfile.mkdtemp(prefix="arcas-e2e-"))
+    clouds: dict[float, tuple[float, float]] = {}  # stamp -> (end_stamp, arrived)
+    detections: dict[float, float] = {}
+    tracks: list[tuple[float, float]] = []  # (track stamp, arrived)
+    relay_latency: list[float] = []
+    hazards: list[tuple[float, float]] = []  # (track stamp, read by the headset)
+    lock = threading.Lock()
+    try:
+        py = [sys.executable, "-m"]
+        start([*py, "services.lidar_ingest", *common], {"ARCAS_LIDAR_INGEST__SENSORS": sensors})
+        start([*py, "services.detector", *common, "--learn_s", "2"])
+        start([*py, "services.tracker", *common])
+        start(
+            [
+                *py,
+                "services.tcp_gateway",
+                *common,
+                "--port",
+                str(gw_port),
+                "--host",
+                "127.0.0.1",
+                "--open_access",
+            ]
+        )
+        with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
+            deadline = time.monotonic() + 40
+            for service in ("lidar_ingest", "detector", "tracker", "tcp_gateway"):
+                while not bus.alive_keys(topics.alive(service, "e2e"), 1.0):
+                    if time.monotonic() > deadline:
+                        raise SystemExit(f"{service} did not come up")
+
+            def on_cloud(sample: zenoh.Sample) -> None:
+                now = time.time()
+                cloud = decode(sample.payload.to_bytes(), PointCloud)
+                with lock:
+                    clouds[round(cloud.stamp_s, 6)] = (cloud.end_stamp_s, now)
+
+            def on_detections(sample: zenoh.Sample) -> None:
+                now = time.time()
+                dets = decode(sample.payload.to_bytes(), DetectionList)
+                with lock:
+                    detections[round(dets.stamp_s, 6)] = now
+
+            def on_tracks(sample: zenoh.Sample) -> None:
+                now = time.time()
+                with lock:
+                    tracks.append((decode(sample.payload.to_bytes(), TrackList).stamp_s, now))
+
+            subs = [
+                bus.session.declare_subscriber(topics.lidar_cloud("vlp16"), on_cloud),
+                bus.session.declare_subscriber(topics.detections("vlp16"), on_detections),
+                bus.session.declare_subscriber(topics.tracks(), on_tracks),
+            ]
+            relay = mp.get_context("spawn").Process(
+                target=_relay, args=(endpoint, relay_port, "vlp16", duration_s + 12.0)
+            )
+            relay.start()
+            scene = _scene_at(rate_hz, tmp)
+            start(
+                [
+                    *py,
+                    "arcas",
+                    "sim",
+                    str(scene),
+                    "--udp",
+                    f"127.0.0.1:{udp_port}",
+                    "--duration",
+                    str(duration_s + 30),  # one trial longer than the measurement: no loop restart in it
+                ]
+            )
+
+            async def headset_and_relay() -> None:
+                # The wearer stands south of the crossing, facing it; site -> SLAM is the identity.
+                client = HeadsetClient(
+                    "bench", lambda t: (np.array([2.0, -4.0, 1.6]), np.pi / 2), convention="rh_zup"
+                )
+                client.slam_frame = RigidTransform.identity()
+                client._slam_yaw = 0.0
+
+                def on_hazards(message: dict) -> None:
+                    if message["items"]:  # a frame that carries an object of that revolution
+                        with lock:
+                            hazards.append((message["track_stamp"], time.time()))
+
+                client.on_hazards = on_hazards
+                client.keep_latency = False
+                await client.connect("127.0.0.1", gw_port)
+                quality = TransformQuality(rmse_m=0.0, samples=0, path_length_m=0.0, mode="4dof")
+                bus.publisher(topics.headset_transform("bench"), FrameTransform).put(
+                    site_transform_message(
+                        "bench",
+                        RigidTransform.identity(),
+                        stamp_s=time.time(),
+                        slam_session_id="s1",
+                        quality=quality,
+                    )
+                )
+                for _ in range(50):
+                    try:
+                        reader, writer = await asyncio.open_connection("127.0.0.1", relay_port)
+                        break
+                    except OSError:
+                        await asyncio.sleep(0.1)
+                started = time.monotonic()
+                while time.monotonic() - started < duration_s + 6.0:
+                    try:
+                        (n,) = struct.unpack(">I", await asyncio.wait_for(reader.readexactly(4), 1.0))
+                        batch = decode(await reader.readexactly(n), PacketBatch)
+                    except TimeoutError:
+                        continue
+                    now = time.time()
+                    if time.monotonic() - started > 6.0:  # after the background is learned
+                        relay_latency.append((now - float(batch.stamps_s[-1])) * 1e3)
+                writer.close()
+                await client.close()
+
+            measure_from = time.time() + 6.0
+            asyncio.run(headset_and_relay())
+            status = {s: bus.get_json(topics.status(s, "e2e"), 2.0) for s in ("lidar_ingest", "detector")}
+            for sub in subs:
+                sub.undeclare()
+            relay.join(20)
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        router.close()
+
+    # Join the stages by stamp: a track list is stamped at its detections' mean firing time, so it
+    # belongs to the last cloud that started before it.
+    cloud_stamps = np.array(sorted(clouds))
+    stages: dict[str, list[float]] = {
+        "ingest": [],
+        "detector": [],
+        "tracker": [],
+        "gateway_and_transport": [],
+    }
+    total: list[float] = []
+    tracks_at = dict(tracks)
+    for track_stamp, read_at in hazards:
+        k = int(np.searchsorted(cloud_stamps, track_stamp, side="right")) - 1
+        if k < 0:
+            continue
+        stamp = float(cloud_stamps[k])
+        end_stamp, cloud_at = clouds[stamp]
+        window = measure_from <= end_stamp < measure_from + duration_s
+        if not window or stamp not in detections or track_stamp not in tracks_at:
+            continue
+        stages["ingest"].append((cloud_at - end_stamp) * 1e3)
+        stages["detector"].append((detections[stamp] - cloud_at) * 1e3)
+        stages["tracker"].append((tracks_at[track_stamp] - detections[stamp]) * 1e3)
+        stages["gateway_and_transport"].append((read_at - tracks_at[track_stamp]) * 1e3)
+        total.append((read_at - end_stamp) * 1e3)
+
+    def pct(values: list[float], q: float) -> float | None:
+        return round(float(np.percentile(values, q)), 3) if values else None
+
+    # A dropped revolution is a gap in the cloud stamps of the measured window.
+    in_window = np.array(
+        sorted(s for s, (e, _) in clouds.items() if measure_from <= e < measure_from + duration_s)
+    )
+    gaps = np.diff(in_window) * rate_hz if len(in_window) > 1 else np.zeros(0)
+    dropped = int(np.sum(np.round(gaps[gaps > 1.5]) - 1))
+    ingest_state = (status["lidar_ingest"][0][1]["state"] if status["lidar_ingest"] else {}).get(
+        "sensors", {}
+    )
+    return {
+        "rate_hz": rate_hz,
+        "duration_s": duration_s,
+        "p50_ms": pct(total, 50),
+        "p90_ms": pct(total, 90),
+        "baseline_p50_ms": pct(relay_latency, 50),
+        "baseline_p90_ms": pct(relay_latency, 90),
+        "stages": {name: {"p50": pct(v, 50), "p90": pct(v, 90)} for name, v in stages.items()},
+        "revolutions_timed": len(total),
+        "revolutions_in_window": len(in_window),
+        "revolutions_dropped": dropped,
+        "incomplete_revolutions": ingest_state.get("vlp16", {}).get("incomplete_revolutions"),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="arcas bench e2e", description=__doc__)
+    parser.add_argument("--rate", type=float, default=10.0, help="revolutions per second (10 or 20)")
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds measured, after a 6 s warm-up")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    result = run(args.rate, args.duration)
+    print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
+    return 0
