@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "eval_calibration": "arcas.eval_calibration",
     "eval_detection": "arcas.eval_detection",
     "eval_tracking": "arcas.eval_tracking",
+    "eval_ttc": "arcas.eval_ttc",
     "headset": "arcas.headset",
 }
 

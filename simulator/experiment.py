@@ -1,0 +1,306 @@
+"""The paper's TTC experiment (Table I) in simulation: two scenarios × three conditions × seeded trials.
+
+Per trial, the two conflicting agents move along their scene paths at speeds drawn per seed (the
+paper's means and SDs). Each party becomes **aware** of the other:
+
+- (A) unaided eye: at the first unoccluded line of sight between them (the scene's buildings, walls
+  and parked cars occlude) with the other inside the party's human field of view;
+- (B) AR + LiDAR, pedestrian: at the first hazards item for the counterpart that the headset renders
+  as an alert — a cue (a box in view or an arrow; cue ``none`` is not shown) with a risk above
+  ``low`` (closest approach within 3 m in 6 s: a far box in view does not draw attention) — from the real
+  pipeline — simulated VLP-16 packets → lidar_ingest's decoder and assembler → detector → tracker →
+  the gateway's hazard math — plus the end-to-end latency; the counterpart as in (A);
+- (C) AR + multi-headset sharing, both parties: at the first such alert built from the other's
+  shared pose (the gateway's teammate path), with no LiDAR.
+
+After awareness and a perception–reaction time, a party yields: it decelerates to stop short of the
+expected intersection point. TTC = d_EIP / v for each party at its own awareness, the EIP from the
+linear extrapolation of both parties' positions and velocities, as the paper defines it (the path
+crossing when one of them stands). Everything runs in simulated time, deterministic per seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.detector.core import Detector
+from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+from services.tcp_gateway.hazards import CueSettings, Targets, compute
+from services.tracker.core import Tracker
+from shared.velodyne import MODELS
+from simulator.bus_sink import sensor_pose
+from simulator.lidar import SimulatedLidar
+from simulator.motion import Trajectory, trial
+from simulator.scene import Scene, StaticBox
+
+CONDITIONS = ("A", "B", "C")
+
+# Table I of the paper (means over 30 trials; the paper gives no SDs).
+PAPER_TABLE_I = {
+    "ped_scooter": {"A": (2.753, 0.694), "B": (5.512, 2.863), "C": (5.434, 2.876)},
+    "ped_vehicle": {"A": (5.081, 0.855), "B": (6.421, 1.984), "C": (6.285, 1.889)},
+}
+
+
+@dataclass(frozen=True)
+class ExperimentSettings:
+    # Perception-reaction time: 1.5 s, the value commonly used for pedestrians and cyclists in
+    # crossing studies (e.g. AASHTO's 2.5 s is for drivers' design braking; simple pedestrian
+    # reactions measure 1-1.5 s). One setting for every party, changeable on the command line.
+    perception_reaction_s: float = 1.5
+    human_fov_deg: float = 120.0  # binocular field in which an approaching party is noticed
+    stop_short_m: float = 1.0
+    max_decel_mps2: float = 3.0  # pedestrians and riders; cars brake harder
+    car_decel_mps2: float = 6.0
+    pipeline_latency_s: float = 0.011  # `arcas bench e2e --rate 10` p50
+    dt_s: float = 0.02
+    duration_s: float = 22.0
+    headset_fov_deg: float = 106.0
+
+
+def _segment_hits_box(p: np.ndarray, q: np.ndarray, box: StaticBox) -> bool:
+    """Whether the segment p-q crosses the box's footprint (slab test in the box frame)."""
+    c = np.asarray(box.center_m[:2])
+    yaw = np.radians(box.yaw_deg)
+    rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+    a, b = rot @ (p - c), rot @ (q - c)
+    half = np.asarray(box.size_m[:2]) / 2
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for k in range(2):
+        if abs(d[k]) < 1e-12:
+            if abs(a[k]) > half[k]:
+                return False
+            continue
+        lo, hi = (-half[k] - a[k]) / d[k], (half[k] - a[k]) / d[k]
+        lo, hi = min(lo, hi), max(lo, hi)
+        t0, t1 = max(t0, lo), min(t1, hi)
+        if t0 > t1:
+            return False
+    return True
+
+
+class Party:
+    """One agent moving along its path; after ``react_at`` it brakes to stop short of ``stop_at_m``."""
+
+    def __init__(self, trajectory: Trajectory, max_decel: float) -> None:
+        self.trajectory = trajectory
+        self.max_decel = max_decel
+        self.s = 0.0
+        self.v = 0.0
+        self.react_at: float | None = None
+        self.decel = 0.0
+        self.aware_at: float | None = None
+        self.ttc: float | None = None
+
+    def step(self, t: float, dt: float, stop_at_m: float) -> None:
+        if self.react_at is not None and t >= self.react_at:
+            if self.decel == 0.0:
+                room = stop_at_m - self.s
+                self.decel = self.max_decel if room <= 0.05 else min(self.max_decel, self.v**2 / (2 * room))
+            self.v = max(0.0, self.v - self.decel * dt)
+        else:
+            self.v = float(self.trajectory.speed(np.array([t]))[0])
+        self.s = min(self.s + self.v * dt, self.trajectory.length_m)
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Position (2,) and unit heading (2,) at the current arc length."""
+        tr = self.trajectory
+        seg = int(
+            np.clip(np.searchsorted(tr.cumulative_m, self.s, side="right") - 1, 0, len(tr.vertices) - 2)
+        )
+        p0, p1 = tr.vertices[seg], tr.vertices[seg + 1]
+        unit = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
+        return p0 + unit * (self.s - tr.cumulative_m[seg]), unit
+
+
+def _path_crossing(a: Trajectory, b: Trajectory) -> tuple[np.ndarray, float, float] | None:
+    """First crossing of two polylines: the point and its arc length along each."""
+    for i in range(len(a.vertices) - 1):
+        p, r = a.vertices[i], a.vertices[i + 1] - a.vertices[i]
+        for j in range(len(b.vertices) - 1):
+            q, s = b.vertices[j], b.vertices[j + 1] - b.vertices[j]
+            den = r[0] * s[1] - r[1] * s[0]
+            if abs(den) < 1e-12:
+                continue
+            t = ((q - p)[0] * s[1] - (q - p)[1] * s[0]) / den
+            u = ((q - p)[0] * r[1] - (q - p)[1] * r[0]) / den
+            if 0 <= t <= 1 and 0 <= u <= 1:
+                point = p + t * r
+                return (
+                    point,
+                    a.cumulative_m[i] + t * np.linalg.norm(r),
+                    b.cumulative_m[j] + u * np.linalg.norm(s),
+                )
+    return None
+
+
+def ttc_pair(
+    p: np.ndarray, vp: np.ndarray, q: np.ndarray, vq: np.ndarray, crossing: np.ndarray
+) -> tuple[float | None, float | None]:
+    """TTC = d_EIP / v of each party; the EIP by linear extrapolation, the path crossing if one stands."""
+    sp, sq = float(np.hypot(*vp)), float(np.hypot(*vq))
+    eip = crossing
+    if sp > 0.2 and sq > 0.2:
+        det = -vp[0] * vq[1] + vp[1] * vq[0]
+        if abs(det) > 1e-9:
+            rel = q - p
+            s = (-rel[0] * vq[1] + rel[1] * vq[0]) / det
+            u = (vp[0] * rel[1] - vp[1] * rel[0]) / det
+            if s >= 0 and u >= 0:
+                eip = p + s * vp
+    ttc_p = float(np.hypot(*(eip - p))) / sp if sp > 0.2 else None
+    ttc_q = float(np.hypot(*(eip - q))) / sq if sq > 0.2 else None
+    return ttc_p, ttc_q
+
+
+def lidar_first_cue(
+    scene: Scene, seed: int, ped: int, other: int, settings: ExperimentSettings
+) -> float | None:
+    """(B): when the pedestrian's headset first renders the counterpart, through the real pipeline."""
+    spec = scene.sensors[0]
+    model = MODELS[spec.model]
+    trajectories = trial(scene, seed)
+    lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
+    pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
+    detector, tracker = Detector(), Tracker()
+    cue = CueSettings(fov_deg=settings.headset_fov_deg)
+    for chunk in lidar.stream(0.0, settings.duration_s):
+        for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
+            for scan in pipeline.feed(payload, float(stamp)).scans:
+                tracks = tracker.update(
+                    detector.detect(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
+                )
+                t = tracks.stamp_s
+                ped_c, ped_v, ped_h = trajectories[ped].state(np.array([t]), scene.ground)
+                oth_c, _, _ = trajectories[other].state(np.array([t]), scene.ground)
+                confirmed = [tr for tr in tracks.tracks if tr.state != "tentative"]
+                if not confirmed:
+                    continue
+                positions = np.array([tr.position_m for tr in confirmed])
+                near_other = np.hypot(*(positions[:, :2] - oth_c[0, :2]).T)
+                k = int(np.argmin(near_other))
+                if near_other[k] > 2.0:
+                    continue
+                heading = np.array([np.cos(ped_h[0]), np.sin(ped_h[0]), 0.0])
+                cols = compute(
+                    ped_c[0] + np.array([0.0, 0.0, 0.7]),
+                    ped_v[0],
+                    heading,
+                    Targets(positions[k : k + 1], np.array([confirmed[k].velocity_mps])),
+                    cue,
+                )
+                if cols.cue[0] != "none" and cols.risk[0] != "low":
+                    return t + settings.pipeline_latency_s
+    return None
+
+
+def run_trial(
+    scene: Scene, seed: int, condition: str, settings: ExperimentSettings
+) -> tuple[float | None, float | None]:
+    """(pedestrian TTC, other party TTC) at each one's awareness, for one seeded trial."""
+    ped_id, other_id = scene.conflicts[0]
+    ids = [a.id for a in scene.agents]
+    ped_i, other_i = ids.index(ped_id), ids.index(other_id)
+    trajectories = trial(scene, seed)
+    crossing = _path_crossing(trajectories[ped_i], trajectories[other_i])
+    if crossing is None:
+        raise ValueError(f"the paths of {ped_id} and {other_id} in {scene.name} do not cross")
+    point, ped_stop, other_stop = crossing
+    other_kind = trajectories[other_i].agent.kind
+    ped = Party(trajectories[ped_i], settings.max_decel_mps2)
+    other = Party(
+        trajectories[other_i], settings.car_decel_mps2 if other_kind == "car" else settings.max_decel_mps2
+    )
+    boxes = [s for s in scene.static if isinstance(s, StaticBox)]
+    b_aware = lidar_first_cue(scene, seed, ped_i, other_i, settings) if condition == "B" else None
+    cue = CueSettings(fov_deg=settings.headset_fov_deg)
+    half_fov = np.radians(settings.human_fov_deg) / 2
+
+    def sees(p: Party, q: Party) -> bool:
+        pp, hp = p.pose()
+        qp, _ = q.pose()
+        rel = qp - pp
+        angle = abs(np.arctan2(hp[0] * rel[1] - hp[1] * rel[0], hp @ rel))
+        return bool(angle <= half_fov and not any(_segment_hits_box(pp, qp, b) for b in boxes))
+
+    def rendered(p: Party, q: Party) -> bool:
+        pp, hp = p.pose()
+        qp, hq = q.pose()
+        cols = compute(
+            np.array([*pp, 1.6]),
+            np.array([*(hp * p.v), 0.0]),
+            np.array([*hp, 0.0]),
+            Targets(np.array([[*qp, 1.0]]), np.array([[*(hq * q.v), 0.0]])),
+            cue,
+        )
+        return cols.cue[0] != "none" and cols.risk[0] != "low"
+
+    def become_aware(p: Party, q: Party, t: float) -> None:
+        pp, hp = p.pose()
+        qp, hq = q.pose()
+        ttc_p, _ = ttc_pair(pp, hp * p.v, qp, hq * q.v, point)
+        p.aware_at, p.ttc = t, ttc_p
+        p.react_at = t + settings.perception_reaction_s
+
+    t = 0.0
+    while t < settings.duration_s:
+        ped.step(t, settings.dt_s, ped_stop - settings.stop_short_m)
+        other.step(t, settings.dt_s, other_stop - settings.stop_short_m)
+        t += settings.dt_s
+        for p, q, is_ped in ((ped, other, True), (other, ped, False)):
+            if p.aware_at is not None:
+                continue
+            if condition == "A" or (condition == "B" and not is_ped):
+                aware = sees(p, q)
+            elif condition == "B":
+                aware = b_aware is not None and t >= b_aware
+            else:
+                aware = rendered(p, q)
+            if aware:
+                become_aware(p, q, t)
+    return ped.ttc, other.ttc
+
+
+def evaluate(
+    scenes: dict[str, Scene], trials: int, seed: int, settings: ExperimentSettings
+) -> dict[str, object]:
+    report: dict[str, object] = {}
+    for name, scene in scenes.items():
+        rows: dict[str, dict[str, object]] = {}
+        per_condition: dict[str, list[tuple[float | None, float | None]]] = {}
+        for condition in CONDITIONS:
+            results = [run_trial(scene, seed + k, condition, settings) for k in range(trials)]
+            per_condition[condition] = results
+            ped = np.array([r[0] for r in results if r[0] is not None])
+            oth = np.array([r[1] for r in results if r[1] is not None])
+            paper = PAPER_TABLE_I.get(name, {}).get(condition)
+            rows[condition] = {
+                "pedestrian_ttc_mean_s": round(float(ped.mean()), 3) if len(ped) else None,
+                "pedestrian_ttc_sd_s": round(float(ped.std(ddof=1)), 3) if len(ped) > 1 else None,
+                "other_ttc_mean_s": round(float(oth.mean()), 3) if len(oth) else None,
+                "other_ttc_sd_s": round(float(oth.std(ddof=1)), 3) if len(oth) > 1 else None,
+                "trials_with_pedestrian_ttc": len(ped),
+                "trials_with_other_ttc": len(oth),
+                "paper_pedestrian_ttc_mean_s": paper[0] if paper else None,
+                "paper_other_ttc_mean_s": paper[1] if paper else None,
+            }
+        for condition in ("B", "C"):
+            gains_p = [
+                c[0] - a[0]
+                for a, c in zip(per_condition["A"], per_condition[condition], strict=True)
+                if a[0] is not None and c[0] is not None
+            ]
+            gains_o = [
+                c[1] - a[1]
+                for a, c in zip(per_condition["A"], per_condition[condition], strict=True)
+                if a[1] is not None and c[1] is not None
+            ]
+            rows[condition]["pedestrian_lead_gained_s"] = (
+                round(float(np.mean(gains_p)), 3) if gains_p else None
+            )
+            rows[condition]["other_lead_gained_s"] = round(float(np.mean(gains_o)), 3) if gains_o else None
+        report[name] = rows
+    return report
