@@ -27,7 +27,7 @@ import numpy as np
 
 from services.detector.core import Detector
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from services.tcp_gateway.hazards import CueSettings, Targets, compute
+from services.tcp_gateway.hazards import CueSettings, Targets, TurnRates, compute
 from services.tracker.core import Tracker
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
@@ -167,6 +167,7 @@ def lidar_first_cue(
     pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
     detector, tracker = Detector(), Tracker()
     cue = CueSettings(fov_deg=settings.headset_fov_deg)
+    turn_rates = TurnRates()
     for chunk in lidar.stream(0.0, settings.duration_s):
         for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
             for scan in pipeline.feed(payload, float(stamp)).scans:
@@ -179,6 +180,9 @@ def lidar_first_cue(
                 confirmed = [tr for tr in tracks.tracks if tr.state != "tentative"]
                 if not confirmed:
                     continue
+                rates = turn_rates.update(
+                    [tr.track_id for tr in confirmed], t, np.array([tr.velocity_mps for tr in confirmed])
+                )
                 positions = np.array([tr.position_m for tr in confirmed])
                 near_other = np.hypot(*(positions[:, :2] - oth_c[0, :2]).T)
                 k = int(np.argmin(near_other))
@@ -191,6 +195,7 @@ def lidar_first_cue(
                     heading,
                     Targets(positions[k : k + 1], np.array([confirmed[k].velocity_mps])),
                     cue,
+                    rates[k : k + 1],
                 )
                 if cols.cue[0] != "none" and cols.risk[0] != "low":
                     return t + settings.pipeline_latency_s
@@ -226,15 +231,19 @@ def run_trial(
         angle = abs(np.arctan2(hp[0] * rel[1] - hp[1] * rel[0], hp @ rel))
         return bool(angle <= half_fov and not any(_segment_hits_box(pp, qp, b) for b in boxes))
 
-    def rendered(p: Party, q: Party) -> bool:
+    shared_turns = {id(ped): TurnRates(), id(other): TurnRates()}  # as the gateway estimates them
+
+    def rendered(p: Party, q: Party, t: float) -> bool:
         pp, hp = p.pose()
         qp, hq = q.pose()
+        velocity = np.array([[*(hq * q.v), 0.0]])
         cols = compute(
             np.array([*pp, 1.6]),
             np.array([*(hp * p.v), 0.0]),
             np.array([*hp, 0.0]),
-            Targets(np.array([[*qp, 1.0]]), np.array([[*(hq * q.v), 0.0]])),
+            Targets(np.array([[*qp, 1.0]]), velocity),
             cue,
+            shared_turns[id(p)].update(["q"], t, velocity),
         )
         return cols.cue[0] != "none" and cols.risk[0] != "low"
 
@@ -258,7 +267,7 @@ def run_trial(
             elif condition == "B":
                 aware = b_aware is not None and t >= b_aware
             else:
-                aware = rendered(p, q)
+                aware = rendered(p, q, t)
             if aware:
                 become_aware(p, q, t)
     return ped.ttc, other.ttc

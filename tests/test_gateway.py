@@ -552,3 +552,20 @@ def test_arcas_headset_help_says_how_to_point_it_at_a_gateway_and_a_trajectory(p
     assert proc.returncode == 0
     for option in ("--gateway", "--token", "--scene", "--agent", "--walk", "--convention"):
         assert option in out
+
+
+def test_a_turning_vehicle_is_a_risk_before_its_straight_line_says_so() -> None:
+    from services.tcp_gateway.hazards import TurnRates
+
+    # Heading south at 6.5 m/s, turning towards a pedestrian walking north: 0.6 rad/s to the left.
+    args = ([10.0, -3, 1.6], [0, 1.1, 0], [0, 1.0, 0], [-4.0, 12, 1.0], [0, -6.5, 0])
+    straight = one(*args)
+    wearer_p, wearer_v, forward, p, v = (np.array(a, float) for a in args)
+    turning = compute(wearer_p, wearer_v, forward, Targets(p[None], v[None]), CueSettings(), np.array([0.6]))
+    assert straight.risk == ["low"] and straight.closest_dist_m[0] > 10
+    assert turning.risk != ["low"] and turning.closest_dist_m[0] < 3.0
+    rates = TurnRates()
+    for k in range(5):  # the heading turns 0.06 rad per 0.1 s
+        heading = -np.pi / 2 + 0.06 * k
+        estimate = rates.update([7], 0.1 * k, np.array([[np.cos(heading) * 6.5, np.sin(heading) * 6.5, 0.0]]))
+    assert estimate[0] == pytest.approx(0.6, rel=0.1)

@@ -7,7 +7,8 @@ horizontal plane, where people and vehicles meet. Definitions (the paper's where
   for the wearer and ``ttc_other_s`` for the target (the paper's TTC). NaN when the paths do not
   cross ahead of both. A standing wearer (under 0.2 m/s) has no TTC; the EIP is then the point of the
   target's path nearest the wearer.
-- Closest approach: of the relative motion, ``t* = max(0, -r·w / |w|²)``, ``d* = |r + w t*|``.
+- Closest approach: of the relative motion, ``t* = max(0, -r·w / |w|²)``, ``d* = |r + w t*|``; for
+  a target that is turning (a vehicle on a curve), along its constant-turn-rate arc over 6 s instead.
 - Risk: ``high`` if d* ≤ 1.5 m within 3 s, ``medium`` if d* ≤ 3 m within 6 s, else ``low``.
 - Cue (Algorithm 3): bearing θ from the wearer's forward direction, positive to the right; a target
   within 3 m and |θ| > FoV/2 gets an arrow (side right if θ > 0, vertical up if |θ| < 180° − FoV/2,
@@ -86,10 +87,12 @@ def compute_batch(
     fov_deg: np.ndarray,
     close_m: float = CLOSE_M,
     arrow_ttc_s: float | None = 4.0,
+    turn_rate: np.ndarray | None = None,
 ) -> HazardColumns:
-    """wearer_p, wearer_v, forward (H, 3); targets p, v (H, M, 3); fov_deg (H,)."""
+    """wearer_p, wearer_v, forward (H, 3); targets p, v (H, M, 3); fov_deg (H,); turn_rate (H, M)
+    rad/s of each target's heading (a vehicle on a curve), zero when not given."""
     with np.errstate(divide="ignore", invalid="ignore"):  # undefined cases become NaN, then masks
-        return _compute_batch(wearer_p, wearer_v, forward, p, v, fov_deg, close_m, arrow_ttc_s)
+        return _compute_batch(wearer_p, wearer_v, forward, p, v, fov_deg, close_m, arrow_ttc_s, turn_rate)
 
 
 def _compute_batch(
@@ -101,6 +104,7 @@ def _compute_batch(
     fov_deg: np.ndarray,
     close_m: float,
     arrow_ttc_s: float | None,
+    turn_rate: np.ndarray | None,
 ) -> HazardColumns:
     wx, wy, wz = wearer_p[:, 0:1], wearer_p[:, 1:2], wearer_p[:, 2:3]
     ux, uy = wearer_v[:, 0:1], wearer_v[:, 1:2]
@@ -136,6 +140,12 @@ def _compute_batch(
     t_star = np.where(w2 > 1e-9, -(rx * wrx + ry * wry) / w2, 0.0)
     t_star = np.maximum(t_star, 0.0)
     closest = np.hypot(rx + wrx * t_star, ry + wry * t_star)
+    if turn_rate is not None and np.any(np.abs(turn_rate) > MIN_TURN_RAD_S):
+        # A turning target: sample its constant-turn-rate arc; the straight line would miss it.
+        turning = np.abs(turn_rate) > MIN_TURN_RAD_S
+        arc_closest, arc_t = _closest_on_arc(rx, ry, ux, uy, vx, vy, turn_rate)
+        closest = np.where(turning, arc_closest, closest)
+        t_star = np.where(turning, arc_t, t_star)
     risk = np.where((closest <= 1.5) & (t_star <= 3.0), 2, np.where((closest <= 3.0) & (t_star <= 6.0), 1, 0))
 
     half = (fov_deg / 2.0)[:, None]
@@ -149,6 +159,59 @@ def _compute_batch(
     return HazardColumns(
         distance, theta, ttc, ttc_other, eip, closest, t_star, risk, cue, theta > 0, abs_theta < 180.0 - half
     )
+
+
+MIN_TURN_RAD_S = 0.05
+ARC_TIMES_S = np.linspace(0.0, 6.0, 49)  # the risk horizon, every 0.125 s
+
+
+def _closest_on_arc(
+    rx: np.ndarray,
+    ry: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest approach when the target keeps its speed and turn rate and the wearer walks straight."""
+    tau = ARC_TIMES_S[None, None, :]
+    speed = np.hypot(vx, vy)[..., None]
+    heading = np.arctan2(vy, vx)[..., None]
+    w = np.where(np.abs(omega) > MIN_TURN_RAD_S, omega, MIN_TURN_RAD_S)[..., None]
+    dx = speed / w * (np.sin(heading + w * tau) - np.sin(heading))
+    dy = speed / w * (np.cos(heading) - np.cos(heading + w * tau))
+    gap = np.hypot(rx[..., None] + dx - ux[..., None] * tau, ry[..., None] + dy - uy[..., None] * tau)
+    k = np.argmin(gap, axis=2)
+    return np.take_along_axis(gap, k[..., None], axis=2)[..., 0], ARC_TIMES_S[k]
+
+
+class TurnRates:
+    """Each target's turn rate (rad/s) from the heading of its velocity across updates, smoothed."""
+
+    def __init__(self, min_speed_mps: float = 1.0, max_gap_s: float = 0.5, smoothing: float = 0.5) -> None:
+        self.min_speed_mps = min_speed_mps
+        self.max_gap_s = max_gap_s
+        self.smoothing = smoothing
+        self._last: dict[object, tuple[float, float, float]] = {}  # id -> (stamp, heading, rate)
+
+    def update(self, ids: list[object], stamp_s: float, velocities: np.ndarray) -> np.ndarray:
+        rates = np.zeros(len(ids))
+        seen: dict[object, tuple[float, float, float]] = {}
+        for k, tid in enumerate(ids):
+            vx, vy = float(velocities[k, 0]), float(velocities[k, 1])
+            if vx * vx + vy * vy < self.min_speed_mps**2:
+                continue  # a heading this slow is mostly noise
+            heading = float(np.arctan2(vy, vx))
+            rate = 0.0
+            last = self._last.get(tid)
+            if last is not None and 0.0 < stamp_s - last[0] <= self.max_gap_s:
+                turn = (heading - last[1] + np.pi) % (2 * np.pi) - np.pi
+                rate = self.smoothing * last[2] + (1 - self.smoothing) * turn / (stamp_s - last[0])
+            seen[tid] = (stamp_s, heading, rate)
+            rates[k] = rate
+        self._last = seen  # targets that are gone are forgotten
+        return rates
 
 
 @dataclass(frozen=True)
@@ -169,7 +232,12 @@ class HazardList:
 
 
 def compute(
-    wearer_p: np.ndarray, wearer_v: np.ndarray, forward: np.ndarray, targets: Targets, cue: CueSettings
+    wearer_p: np.ndarray,
+    wearer_v: np.ndarray,
+    forward: np.ndarray,
+    targets: Targets,
+    cue: CueSettings,
+    turn_rate: np.ndarray | None = None,
 ) -> HazardList:
     cols = compute_batch(
         wearer_p[None],
@@ -180,6 +248,7 @@ def compute(
         np.array([cue.fov_deg]),
         cue.close_m,
         cue.arrow_ttc_s,
+        None if turn_rate is None else np.asarray(turn_rate, dtype=np.float64)[None],
     )
     arrows = cols.cue[0] == 2
     return HazardList(

@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 
 from services.tcp_gateway import conventions
-from services.tcp_gateway.hazards import CUES, RISKS, CueSettings, compute_batch
+from services.tcp_gateway.hazards import CUES, RISKS, CueSettings, TurnRates, compute_batch
 from services.tcp_gateway.protocol import (
     CLIENT_FRAMES,
     DEFAULT_MAX_FRAME,
@@ -133,6 +133,7 @@ class Gateway:
         self.queue_ms = Timings()  # track list on the bus -> its broadcast starts
         self.broadcast_ms = Timings()  # one broadcast to every headset
         self._packer = msgpack.Packer(use_bin_type=True)  # reused: packb builds one per call
+        self.turn_rates = TurnRates()
         self.last_tracks_s = 0.0
         self.server: asyncio.AbstractServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -494,7 +495,9 @@ class Gateway:
                 yaw[h, n + k] = np.arctan2(tv[1], tv[0])
         fov = np.array([state.fov_deg for _, state, _ in live])
         cue = self.config.cue
-        cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s)
+        turn = np.zeros((h_count, m_count))
+        turn[:, :n] = self.turn_rates.update(list(ids), tracks.stamp_s, site_v)[None, :] if n else 0.0
+        cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
 
         unity = np.array([state.convention == "unity" for _, state, _ in live])[:, None, None]
         m = conventions.UNITY_TO_RH
