@@ -441,7 +441,7 @@ def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> Non
             if gateway.board.counter("hazard_frames_dropped") > 100:
                 break
         conn = gateway.connections["hs1"]
-        assert conn.writer.transport.get_write_buffer_size() < 4 * gateway.config.write_buffer_limit
+        assert conn.transport.get_write_buffer_size() < 4 * gateway.config.write_buffer_limit
         assert gateway.board.counter("hazard_frames_dropped") > 0
         # Reading again, the last frame is the newest one.
         seqs = []

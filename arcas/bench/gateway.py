@@ -312,10 +312,8 @@ def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, o
     from shared.schemas import encode
 
     class Sink:  # a socket that takes everything at once
-        class transport:
-            @staticmethod
-            def get_write_buffer_size() -> int:
-                return 0
+        def get_write_buffer_size(self) -> int:
+            return 0
 
         def write(self, data: bytes) -> None:
             pass
@@ -337,7 +335,7 @@ def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, o
                 site_transform_message(state.headset_id, frame, stamp_s=0.0, slam_session_id="s1")
             )
             state.site_to_headset = frame
-            conn = Connection(None, Sink(), gateway.config)  # type: ignore[arg-type]
+            conn = Connection(Sink(), gateway.config)  # type: ignore[arg-type]
             conn.state = state
             gateway.connections[state.headset_id] = conn
         ours, baseline = [], []
@@ -357,7 +355,7 @@ def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, o
             started = time.perf_counter()
             payload = encode(tracks)  # a relay: the track list's bytes, framed for every headset
             for conn in gateway.connections.values():
-                conn.writer.write(HEADER.pack(len(payload)) + payload)
+                conn.transport.write(HEADER.pack(len(payload)) + payload)
             baseline.append((time.perf_counter() - started) * 1e3)
         return ours, baseline
 

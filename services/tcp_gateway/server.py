@@ -2,15 +2,16 @@
 
 The bus side calls ``on_tracks`` / ``on_transform`` / ``on_group_transform`` / ``on_shared_pose``
 through ``loop.call_soon_threadsafe``; the server publishes what headsets send through ``BusOut``.
-A hazards frame is written straight to the socket when its buffer is below ``write_buffer_limit``
-(the low-latency path); a slow reader instead keeps exactly one pending hazards frame, the newest,
-and each one it replaces is counted as dropped, so memory never grows.
+Connections are asyncio Protocols: frames are parsed out of whatever arrives, with no coroutine per
+frame (7,200 poses a second from 100 headsets). A hazards frame is written straight to the socket
+while its buffer is under ``write_buffer_limit`` (the low-latency path); a slow reader instead keeps
+exactly one pending hazards frame, the newest, and each one it replaces is counted as dropped, so
+memory never grows.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hmac
 import logging
 import time
@@ -106,19 +107,49 @@ class HeadsetState:
 
 
 class Connection:
-    def __init__(
-        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, config: GatewayConfig
-    ) -> None:
-        self.reader = reader
-        self.writer = writer
+    """One headset's socket: frames parsed out of what arrives, writes straight to the transport."""
+
+    def __init__(self, transport: asyncio.WriteTransport, config: GatewayConfig) -> None:
+        self.transport = transport
         self.state: HeadsetState | None = None
-        self.control: deque[bytes] = deque(maxlen=config.control_queue)
+        self.control: deque[bytes] = deque(maxlen=config.control_queue)  # held while the socket is full
         self.pending_hazards: tuple[bytes, float] | None = None
-        self.wake = asyncio.Event()
+        self.paused = False  # the transport's buffer is over its high-water mark: a slow reader
         self.last_rx = time.monotonic()
         self.closed = False
         self.seq = 0
-        self.peer = str(writer.get_extra_info("peername"))
+        self.buffer = bytearray()
+        self.auth_timer: asyncio.TimerHandle | None = None
+        self.peer = str(transport.get_extra_info("peername"))
+
+
+class _HeadsetProtocol(asyncio.Protocol):
+    """asyncio's transport callbacks for one connection; the Gateway does the work."""
+
+    def __init__(self, gateway: Gateway) -> None:
+        self.gateway = gateway
+        self.conn: Connection | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.WriteTransport)
+        self.conn = self.gateway._accept(transport)
+
+    def data_received(self, data: bytes) -> None:
+        assert self.conn is not None
+        self.gateway._received(self.conn, data)
+
+    def pause_writing(self) -> None:
+        assert self.conn is not None
+        self.conn.paused = True
+
+    def resume_writing(self) -> None:
+        assert self.conn is not None
+        self.conn.paused = False
+        self.gateway._flush(self.conn)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        assert self.conn is not None
+        self.gateway._lost(self.conn)
 
 
 class Gateway:
@@ -141,8 +172,9 @@ class Gateway:
     # --- lifecycle ----------------------------------------------------------------------------------
 
     async def start(self) -> int:
-        self.server = await asyncio.start_server(
-            self._handle, self.config.host, self.config.port, limit=2**20
+        loop = asyncio.get_running_loop()
+        self.server = await loop.create_server(
+            lambda: _HeadsetProtocol(self), self.config.host, self.config.port
         )
         self._spawn(self._heartbeats())
         self._spawn(self._idle_hazards())
@@ -154,7 +186,8 @@ class Gateway:
         if self.server is not None:
             self.server.close()
         for conn in list(self.connections.values()):
-            await self._close(conn, "server_stopping", "the gateway is shutting down")
+            self._close(conn, "server_stopping", "the gateway is shutting down")
+        await asyncio.sleep(0)  # let the transports write their last frames
         for task in list(self._tasks):
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -166,41 +199,57 @@ class Gateway:
 
     # --- one connection -----------------------------------------------------------------------------
 
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        conn = Connection(reader, writer, self.config)
+    def _accept(self, transport: asyncio.WriteTransport) -> Connection:
+        conn = Connection(transport, self.config)
+        transport.set_write_buffer_limits(high=self.config.write_buffer_limit)
         self.board.count("connections_accepted")
-        writer_task = asyncio.get_running_loop().create_task(self._writer(conn))
+        conn.auth_timer = asyncio.get_running_loop().call_later(
+            self.config.auth_timeout_s, self._auth_timeout, conn
+        )
+        return conn
+
+    def _auth_timeout(self, conn: Connection) -> None:
+        if conn.state is None and not conn.closed:
+            self.board.reject("no_hello", f"{conn.peer} sent no hello in {self.config.auth_timeout_s} s")
+            conn.closed = True
+            conn.transport.close()  # unauthenticated: closed, sent nothing
+
+    def _received(self, conn: Connection, data: bytes) -> None:
+        """Every complete frame in what arrived; the length is checked before the body is awaited."""
+        if conn.closed:
+            return
+        conn.last_rx = time.monotonic()
+        buffer = conn.buffer
+        buffer += data
         try:
-            try:
-                first = await asyncio.wait_for(self._read(conn), self.config.auth_timeout_s)
-            except TimeoutError:
-                self.board.reject("no_hello", f"{conn.peer} sent no hello in {self.config.auth_timeout_s} s")
-                return  # unauthenticated: closed, sent nothing
-            self._hello(conn, first)
-            while not conn.closed:
-                self._dispatch(conn, await self._read(conn))
+            while len(buffer) >= HEADER.size:
+                (length,) = HEADER.unpack_from(buffer)
+                check_length(length, self.config.max_frame)
+                end = HEADER.size + length
+                if len(buffer) < end:
+                    break
+                message = decode_payload(bytes(buffer[HEADER.size : end]))
+                del buffer[:end]
+                if conn.state is None:
+                    if conn.auth_timer is not None:
+                        conn.auth_timer.cancel()
+                    self._hello(conn, message)
+                else:
+                    self._dispatch(conn, message)
+                if conn.closed:
+                    return
         except ProtocolError as exc:
             self.board.reject(exc.code, f"{conn.peer}: {exc.message}")
-            await self._close(conn, exc.code, exc.message)
-        except (asyncio.IncompleteReadError, ConnectionError):
-            self.board.count("connections_lost")
-        finally:
-            conn.closed = True
-            conn.wake.set()
-            await asyncio.gather(writer_task, return_exceptions=True)
-            if conn.state is not None and self.connections.get(conn.state.headset_id) is conn:
-                del self.connections[conn.state.headset_id]
-            writer.close()
-            with contextlib.suppress(ConnectionError, OSError):
-                await writer.wait_closed()
+            self._close(conn, exc.code, exc.message)
 
-    async def _read(self, conn: Connection) -> dict[str, Any]:
-        header = await conn.reader.readexactly(HEADER.size)
-        (length,) = HEADER.unpack(header)
-        check_length(length, self.config.max_frame)  # before a byte of the body is allocated
-        payload = await conn.reader.readexactly(length)
-        conn.last_rx = time.monotonic()
-        return decode_payload(payload)
+    def _lost(self, conn: Connection) -> None:
+        if not conn.closed:
+            self.board.count("connections_lost")
+        conn.closed = True
+        if conn.auth_timer is not None:
+            conn.auth_timer.cancel()
+        if conn.state is not None and self.connections.get(conn.state.headset_id) is conn:
+            del self.connections[conn.state.headset_id]
 
     def _hello(self, conn: Connection, message: dict[str, Any]) -> None:
         if message["type"] != "hello":
@@ -221,7 +270,7 @@ class Gateway:
         state.convention, state.fov_deg = hello.convention, hello.fov_deg
         old = self.connections.get(hello.headset_id)
         if old is not None and old is not conn:
-            self._spawn(self._close(old, "replaced", "the headset connected again"))
+            self._close(old, "replaced", "the headset connected again")
         conn.state = state
         self.connections[hello.headset_id] = conn
         self.board.count("sessions_resumed" if resumed else "sessions_started")
@@ -322,37 +371,31 @@ class Gateway:
         self.board.count("poses_received")
 
     def _send(self, conn: Connection, message: dict[str, Any]) -> None:
+        frame = encode_frame(message)
+        if not conn.paused and not conn.control:
+            conn.transport.write(frame)
+            return
         if len(conn.control) == conn.control.maxlen:
             self.board.count("control_frames_dropped")
-        conn.control.append(encode_frame(message))
-        conn.wake.set()
+        conn.control.append(frame)
 
-    async def _writer(self, conn: Connection) -> None:
-        try:
-            while True:
-                await conn.wake.wait()
-                conn.wake.clear()
-                while conn.control:
-                    conn.writer.write(conn.control.popleft())
-                if conn.pending_hazards is not None:
-                    frame, arrived = conn.pending_hazards
-                    conn.pending_hazards = None
-                    conn.writer.write(frame)
-                    self.latency_ms.add((time.time() - arrived) * 1e3)
-                if conn.closed:
-                    await conn.writer.drain()
-                    return
-                await conn.writer.drain()
-        except (ConnectionError, OSError):
-            conn.closed = True
+    def _flush(self, conn: Connection) -> None:
+        """The socket drained: what waited goes out, control frames first, then the newest hazards."""
+        while conn.control and not conn.paused:
+            conn.transport.write(conn.control.popleft())
+        if conn.pending_hazards is not None and not conn.paused:
+            frame, arrived = conn.pending_hazards
+            conn.pending_hazards = None
+            conn.transport.write(frame)
+            self.latency_ms.add((time.time() - arrived) * 1e3)
+            self.board.count("hazard_frames_sent")
 
-    async def _close(self, conn: Connection, code: str, message: str) -> None:
+    def _close(self, conn: Connection, code: str, message: str) -> None:
         if conn.closed:
             return
-        conn.control.append(encode_frame({"type": "error", "code": code, "message": message}))
         conn.closed = True
-        conn.wake.set()
-        conn.reader.feed_eof()  # ends the connection's read loop, wherever it waits
+        conn.transport.write(encode_frame({"type": "error", "code": code, "message": message}))
+        conn.transport.close()  # after what is buffered, the error frame included
         self.board.count("connections_closed")
 
     async def _heartbeats(self) -> None:
@@ -364,7 +407,7 @@ class Gateway:
                     self.board.reject(
                         "heartbeat_timeout", f"{conn.peer} silent for {now - conn.last_rx:.1f} s"
                     )
-                    await self._close(conn, "heartbeat_timeout", "nothing received for too long")
+                    self._close(conn, "heartbeat_timeout", "nothing received for too long")
                     continue
                 self._send(conn, {"type": "heartbeat", "t": time.time()})
 
@@ -627,17 +670,11 @@ class Gateway:
         return out
 
     def _deliver(self, conn: Connection, frame: bytes, arrived_s: float) -> None:
-        transport = conn.writer.transport
-        if (
-            not conn.control
-            and conn.pending_hazards is None
-            and transport.get_write_buffer_size() < self.config.write_buffer_limit
-        ):
-            conn.writer.write(frame)  # the fast path: straight to the socket
+        if not conn.paused and not conn.control and conn.pending_hazards is None:
+            conn.transport.write(frame)  # the fast path: straight to the socket
             self.latency_ms.add((time.time() - arrived_s) * 1e3)
             self.board.count("hazard_frames_sent")
             return
         if conn.pending_hazards is not None:
             self.board.count("hazard_frames_dropped")  # a slow reader gets only the newest
         conn.pending_hazards = (frame, arrived_s)
-        conn.wake.set()
