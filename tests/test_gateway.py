@@ -569,3 +569,34 @@ def test_a_turning_vehicle_is_a_risk_before_its_straight_line_says_so() -> None:
         heading = -np.pi / 2 + 0.06 * k
         estimate = rates.update([7], 0.1 * k, np.array([[np.cos(heading) * 6.5, np.sin(heading) * 6.5, 0.0]]))
     assert estimate[0] == pytest.approx(0.6, rel=0.1)
+
+
+def test_two_gateways_share_one_port_and_every_headset_is_served() -> None:
+    from tests.conftest import free_port
+
+    async def main() -> None:
+        port = free_port()
+        boards = [StatusBoard("tcp_gateway", f"g{k}") for k in range(2)]
+        gateways = [
+            Gateway(
+                GatewayConfig(host="127.0.0.1", port=port, open_access=True, reuse_port=True),
+                RecordingBus(),
+                b,
+            )
+            for b in boards
+        ]
+        for gateway in gateways:
+            assert await gateway.start() == port
+        clients = [HeadsetClient(f"h{k}", standing) for k in range(16)]
+        for client in clients:
+            await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.5)
+        assert all(c.stats.welcome is not None for c in clients)
+        counts = [len(g.connections) for g in gateways]
+        assert sum(counts) == 16
+        for client in clients:
+            await client.close()
+        for gateway in gateways:
+            await gateway.stop()
+
+    asyncio.run(main())

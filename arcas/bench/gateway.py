@@ -199,7 +199,9 @@ def _transform(headset: str) -> FrameTransform:
     )
 
 
-def run(clients: int, duration_s: float, rate_hz: float, targets: int) -> dict[str, object]:
+def run(
+    clients: int, duration_s: float, rate_hz: float, targets: int, gateways: int = 1
+) -> dict[str, object]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     port = _free_port()
     conf = zenoh.Config()
@@ -207,19 +209,41 @@ def run(clients: int, duration_s: float, rate_hz: float, targets: int) -> dict[s
     conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     router = zenoh.open(conf)
-    gateway = subprocess.Popen(
-        [sys.executable, "-m", "services.tcp_gateway", "--bus.site", SITE, "--bus.connect", endpoint,
-         "--instance", "bench", "--port", str(port), "--host", "127.0.0.1", "--open_access",
-         "--log_level", "WARNING"],
-        start_new_session=True,
-    )  # fmt: skip
+    # With --gateways N, N processes share the port (SO_REUSEPORT) and the kernel spreads the headsets.
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "services.tcp_gateway",
+                "--bus.site",
+                SITE,
+                "--bus.connect",
+                endpoint,
+                "--instance",
+                f"bench{k}",
+                "--port",
+                str(port),
+                "--host",
+                "127.0.0.1",
+                "--open_access",
+                *(["--reuse_port"] if gateways > 1 else []),
+                "--log_level",
+                "WARNING",
+            ],
+            start_new_session=True,
+        )
+        for k in range(gateways)
+    ]
     topics = Topics(SITE)
-    result: dict[str, object] = {"clients": clients, "duration_s": duration_s, "rate_hz": rate_hz}
+    result: dict[str, object] = {
+        "clients": clients, "duration_s": duration_s, "rate_hz": rate_hz, "gateways": gateways
+    }  # fmt: skip
     try:
         with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
             deadline = time.monotonic() + 30
-            while not bus.alive_keys(topics.alive("tcp_gateway", "bench"), 1.0):
-                if time.monotonic() > deadline or gateway.poll() is not None:
+            while len(bus.alive_keys(topics.alive("tcp_gateway", "*"), 1.0)) < gateways:
+                if time.monotonic() > deadline or any(g.poll() is not None for g in procs):
                     raise SystemExit("tcp_gateway did not come up")
             transforms = bus.publishers(topics.headset_transform, FrameTransform, congestion="block")
             tracks_pub = bus.publisher(topics.tracks(), TrackList, express=True)
@@ -233,20 +257,25 @@ def run(clients: int, duration_s: float, rate_hz: float, targets: int) -> dict[s
                 for i in range(clients):
                     transforms.put((f"h{i:03d}",), _transform(f"h{i:03d}"))
                 time.sleep(1.0)
-                gw = psutil.Process(gateway.pid)
-                result["rss_mb_start"] = round(gw.memory_info().rss / 2**20, 1)
+                gws = [psutil.Process(g.pid) for g in procs]
+
+                def rss_mb() -> float:
+                    return round(sum(g.memory_info().rss for g in gws) / 2**20, 1)
+
+                result["rss_mb_start"] = rss_mb()
                 trace: list[float] = []
                 sent = _publish_tracks(
-                    bus, tracks_pub, rate_hz, duration_s, targets,
-                    lambda: trace.append(round(gw.memory_info().rss / 2**20, 1)),
-                )  # fmt: skip
+                    bus, tracks_pub, rate_hz, duration_s, targets, lambda: trace.append(rss_mb())
+                )
                 result["rss_mb_every_10_s"] = trace
-                result["rss_mb_end"] = round(gw.memory_info().rss / 2**20, 1)
-                status = bus.get_json(topics.status("tcp_gateway", "bench"), 3.0)
+                result["rss_mb_end"] = rss_mb()
+                status = bus.get_json(topics.status("tcp_gateway", "*"), 3.0)
                 proc.join(30)
                 client_result = json.loads(Path(out_path).read_text())
-                gateway.send_signal(signal.SIGTERM)
-                gateway.wait(10)
+                for g in procs:
+                    g.send_signal(signal.SIGTERM)
+                for g in procs:
+                    g.wait(10)
 
                 # Baseline, same run: the plain relay, for a quarter of the time.
                 relay_port = _free_port()
@@ -267,17 +296,24 @@ def run(clients: int, duration_s: float, rate_hz: float, targets: int) -> dict[s
                 relay_result = json.loads(Path(relay_path).read_text())
             result["track_lists_sent"] = sent
     finally:
-        if gateway.poll() is None:
-            gateway.send_signal(signal.SIGTERM)
-        try:
-            gateway.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(gateway.pid, signal.SIGKILL)
+        for g in procs:
+            if g.poll() is None:
+                g.send_signal(signal.SIGTERM)
+            try:
+                g.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(g.pid, signal.SIGKILL)
         router.close()
-    body = status[0][1] if status else {}
-    latency = body.get("state", {}).get("hazard_latency_ms") or {}
+    bodies = [body for _, body in status]
+    # With several gateways each reports its own p50/p90: the figure is the worse of them.
+    latencies = [b.get("state", {}).get("hazard_latency_ms") or {} for b in bodies]
+    latency = {q: max((lat[q] for lat in latencies if q in lat), default=None) for q in ("p50", "p90")}
+    body = bodies[0] if bodies else {}
     relay = {k: round(v, 3) for k, v in relay_result.items()}
-    counters = body.get("counters", {})
+    counters = {
+        name: sum(b.get("counters", {}).get(name, 0) for b in bodies)
+        for name in ("hazard_frames_dropped", "hazard_frames_sent")
+    }
     result.update(
         {
             "p50_ms": latency.get("p50"),
@@ -376,6 +412,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=20.0, help="track lists per second")
     parser.add_argument("--targets", type=int, default=10, help="objects per track list")
     parser.add_argument(
+        "--gateways", type=int, default=1, help="gateway processes sharing the port (SO_REUSEPORT)"
+    )
+    parser.add_argument(
         "--broadcast-only", action="store_true", help="time the hazard work alone, in one process, no sockets"
     )
     parser.add_argument("--json", action="store_true")
@@ -383,7 +422,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.broadcast_only:
         result = broadcast_only(args.clients, args.targets)
     else:
-        result = run(args.clients, args.duration, args.rate, args.targets)
+        result = run(args.clients, args.duration, args.rate, args.targets, args.gateways)
     if args.json:
         print(json.dumps(result))
     else:

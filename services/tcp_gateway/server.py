@@ -76,6 +76,7 @@ class GatewayConfig:
     silence_timeout_s: float = 3.0
     tokens: dict[str, str] = field(default_factory=dict)
     open_access: bool = False  # accept any token (a lab bench, never a street)
+    reuse_port: bool = False  # several gateway processes share the port; the kernel spreads headsets
     write_buffer_limit: int = 256 * 1024
     control_queue: int = 64
     cue: CueSettings = field(default_factory=CueSettings)
@@ -174,7 +175,10 @@ class Gateway:
     async def start(self) -> int:
         loop = asyncio.get_running_loop()
         self.server = await loop.create_server(
-            lambda: _HeadsetProtocol(self), self.config.host, self.config.port
+            lambda: _HeadsetProtocol(self),
+            self.config.host,
+            self.config.port,
+            reuse_port=self.config.reuse_port or None,
         )
         self._spawn(self._heartbeats())
         self._spawn(self._idle_hazards())

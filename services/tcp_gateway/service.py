@@ -56,6 +56,7 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         silence_timeout_s=settings.silence_timeout_s,
         tokens=dict(settings.tokens),
         open_access=settings.open_access,
+        reuse_port=settings.reuse_port,
         cue=CueSettings(arrow_ttc_s=settings.arrow_ttc_s),
     )
 

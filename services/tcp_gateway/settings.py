@@ -15,6 +15,10 @@ class TcpGatewaySettings(ServiceSettings):
     port: int = Field(default=7800, ge=0, le=65535, description="headset TCP port (0: any free port)")
     tokens: dict[str, str] = Field(default_factory=dict, description="headset id -> its auth token")
     open_access: bool = Field(default=False, description="accept any token (a lab bench only)")
+    reuse_port: bool = Field(
+        default=False,
+        description="several gateway processes listen on one port (SO_REUSEPORT); headsets spread over them",
+    )
     max_frame_bytes: int = Field(default=64 * 1024, ge=256, description="largest frame a headset may send")
     silence_timeout_s: float = Field(default=3.0, gt=0, description="a headset silent this long is closed")
     auth_timeout_s: float = Field(default=3.0, gt=0, description="a connection without hello is closed after")
