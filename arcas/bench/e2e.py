@@ -85,14 +85,15 @@ def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float) -> None:
     server.close()
 
 
-def run(rate_hz: float, duration_s: float) -> dict[str, object]:
+def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object]:
     from services.calibration.core import site_transform_message
     from services.tcp_gateway.client import HeadsetClient
     from shared.alignment import RigidTransform
     from shared.schemas import FrameTransform, TransformQuality
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    udp_port = _free_port(socket.SOCK_DGRAM)
+    udp_ports = [_free_port(socket.SOCK_DGRAM) for _ in range(streams)]
+    sensor_ids = ["vlp16", *(f"vlp16_{k}" for k in range(1, streams))]  # stream 0 is the one timed
     gw_port = _free_port()
     relay_port = _free_port()
     conf = zenoh.Config()
@@ -102,7 +103,9 @@ def run(rate_hz: float, duration_s: float) -> dict[str, object]:
     router = zenoh.open(conf)
     topics = Topics(SITE)
     common = ["--bus.site", SITE, "--bus.connect", endpoint, "--instance", "e2e", "--log_level", "WARNING"]
-    sensors = json.dumps([{"id": "vlp16", "source": f"udp://127.0.0.1:{udp_port}"}])
+    sources = zip(sensor_ids, udp_ports, strict=True)
+    sensors = json.dumps([{"id": sid, "source": f"udp://127.0.0.1:{port}"} for sid, port in sources])
+    stamps_by_sensor: dict[str, list[float]] = {sid: [] for sid in sensor_ids}
     procs: list[subprocess.Popen[bytes]] = []
 
     def start(argv: list[str], env: dict[str, str] | None = None) -> None:
@@ -143,7 +146,9 @@ def run(rate_hz: float, duration_s: float) -> dict[str, object]:
                 now = time.time()
                 cloud = decode(sample.payload.to_bytes(), PointCloud)
                 with lock:
-                    clouds[round(cloud.stamp_s, 6)] = (cloud.end_stamp_s, now)
+                    if cloud.sensor_id == "vlp16":
+                        clouds[round(cloud.stamp_s, 6)] = (cloud.end_stamp_s, now)
+                    stamps_by_sensor.setdefault(cloud.sensor_id, []).append(cloud.end_stamp_s)
 
             def on_detections(sample: zenoh.Sample) -> None:
                 now = time.time()
@@ -153,11 +158,13 @@ def run(rate_hz: float, duration_s: float) -> dict[str, object]:
 
             def on_tracks(sample: zenoh.Sample) -> None:
                 now = time.time()
-                with lock:
-                    tracks.append((decode(sample.payload.to_bytes(), TrackList).stamp_s, now))
+                track_list = decode(sample.payload.to_bytes(), TrackList)
+                if track_list.sensors == ["vlp16"]:  # the timed stream's updates only
+                    with lock:
+                        tracks.append((track_list.stamp_s, now))
 
             subs = [
-                bus.session.declare_subscriber(topics.lidar_cloud("vlp16"), on_cloud),
+                bus.session.declare_subscriber(topics.lidar_cloud("*"), on_cloud),
                 bus.session.declare_subscriber(topics.detections("vlp16"), on_detections),
                 bus.session.declare_subscriber(topics.tracks(), on_tracks),
             ]
@@ -166,18 +173,19 @@ def run(rate_hz: float, duration_s: float) -> dict[str, object]:
             )
             relay.start()
             scene = _scene_at(rate_hz, tmp)
-            start(
-                [
-                    *py,
-                    "arcas",
-                    "sim",
-                    str(scene),
-                    "--udp",
-                    f"127.0.0.1:{udp_port}",
-                    "--duration",
-                    str(duration_s + 30),  # one trial longer than the measurement: no loop restart in it
-                ]
-            )
+            for port in udp_ports:
+                start(
+                    [
+                        *py,
+                        "arcas",
+                        "sim",
+                        str(scene),
+                        "--udp",
+                        f"127.0.0.1:{port}",
+                        "--duration",
+                        str(duration_s + 30),  # one trial longer than the measurement: no loop restart in it
+                    ]
+                )
 
             async def headset_and_relay() -> None:
                 # The wearer stands south of the crossing, facing it; site -> SLAM is the identity.
@@ -270,12 +278,16 @@ def run(rate_hz: float, duration_s: float) -> dict[str, object]:
     def pct(values: list[float], q: float) -> float | None:
         return round(float(np.percentile(values, q)), 3) if values else None
 
-    # A dropped revolution is a gap in the cloud stamps of the measured window.
-    in_window = np.array(
-        sorted(s for s, (e, _) in clouds.items() if measure_from <= e < measure_from + duration_s)
-    )
-    gaps = np.diff(in_window) * rate_hz if len(in_window) > 1 else np.zeros(0)
-    dropped = int(np.sum(np.round(gaps[gaps > 1.5]) - 1))
+    # A dropped revolution is a gap in a stream's cloud stamps within the measured window.
+    def dropped_in(end_stamps: list[float]) -> int:
+        window = np.array(sorted(e for e in end_stamps if measure_from <= e < measure_from + duration_s))
+        gaps = np.diff(window) * rate_hz if len(window) > 1 else np.zeros(0)
+        missing = int(np.sum(np.round(gaps[gaps > 1.5]) - 1))
+        return max(missing, int(duration_s * rate_hz) - 1 - len(window))  # a stream that stalled at the end
+
+    in_window = [e for e, _ in clouds.values() if measure_from <= e < measure_from + duration_s]
+    dropped_per_stream = {sid: dropped_in(stamps) for sid, stamps in stamps_by_sensor.items()}
+    dropped = sum(dropped_per_stream.values())
     ingest_state = (status["lidar_ingest"][0][1]["state"] if status["lidar_ingest"] else {}).get(
         "sensors", {}
     )
@@ -290,6 +302,13 @@ def run(rate_hz: float, duration_s: float) -> dict[str, object]:
         "revolutions_timed": len(total),
         "revolutions_in_window": len(in_window),
         "revolutions_dropped": dropped,
+        "streams": streams,
+        "revolutions_dropped_per_stream": dropped_per_stream,
+        "detector_clouds_dropped": sum(
+            (
+                status["detector"][0][1]["state"].get("inbox_dropped", {}) if status["detector"] else {}
+            ).values()
+        ),
         "incomplete_revolutions": ingest_state.get("vlp16", {}).get("incomplete_revolutions"),
     }
 
@@ -298,8 +317,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas bench e2e", description=__doc__)
     parser.add_argument("--rate", type=float, default=10.0, help="revolutions per second (10 or 20)")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds measured, after a 6 s warm-up")
+    parser.add_argument(
+        "--streams", type=int, default=1, help="VLP-16 streams at once into one ingest, detector and tracker"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.rate, args.duration)
+    result = run(args.rate, args.duration, args.streams)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0
