@@ -53,14 +53,10 @@ def agent_walk(scene_name: str, agent_id: str, seed: int, epoch_s: float):
         raise SystemExit(
             f"arcas headset: scene {scene.name} has no agent {agent_id!r} ({sorted(trajectories)})"
         )
+    from simulator.headsets import eyes
+
     tr = trajectories[agent_id]
-    height = tr.agent.size[2]
-
-    def where(t: float) -> tuple[np.ndarray, float]:
-        centre, _, heading = tr.state(np.array([t - epoch_s]), scene.ground)
-        return centre[0] + np.array([0.0, 0.0, height / 2 - EYE_BELOW_TOP_M]), float(heading[0])
-
-    return where
+    return lambda t: eyes(tr, scene, t - epoch_s)
 
 
 async def run(args: argparse.Namespace) -> int:

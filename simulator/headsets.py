@@ -23,6 +23,13 @@ from simulator.motion import Trajectory
 from simulator.scene import Scene
 
 
+def eyes(trajectory: Trajectory, scene: Scene, t: float) -> tuple[np.ndarray, float]:
+    """Where an agent's eyes are (site frame) and which way it faces at trial time ``t``."""
+    centre, _, heading = trajectory.state(np.array([t]), scene.ground)
+    height = trajectory.agent.size[2]
+    return centre[0] + np.array([0.0, 0.0, height / 2 - EYE_BELOW_TOP_M]), float(heading[0])
+
+
 class SimulatedHeadsets:
     def __init__(self, scene: Scene, gateway: str, token: str, log_path: Path | None, seed: int = 0) -> None:
         self.scene = scene
@@ -58,9 +65,7 @@ class SimulatedHeadsets:
                 trajectory, epoch = self._trial.get(agent_id), self._epoch
             if trajectory is None:
                 return np.array([0.0, 0.0, 1.6]), 0.0
-            centre, _, heading = trajectory.state(np.array([t - epoch]), self.scene.ground)
-            height = trajectory.agent.size[2]
-            return centre[0] + np.array([0.0, 0.0, height / 2 - EYE_BELOW_TOP_M]), float(heading[0])
+            return eyes(trajectory, self.scene, t - epoch)
 
         return where
 

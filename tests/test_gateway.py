@@ -365,8 +365,9 @@ def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(c
 
 def test_tracks_are_predicted_to_the_send_time() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient("hs1", standing, token="secret", convention="rh_zup")
-        client.slam_frame = RigidTransform.identity()
+        client = HeadsetClient(
+            "hs1", standing, token="secret", convention="rh_zup", slam_frame=RigidTransform.identity()
+        )
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.4)
         gateway.on_transform(calibrated("hs1", RigidTransform.identity()))

@@ -190,10 +190,11 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
             async def headset_and_relay() -> None:
                 # The wearer stands south of the crossing, facing it; site -> SLAM is the identity.
                 client = HeadsetClient(
-                    "bench", lambda t: (np.array([2.0, -4.0, 1.6]), np.pi / 2), convention="rh_zup"
+                    "bench",
+                    lambda t: (np.array([2.0, -4.0, 1.6]), np.pi / 2),
+                    convention="rh_zup",
+                    slam_frame=RigidTransform.identity(),
                 )
-                client.slam_frame = RigidTransform.identity()
-                client._slam_yaw = 0.0
 
                 def on_hazards(message: dict) -> None:
                     if message["items"]:  # a frame that carries an object of that revolution

@@ -60,6 +60,7 @@ class HeadsetClient:
         on_hazards: Callable[[dict[str, Any]], None] | None = None,
         keep_latency: bool = True,
         decode_items: bool = True,
+        slam_frame: RigidTransform | None = None,
     ) -> None:
         rng = np.random.default_rng(seed)
         self.headset_id = headset_id
@@ -75,12 +76,17 @@ class HeadsetClient:
         self.on_hazards = on_hazards
         self.keep_latency = keep_latency
         self.decode_items = decode_items  # items as dicts keyed by the welcome's hazard_fields
-        self.slam_frame = RigidTransform.from_yaw(rng.uniform(-np.pi, np.pi), [*rng.uniform(-10, 10, 2), 0.0])
-        self._slam_yaw = float(np.arctan2(self.slam_frame.rotation[1, 0], self.slam_frame.rotation[0, 0]))
+        self.slam_frame = slam_frame or RigidTransform.from_yaw(
+            rng.uniform(-np.pi, np.pi), [*rng.uniform(-10, 10, 2), 0.0]
+        )
         self.stats = ClientStats()
         self.session_id: str | None = None
         self._writer: asyncio.StreamWriter | None = None
         self._tasks: list[asyncio.Task[None]] = []
+
+    @property
+    def _slam_yaw(self) -> float:
+        return float(np.arctan2(self.slam_frame.rotation[1, 0], self.slam_frame.rotation[0, 0]))
 
     @property
     def connected(self) -> bool:
