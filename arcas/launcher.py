@@ -32,7 +32,13 @@ log = logging.getLogger("arcas.up")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_LIDAR = "sim://ped_scooter"
-SIM_UDP_PORT = 2368
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port for the simulator: the sensor port 2368 may belong to a real ingest here."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 GATEWAY_PORT = 7800
@@ -47,7 +53,8 @@ def lidar_wiring(lidar: str) -> tuple[dict[str, str], list[str] | None]:
     """The lidar_ingest environment for ``--lidar``, and the simulator's command when it is simulated."""
     kind, _, rest = lidar.partition("://")
     if kind == "sim":
-        source = f"udp://127.0.0.1:{SIM_UDP_PORT}"
+        sim_port = free_udp_port()
+        source = f"udp://127.0.0.1:{sim_port}"
         simulator = [
             sys.executable,
             "-m",
@@ -55,7 +62,7 @@ def lidar_wiring(lidar: str) -> tuple[dict[str, str], list[str] | None]:
             "sim",
             rest or "ped_scooter",
             "--udp",
-            f"127.0.0.1:{SIM_UDP_PORT}",
+            f"127.0.0.1:{sim_port}",
             "--loop",
             "--duration",
             "20",

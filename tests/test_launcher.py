@@ -72,7 +72,9 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
             and rows["detector"]["counters"].get("clouds_received", 0) > 5
         )
 
-    assert wait_until(clouds_flow, 60.0, interval_s=1.0)
+    if not wait_until(clouds_flow, 60.0, interval_s=1.0):
+        launcher.send_signal(signal.SIGINT)
+        pytest.fail(f"no clouds within 60 s; arcas up said:\n{launcher.communicate(timeout=30)[0]}")
 
     victim = rows["tracker"]["pid"]
     os.kill(victim, signal.SIGKILL)
