@@ -162,20 +162,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 def headset_wiring(
     args: argparse.Namespace, simulator: list[str] | None, state_dir: Path
-) -> tuple[dict[str, str], list[str] | None]:
-    """The gateway's tokens and the simulator's headset options, for the scene's headset wearers."""
+) -> tuple[dict[str, str], list[str] | None, dict[str, str]]:
+    """The gateway's tokens, the simulator's headset options and its environment (the token, never argv:
+    a token may start with '-', and the command line is visible to every user in ps)."""
     if simulator is None or args.no_headsets:
-        return {}, simulator
+        return {}, simulator, {}
     from simulator.scene import load_scene
 
     scene = load_scene(args.lidar.partition("://")[2] or "ped_scooter")
     wearers = [a.id for a in scene.agents if a.wears_headset]
     if not wearers:
-        return {}, simulator
+        return {}, simulator, {}
     token = secrets.token_urlsafe(16)  # one per run: the demo's headsets know it, nobody else does
     tokens = {"ARCAS_TCP_GATEWAY__TOKENS": json.dumps(dict.fromkeys(wearers, token))}
-    options = ["--headsets", f"127.0.0.1:{args.gateway_port}", "--headset-token", token]
-    return tokens, [*simulator, *options, "--headset-log", str(state_dir / "headsets.jsonl")]
+    options = ["--headsets", f"127.0.0.1:{args.gateway_port}"]
+    command = [*simulator, *options, "--headset-log", str(state_dir / "headsets.jsonl")]
+    return tokens, command, {"ARCAS_HEADSET_TOKEN": token}
 
 
 def child_commands(
@@ -184,7 +186,7 @@ def child_commands(
     commands: list[tuple[str, list[str], dict[str, str]]] = []
     state_dir = state_dir or args.state_dir or default_state_dir(args.site)
     ingest_env, simulator = lidar_wiring(args.lidar)
-    gateway_env, simulator = headset_wiring(args, simulator, state_dir)
+    gateway_env, simulator, simulator_env = headset_wiring(args, simulator, state_dir)
     service_env = {
         "lidar_ingest": ingest_env,
         "tcp_gateway": {**gateway_env, "ARCAS_TCP_GATEWAY__PORT": str(args.gateway_port)},
@@ -224,7 +226,7 @@ def child_commands(
             argv += ["--config", str(args.service_config)]
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
-        commands.append(("simulator", simulator, {}))
+        commands.append(("simulator", simulator, simulator_env))
     return commands
 
 

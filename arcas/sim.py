@@ -10,6 +10,7 @@ SCENE is a shipped scene (ped_scooter, ped_vehicle, busy) or a path to a YAML fi
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -57,7 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="live output: agents that wear a headset connect to this tcp_gateway as reference headsets",
     )
-    parser.add_argument("--headset-token", default="", help="the token the gateway has for them")
+    parser.add_argument(
+        "--headset-token",
+        default=os.environ.get("ARCAS_HEADSET_TOKEN", ""),
+        help="the token the gateway has for them (default: $ARCAS_HEADSET_TOKEN, which keeps it out of ps)",
+    )
     parser.add_argument("--headset-log", type=Path, help="append what each headset would show (JSON lines)")
     return parser
 

@@ -158,3 +158,21 @@ def test_bench_e2e_times_every_stage_of_a_short_run(processes: Processes) -> Non
     assert result["revolutions_timed"] >= 20 and result["p50_ms"] > 0 and result["baseline_p50_ms"] > 0
     assert set(result["stages"]) == {"ingest", "detector", "tracker", "gateway_and_transport"}
     assert result["p90_ms"] >= result["p50_ms"]
+
+
+def test_the_demo_token_reaches_the_simulator_by_environment_never_argv(tmp_path: Path) -> None:
+    from arcas.launcher import build_parser, child_commands
+
+    args = build_parser().parse_args(["--state-dir", str(tmp_path)])
+    commands = {name: (argv, env) for name, argv, env in child_commands(args, tmp_path)}
+    sim_argv, sim_env = commands["simulator"]
+    token = sim_env["ARCAS_HEADSET_TOKEN"]
+    assert token and token not in " ".join(sim_argv)  # argv is public in ps, and may not start with '-'
+    assert set(json.loads(commands["tcp_gateway"][1]["ARCAS_TCP_GATEWAY__TOKENS"]).values()) == {token}
+
+
+def test_arcas_sim_takes_its_headset_token_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    from arcas.sim import build_parser
+
+    monkeypatch.setenv("ARCAS_HEADSET_TOKEN", "-starts-with-a-dash")
+    assert build_parser().parse_args(["ped_scooter"]).headset_token == "-starts-with-a-dash"
