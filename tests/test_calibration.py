@@ -100,6 +100,44 @@ def test_a_slam_reset_or_a_pose_jump_starts_a_new_walk() -> None:
     assert core.counters["pose_jumps"] == 1
 
 
+def _replayed(events: list, dt: float, headset_shift: np.ndarray) -> list:
+    """The walk's second half again, ``dt`` later: the wearer is back mid-walk (a looped scenario).
+    ``headset_shift`` moves the headset's SLAM positions only (its frame moved, the wearer did not)."""
+    half = events[len(events) // 2 :]
+    out = []
+    for t, message in half:
+        update: dict = {"stamp_s": message.stamp_s + dt}
+        if isinstance(message, HeadsetPose):
+            update["position_m"] = tuple(np.array(message.position_m) + headset_shift)
+        out.append((t + dt, message.model_copy(update=update)))
+    return out
+
+
+def test_after_a_pose_jump_the_old_transform_is_used_again_once_the_lidar_confirms_the_wearer_moved() -> None:
+    _, events = calibration_walk("clean", 6)
+    core = CalibrationCore()
+    before = last_calibrated(run(core, events))
+    dt = events[-1][0] - events[len(events) // 2][0] + 0.1
+    out = run(core, _replayed(events, dt, np.zeros(3)))
+    assert out[0].status == "collecting" and out[0].failure_reason.startswith("pose_jump")
+    restored = [m for m in out if m.status == "calibrated"]
+    assert restored and core.counters["jump_verified"] == 1
+    assert restored[0].rotation_xyzw == before.rotation_xyzw
+    assert restored[0].stamp_s - out[0].stamp_s < 2.5  # a second of checks, not a new 8 s walk
+
+
+def test_a_jump_that_moved_the_slam_frame_is_not_taken_for_a_move_of_the_wearer() -> None:
+    _, events = calibration_walk("clean", 6)
+    core = CalibrationCore()
+    last_calibrated(run(core, events))
+    dt = events[-1][0] - events[len(events) // 2][0] + 0.1
+    out = run(core, _replayed(events, dt, np.array([1.5, -1.0, 0.0])))
+    assert core.counters.get("jump_verified", 0) == 0
+    assert out[0].failure_reason.startswith("pose_jump")
+    assert core.counters["jump_refuted"] == 1
+    assert all(m.status == "collecting" for m in out) and out[-1].progress > 0.5  # a new walk instead
+
+
 def test_drift_between_headset_and_ego_track_is_flagged() -> None:
     _, events = calibration_walk("clean", 8)
     core = CalibrationCore(CalibrationConfig(full_refines=0))

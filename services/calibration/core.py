@@ -6,7 +6,11 @@ target; at a real crossing it is rarely so). The LiDAR-side point of the wearer 
 less ``eye_below_top_m``, so the transform maps site coordinates to the headset's eye frame without a
 height bias. After calibration the wearer is re-identified in every track list by the transformed
 headset position; the residual is watched for drift, the pairs refine the transform, and a SLAM reset
-(new session id or a jump in poses) starts a new walk. Time is the messages' own stamps, so the same
+(new session id or a jump in poses) starts a new walk. After a jump within one SLAM session the old
+transform is held aside and checked against the LiDAR: if the transformed headset lands on one track
+and stays on it for a second, the wearer moved and the frame did not (a SLAM relocalisation moves
+the frame and fails the check), so it is used again; the walk goes on otherwise. Hazards are never
+computed with it while it is being checked. Time is the messages' own stamps, so the same
 core runs in the service and, faster than real time, in ``arcas eval-calibration``.
 """
 
@@ -51,6 +55,9 @@ class CalibrationConfig:
     drift_hold_s: float = 3.0
     jump_m: float = 1.0
     jump_within_s: float = 0.5
+    verify_gate_m: float = 0.2  # after a jump: the median distance to the one matching track
+    verify_for_s: float = 1.0
+    verify_within_s: float = 4.0  # the held transform is given up after this
     refine_every_s: float = 3.0
     refine_pairs: int = 600
     full_refines: int = 3  # refinements after a calibration that redo the whole solve
@@ -76,6 +83,9 @@ class HeadsetCalibration:
     full_refines_left: int = 0
     last_pose: tuple[float, np.ndarray] | None = None
     pending: deque[tuple[float, dict[int, np.ndarray]]] = field(default_factory=lambda: deque(maxlen=64))
+    # After a pose jump: (transform, quality, clock offset, since when) being checked, and the checks.
+    held: tuple[RigidTransform, TransformQuality, float, float] | None = None
+    held_checks: list[tuple[float, float]] = field(default_factory=list)
 
 
 def eye_point(
@@ -146,7 +156,14 @@ class CalibrationCore:
                 and np.linalg.norm(position - st.last_pose[1]) > self.config.jump_m
             ):
                 self._count("pose_jumps")
+                held = (
+                    (st.transform, st.quality, st.time_offset_s, pose.stamp_s)
+                    if st.transform is not None and st.quality is not None and st.status == "calibrated"
+                    else None
+                )
                 self._reset(st, pose.stamp_s, "pose_jump: the headset jumped, its SLAM frame moved")
+                if st.status == "collecting":
+                    st.held, st.held_checks = held, []
                 out.append(self.message(st, pose.stamp_s))
         if st.last_pose is not None and pose.stamp_s < st.last_pose[0]:
             self._count("poses_out_of_order")
@@ -177,6 +194,8 @@ class CalibrationCore:
                 del self.track_history[tid]
         out: list[FrameTransform] = []
         for st in self.headsets.values():
+            if st.held is not None and st.status == "collecting":
+                out.extend(self._verify_held(st, now, current))
             if st.transform is not None and st.status in ("calibrated", "drifting"):
                 out.extend(self._follow_ego(st, now, current))
             if (
@@ -222,7 +241,69 @@ class CalibrationCore:
         self._count("restored")
         return True
 
+    def _verify_held(
+        self, st: HeadsetCalibration, now: float, current: dict[int, np.ndarray]
+    ) -> list[FrameTransform]:
+        """Use the transform held since a pose jump again once the LiDAR confirms it (module doc)."""
+        assert st.held is not None
+        cfg = self.config
+        transform, quality, offset, since = st.held
+        if now + offset - since > cfg.verify_within_s:  # since: a pose stamp, on the headset clock
+            self._count("jump_refuted")
+            st.held = None
+            st.pending.clear()
+            return []
+        # as in _follow_ego: a track list is checked once the poses around its time are in
+        st.pending.append((now, current))
+        while st.poses and st.pending and st.pending[0][0] + offset <= st.poses[-1][0]:
+            stamp, tracks = st.pending.popleft()
+            distance = self._held_distance(st, transform, offset, stamp, tracks)
+            if distance is not None:
+                st.held_checks.append((stamp, distance))
+        window = [(t, d) for t, d in st.held_checks if t >= now - cfg.verify_for_s * 1.5]
+        if (
+            len(window) >= 5
+            and window[-1][0] - window[0][0] >= cfg.verify_for_s
+            and all(np.isfinite(d) for _, d in window)
+            and float(np.median([d for _, d in window])) <= cfg.verify_gate_m
+        ):
+            self._count("jump_verified")
+            st.transform, st.quality, st.time_offset_s = transform, quality, offset
+            st.status, st.progress, st.failure_reason = "calibrated", 1.0, None
+            st.collect_start_s, st.held, st.held_checks = None, None, []
+            st.residuals.clear()
+            st.pending.clear()
+            return [self.message(st, now)]
+        return []
+
+    def _held_distance(
+        self,
+        st: HeadsetCalibration,
+        transform: RigidTransform,
+        offset: float,
+        stamp: float,
+        current: dict[int, np.ndarray],
+    ) -> float | None:
+        """Distance from the held transform's headset position to the one track near it (inf: none or
+        several within reach)."""
+        recent = [(t, p) for t, p in list(st.poses)[-128:] if abs(t - stamp - offset) <= 1.0]
+        if len(recent) < 2 or not current:
+            return None
+        values, valid = interpolate(
+            np.array([t for t, _ in recent]),
+            np.array([p for _, p in recent]),
+            np.array([stamp + offset]),
+            self.config.limits.max_pair_gap_s,
+        )
+        if not valid[0]:
+            return None
+        in_site = transform.inverse().apply(values[0])
+        dists = np.sort(np.linalg.norm(np.array(list(current.values())) - in_site, axis=1))
+        unique = len(dists) == 1 or dists[1] > 2 * self.config.reid_gate_m
+        return float(dists[0]) if unique else float("inf")
+
     def _start(self, st: HeadsetCalibration, now: float) -> None:
+        st.held = None
         st.status = "collecting"
         st.collect_start_s = now
         st.progress = 0.0
