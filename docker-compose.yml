@@ -1,5 +1,11 @@
 # ARCAS on one site: a Zenoh router and one container per service, all from one project image.
-# `docker compose up` (or `docker-compose up`) starts it; `arcas up` runs the same wiring without Docker.
+# `docker compose up` (or `docker-compose up`) starts the same demo as `arcas up`: the simulator plays
+# the paper's pedestrian / e-scooter scene as VLP-16 UDP packets into lidar_ingest, its headset wearer
+# connects to tcp_gateway and calibrates by walking, and `view` prints services, background,
+# calibration and live hazards (`docker compose logs -f view`).
+# A real sensor: `docker compose up --scale simulator=0` — lidar_ingest listens on UDP 2368 either way.
+# Set ARCAS_HEADSET_TOKEN (the simulated wearer's token, default arcas-demo) on a reachable machine,
+# and real headsets' tokens in ARCAS_TCP_GATEWAY__TOKENS.
 # Scale a stage across edge boxes by running its container elsewhere with the router's endpoint in
 # ARCAS_<SERVICE>__BUS__CONNECT.
 
@@ -47,6 +53,9 @@ services:
     command: ["arcas", "calibration"]
     environment:
       ARCAS_CALIBRATION__BUS__CONNECT: '["tcp/router:7447"]'
+      ARCAS_CALIBRATION__STATE_DIR: /var/lib/arcas/calibration  # transforms survive a restart
+    volumes:
+      - arcas-state:/var/lib/arcas
 
   multi_headset_sync:
     <<: *arcas-service
@@ -59,5 +68,46 @@ services:
     command: ["arcas", "tcp_gateway"]
     environment:
       ARCAS_TCP_GATEWAY__BUS__CONNECT: '["tcp/router:7447"]'
+      ARCAS_TCP_GATEWAY__TOKENS: '{"pedestrian": "${ARCAS_HEADSET_TOKEN:-arcas-demo}"}'
     ports:
       - "7800:7800/tcp"  # headset protocol
+
+  # The demo's LiDAR and headset wearer; not a service, not on the bus.
+  simulator:
+    <<: *arcas-service
+    command:
+      - arcas
+      - sim
+      - ped_scooter
+      - --udp
+      - lidar_ingest:2368
+      - --loop
+      - --headsets
+      - tcp_gateway:7800
+      - --headset-log
+      - /var/lib/arcas/headsets.jsonl
+    environment:
+      ARCAS_HEADSET_TOKEN: ${ARCAS_HEADSET_TOKEN:-arcas-demo}
+    volumes:
+      - arcas-state:/var/lib/arcas
+    depends_on:
+      - lidar_ingest
+      - tcp_gateway
+
+  # The live panel of `arcas up`, one line per change.
+  view:
+    <<: *arcas-service
+    command:
+      - arcas
+      - view
+      - --connect
+      - tcp/router:7447
+      - --view
+      - lines
+      - --headset-log
+      - /var/lib/arcas/headsets.jsonl
+    volumes:
+      - arcas-state:/var/lib/arcas
+
+volumes:
+  arcas-state:

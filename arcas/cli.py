@@ -3,6 +3,7 @@
 arcas up                     router + all services, with liveliness and restarts
 arcas router                 an embedded Zenoh router
 arcas status [--json]        who is alive on a site, with counters
+arcas view                   the live panel of arcas up, from any machine on the router
 arcas headset [options]      a reference headset client of the tcp_gateway
 arcas eval-calibration       calibration and group-sync errors on seeded walks
 arcas <service> [settings]   one service (lidar_ingest, detector, tracker, calibration,
@@ -21,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "up": "arcas.launcher",
     "router": "arcas.router",
     "status": "arcas.status",
+    "view": "arcas.view",
     "decode": "arcas.decode",
     "bench": "arcas.bench",
     "sim": "arcas.sim",

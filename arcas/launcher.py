@@ -19,14 +19,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import zenoh
-
-from arcas.live_view import LiveView
+from arcas.live_view import watch
 from arcas.paths import default_router_config
 from arcas.supervisor import Child, Supervisor
 from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
-from shared.topics import DEFAULT_SITE, Topics, parse_alive_key
+from shared.topics import DEFAULT_SITE
 
 log = logging.getLogger("arcas.up")
 
@@ -252,30 +250,6 @@ def wait_for_port(endpoint: str, timeout_s: float) -> bool:
     return False
 
 
-class AliveView:
-    """The set of alive (service, instance) pairs, fed by a liveliness subscriber with history."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.alive: set[tuple[str, str]] = set()
-        self.changes: list[tuple[str, str, bool]] = []
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            _, service, instance = parse_alive_key(str(sample.key_expr))
-        except ValueError:
-            return
-        up = sample.kind == zenoh.SampleKind.PUT
-        with self._lock:
-            (self.alive.add if up else self.alive.discard)((service, instance))
-            self.changes.append((service, instance, up))
-
-    def take_changes(self) -> tuple[set[tuple[str, str]], list[tuple[str, str, bool]]]:
-        with self._lock:
-            changes, self.changes = self.changes, []
-            return set(self.alive), changes
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level="INFO", format="%(message)s", stream=sys.stdout)
@@ -306,9 +280,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     commands = child_commands(args, state_dir)
     for name, command, env in commands:
         supervisor.add(name, command, env)
-    expected = {
-        (name, "0") for name, _, _ in commands if name != "simulator"
-    }  # the simulator is not on the bus
 
     say(f"starting {', '.join(n for n, _, _ in commands)} on {args.listen} (site {args.site}); Ctrl-C stops")
     try:
@@ -319,48 +290,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for child in supervisor.children:
             if child.process is None:
                 supervisor.start(child)
-        view = AliveView()
+        expected_names = [name for name, _, _ in commands if name != "simulator"]  # not on the bus
         bus_settings = BusSettings(site=args.site, connect=[args.listen])
         with open_bus(bus_settings) as bus:
-            watcher = bus.session.liveliness().declare_subscriber(
-                Topics(args.site).alive("*", "*"), view.on_sample, history=True
-            )
-            all_up_reported = False
-            panel = LiveView(
-                bus, args.site, [name for name, _, _ in commands if name != "simulator"], headset_log
-            )
-            printed: dict[str, str] = {}
-            next_refresh = time.monotonic() + 2.0
-            while not stop.wait(0.25):
-                supervisor.poll()
-                alive, changes = view.take_changes()
-                if not live:
-                    for service, instance, up in changes:
-                        say(f"{'alive' if up else 'gone '}  {service}/{instance}")
-                if expected <= alive and not all_up_reported:
-                    if not live:
-                        say(f"all {len(expected)} processes alive — `arcas status` shows their counters")
-                    all_up_reported = True
-                elif not expected <= alive:
-                    all_up_reported = False
-                if time.monotonic() < next_refresh:
-                    continue
-                next_refresh = time.monotonic() + 2.0
-                panel.refresh()
-                lines = panel.lines({service for service, _ in alive})
-                if live:
-                    header = f"ARCAS — site {args.site} — {time.monotonic() - started:5.0f} s — Ctrl-C stops"
-                    sys.stdout.write("\x1b[H\x1b[J" + "\n".join([header, *lines]) + "\n")
-                    sys.stdout.flush()
-                    continue
-                for line in lines[1:]:  # services are reported as they come and go, above
-                    key = line.split(":")[0] if not line.startswith("  hazards") else "hazards"
-                    is_hazard = key == "hazards"
-                    stale = time.monotonic() - float(printed.get(key + "@", "0")) > 5.0
-                    if printed.get(key) != line and (not is_hazard or stale):
-                        say(line.strip())
-                        printed[key], printed[key + "@"] = line, str(time.monotonic())
-            watcher.undeclare()
+            watch(bus, args.site, expected_names, headset_log, live, stop, say, started, tick=supervisor.poll)
     finally:
         say("stopping")
         supervisor.stop_all()

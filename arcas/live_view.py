@@ -8,12 +8,43 @@ place on a terminal, or printed when they change otherwise.
 from __future__ import annotations
 
 import json
+import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from shared.bus import Bus
 from shared.topics import Topics, parse_alive_key
+
+REFRESH_S = 2.0
+
+
+class AliveView:
+    """The set of alive (service, instance) pairs, fed by a liveliness subscriber with history."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.alive: set[tuple[str, str]] = set()
+        self.changes: list[tuple[str, str, bool]] = []
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            _, service, instance = parse_alive_key(str(sample.key_expr))
+        except ValueError:
+            return
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            (self.alive.add if up else self.alive.discard)((service, instance))
+            self.changes.append((service, instance, up))
+
+    def take_changes(self) -> tuple[set[tuple[str, str]], list[tuple[str, str, bool]]]:
+        with self._lock:
+            changes, self.changes = self.changes, []
+            return set(self.alive), changes
 
 
 class LiveView:
@@ -113,3 +144,64 @@ def describe_hazards(items: list[dict[str, Any]]) -> str:
             text += f" ({item.get('risk')} risk)"
         parts.append(text)
     return "; ".join(parts)
+
+
+def watch(
+    bus: Bus,
+    site: str,
+    expected: list[str],
+    headset_log: Path | None,
+    live: bool,
+    stop: threading.Event,
+    say: Callable[[str], None],
+    started: float,
+    tick: Callable[[], None] | None = None,
+) -> None:
+    """Until ``stop``: the panel redrawn in place (``live``), else one line per change.
+
+    ``expected`` are the processes that hold a liveliness token; ``tick`` runs every 0.25 s (the
+    launcher polls its children there).
+    """
+    view = AliveView()
+    watcher = bus.session.liveliness().declare_subscriber(
+        Topics(site).alive("*", "*"), view.on_sample, history=True
+    )
+    wanted = {(name, "0") for name in expected}
+    panel = LiveView(bus, site, expected, headset_log)
+    all_up_reported = False
+    printed: dict[str, str] = {}
+    next_refresh = time.monotonic() + REFRESH_S
+    try:
+        while not stop.wait(0.25):
+            if tick is not None:
+                tick()
+            alive, changes = view.take_changes()
+            if not live:
+                for service, instance, up in changes:
+                    say(f"{'alive' if up else 'gone '}  {service}/{instance}")
+            alive_names = {service for service, _ in alive}
+            if set(expected) <= alive_names and not all_up_reported:
+                if not live:
+                    say(f"all {len(wanted)} processes alive — `arcas status` shows their counters")
+                all_up_reported = True
+            elif not set(expected) <= alive_names:
+                all_up_reported = False
+            if time.monotonic() < next_refresh:
+                continue
+            next_refresh = time.monotonic() + REFRESH_S
+            panel.refresh()
+            lines = panel.lines(alive_names)
+            if live:
+                header = f"ARCAS — site {site} — {time.monotonic() - started:5.0f} s — Ctrl-C stops"
+                sys.stdout.write("\x1b[H\x1b[J" + "\n".join([header, *lines]) + "\n")
+                sys.stdout.flush()
+                continue
+            for line in lines[1:]:  # services are reported as they come and go, above
+                key = line.split(":")[0] if not line.startswith("  hazards") else "hazards"
+                is_hazard = key == "hazards"
+                stale = time.monotonic() - float(printed.get(key + "@", "0")) > 5.0
+                if printed.get(key) != line and (not is_hazard or stale):
+                    say(line.strip())
+                    printed[key], printed[key + "@"] = line, str(time.monotonic())
+    finally:
+        watcher.undeclare()

@@ -48,7 +48,8 @@ class UdpSender:
 
     def __init__(self, host: str, port: int, lead_packets: int = 4000) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.address = (host, port)
+        # Resolved once: sendto with a name (`lidar_ingest` under compose) would look it up per packet.
+        self.address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][:2]
         self.packets = 0
         self._queue: queue.Queue[tuple[bytes, float] | None] = queue.Queue(maxsize=lead_packets)
         self._thread = threading.Thread(target=self._send, name="sim-udp", daemon=True)

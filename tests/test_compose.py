@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -59,9 +60,13 @@ def test_router_uses_the_official_image_and_the_same_config_as_arcas_router() ->
 
 
 def test_every_mounted_path_and_dockerfile_copy_exists() -> None:
-    for name, service in _compose()["services"].items():
+    compose = _compose()
+    named = set(compose.get("volumes") or {})
+    for name, service in compose["services"].items():
         for volume in service.get("volumes", []):
             host = volume.split(":")[0]
+            if host in named:
+                continue
             assert (REPO / host).exists(), f"{name} mounts {host}, which does not exist"
     for line in (REPO / "Dockerfile").read_text().splitlines():
         match = re.match(r"COPY (.+) \S+$", line)
@@ -74,3 +79,43 @@ def test_published_ports() -> None:
     services = _compose()["services"]
     assert "7447:7447/tcp" in services["router"]["ports"]
     assert "2368:2368/udp" in services["lidar_ingest"]["ports"]
+
+
+def _default(value: str) -> str:
+    """A compose value with its ${VAR:-default} interpolations resolved to the defaults."""
+    return re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", value)
+
+
+def test_the_demo_runs_as_under_arcas_up() -> None:
+    """The simulator sends to lidar_ingest's port and connects its wearers with a token the gateway has."""
+    from arcas.sim import build_parser as sim_parser
+    from arcas.view import build_parser as view_parser
+    from services.lidar_ingest.settings import SensorSettings
+    from services.tcp_gateway.settings import TcpGatewaySettings
+    from simulator.scene import load_scene
+
+    services = _compose()["services"]
+    command = services["simulator"]["command"]
+    assert command[:2] == ["arcas", "sim"]
+    args = sim_parser().parse_args(command[2:])
+    host, _, port = args.udp.rpartition(":")
+    assert host == "lidar_ingest" and int(port) == int(SensorSettings().source.rpartition(":")[2])
+    host, _, port = args.headsets.rpartition(":")
+    assert host == "tcp_gateway" and int(port) == TcpGatewaySettings.model_fields["port"].default
+    assert args.loop and args.headset_log is not None
+
+    token = _default(services["simulator"]["environment"]["ARCAS_HEADSET_TOKEN"])
+    tokens = json.loads(_default(services["tcp_gateway"]["environment"]["ARCAS_TCP_GATEWAY__TOKENS"]))
+    wearers = {a.id for a in load_scene(args.scene).agents if a.wears_headset}
+    assert wearers and all(tokens.get(w) == token for w in wearers)
+
+    view = services["view"]["command"]
+    assert view[:2] == ["arcas", "view"]
+    view_args = view_parser().parse_args(view[2:])
+    assert view_args.connect == ["tcp/router:7447"] and view_args.headset_log == args.headset_log
+    state = "/var/lib/arcas"
+    assert str(args.headset_log).startswith(state)
+    calibration = services["calibration"]["environment"]["ARCAS_CALIBRATION__STATE_DIR"]
+    assert calibration.startswith(state)
+    for name in ("simulator", "view", "calibration"):
+        assert any(v.endswith(f":{state}") for v in services[name]["volumes"]), name

@@ -76,6 +76,14 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
         launcher.send_signal(signal.SIGINT)
         pytest.fail(f"no clouds within 60 s; arcas up said:\n{launcher.communicate(timeout=30)[0]}")
 
+    # the same panel from another process on the router (what the compose file's `view` runs)
+    viewer = processes.python(
+        "-m", "arcas", "view", "--connect", endpoint, "--site", "uptest", "--view", "lines", "--duration", "5"
+    )  # fmt: skip
+    seen, _ = viewer.communicate(timeout=60)
+    assert viewer.returncode == 0, seen
+    assert "all 6 processes alive" in seen and "lidar " in seen and "tracks " in seen, seen
+
     victim = rows["tracker"]["pid"]
     os.kill(victim, signal.SIGKILL)
 
