@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -19,12 +21,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--reaction", type=float, default=1.5, help="perception-reaction time, seconds")
     parser.add_argument("--human-fov", type=float, default=120.0, help="unaided field of view, degrees")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        metavar="DIR",
+        help="write DIR/<scenario>.png: paths, occluders and where each party became aware per condition",
+    )
     args = parser.parse_args(argv)
-    from simulator.experiment import CONDITIONS, ExperimentSettings, evaluate
+    from simulator.experiment import CONDITIONS, ExperimentSettings, TrialResult, evaluate
     from simulator.scene import load_scene
 
+    if args.plot is not None:
+        from simulator.plot import PlotUnavailable, _pyplot
+
+        try:
+            _pyplot()  # before minutes of trials, not after
+        except PlotUnavailable as exc:
+            sys.stderr.write(f"arcas eval-ttc: {exc}\n")
+            return 2
     settings = ExperimentSettings(perception_reaction_s=args.reaction, human_fov_deg=args.human_fov)
-    report = evaluate({s: load_scene(s) for s in args.scenes}, args.trials, args.seed, settings)
+    scenes = {s: load_scene(s) for s in args.scenes}
+    details: dict[str, dict[str, list[TrialResult]]] = {}
+    report = evaluate(scenes, args.trials, args.seed, settings, details)
+    if args.plot is not None:
+        from simulator.plot import plot_scenario
+
+        for name, played in scenes.items():
+            rows = report[name]
+            assert isinstance(rows, dict)
+            written = plot_scenario(played, details[name], rows, args.plot / f"{name}.png")
+            sys.stderr.write(f"wrote {written}\n")
     if args.json:
         print(json.dumps(report))
         return 0

@@ -82,6 +82,17 @@ def _segment_hits_box(p: np.ndarray, q: np.ndarray, box: StaticBox) -> bool:
     return True
 
 
+@dataclass(frozen=True)
+class TrialResult:
+    """One trial: each party's TTC, and when and where it became aware (None: never, or standing)."""
+
+    pedestrian_ttc_s: float | None
+    other_ttc_s: float | None
+    pedestrian_aware: tuple[float, np.ndarray] | None  # (trial time, position)
+    other_aware: tuple[float, np.ndarray] | None
+    crossing_m: np.ndarray
+
+
 class Party:
     """One agent moving along its path; after ``react_at`` it brakes to stop short of ``stop_at_m``."""
 
@@ -93,6 +104,7 @@ class Party:
         self.react_at: float | None = None
         self.decel = 0.0
         self.aware_at: float | None = None
+        self.aware_where: np.ndarray | None = None
         self.ttc: float | None = None
 
     def step(self, t: float, dt: float, stop_at_m: float) -> None:
@@ -206,6 +218,12 @@ def run_trial(
     scene: Scene, seed: int, condition: str, settings: ExperimentSettings
 ) -> tuple[float | None, float | None]:
     """(pedestrian TTC, other party TTC) at each one's awareness, for one seeded trial."""
+    result = trial_result(scene, seed, condition, settings)
+    return result.pedestrian_ttc_s, result.other_ttc_s
+
+
+def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSettings) -> TrialResult:
+    """One seeded trial of one condition, with where each party became aware."""
     ped_id, other_id = scene.conflicts[0]
     ids = [a.id for a in scene.agents]
     ped_i, other_i = ids.index(ped_id), ids.index(other_id)
@@ -251,7 +269,7 @@ def run_trial(
         pp, hp = p.pose()
         qp, hq = q.pose()
         ttc_p, _ = ttc_pair(pp, hp * p.v, qp, hq * q.v, point)
-        p.aware_at, p.ttc = t, ttc_p
+        p.aware_at, p.aware_where, p.ttc = t, pp, ttc_p
         p.react_at = t + settings.perception_reaction_s
 
     t = 0.0
@@ -270,18 +288,30 @@ def run_trial(
                 aware = rendered(p, q, t)
             if aware:
                 become_aware(p, q, t)
-    return ped.ttc, other.ttc
+
+    def awareness(p: Party) -> tuple[float, np.ndarray] | None:
+        return None if p.aware_at is None or p.aware_where is None else (p.aware_at, p.aware_where)
+
+    return TrialResult(ped.ttc, other.ttc, awareness(ped), awareness(other), point)
 
 
 def evaluate(
-    scenes: dict[str, Scene], trials: int, seed: int, settings: ExperimentSettings
+    scenes: dict[str, Scene],
+    trials: int,
+    seed: int,
+    settings: ExperimentSettings,
+    details: dict[str, dict[str, list[TrialResult]]] | None = None,
 ) -> dict[str, object]:
+    """Table I per scene; ``details`` (if given) receives every trial's result, for plotting."""
     report: dict[str, object] = {}
     for name, scene in scenes.items():
         rows: dict[str, dict[str, object]] = {}
         per_condition: dict[str, list[tuple[float | None, float | None]]] = {}
         for condition in CONDITIONS:
-            results = [run_trial(scene, seed + k, condition, settings) for k in range(trials)]
+            full = [trial_result(scene, seed + k, condition, settings) for k in range(trials)]
+            if details is not None:
+                details.setdefault(name, {})[condition] = full
+            results = [(r.pedestrian_ttc_s, r.other_ttc_s) for r in full]
             per_condition[condition] = results
             ped = np.array([r[0] for r in results if r[0] is not None])
             oth = np.array([r[1] for r in results if r[1] is not None])

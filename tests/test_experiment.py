@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,10 +44,22 @@ def test_trials_are_deterministic_per_seed_and_ar_warns_the_pedestrian_earlier_a
         assert ped_a is not None and ped_b is not None and ped_b > ped_a
 
 
-def test_eval_ttc_prints_the_table_layout(processes: Processes) -> None:
-    proc = processes.python("-m", "arcas", "eval-ttc", "--trials", "2", "--seed", "1", "--json")
+def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
+    processes: Processes, tmp_path: Path
+) -> None:
+    proc = processes.python(
+        "-m", "arcas", "eval-ttc", "--trials", "2", "--seed", "1", "--json", "--plot", str(tmp_path / "plots")
+    )  # fmt: skip
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
+    for name in ("ped_scooter", "ped_vehicle"):
+        png = tmp_path / "plots" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        import matplotlib.image
+
+        image = matplotlib.image.imread(png)
+        assert image.shape[0] > 400 and image.shape[1] > 400
+        assert (image[..., :3] < 0.9).any()  # something is drawn
     report = json.loads(out.strip().splitlines()[-1])
     assert set(report) == {"ped_scooter", "ped_vehicle"}
     for rows in report.values():
@@ -58,3 +71,28 @@ def test_eval_ttc_prints_the_table_layout(processes: Processes) -> None:
                 "other_ttc_mean_s",
                 "other_ttc_sd_s",
             } <= set(row)
+
+
+def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from simulator.plot import PlotUnavailable, _pyplot
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # an import of it now fails
+    with pytest.raises(PlotUnavailable, match="arcas\\[plot\\]"):
+        _pyplot()
+
+
+def test_awareness_points_lie_on_the_parties_paths() -> None:
+    from simulator.experiment import trial_result
+
+    scene = load_scene("ped_scooter")
+    result = trial_result(scene, 1, "B", ExperimentSettings())
+    assert result.pedestrian_aware is not None
+    t, where = result.pedestrian_aware
+    ped = next(a for a in scene.agents if a.id == scene.conflicts[0][0])
+    (x0, y0), (x1, y1) = ped.path_m[0], ped.path_m[-1]
+    # on the straight path of the pedestrian, before the crossing
+    cross = float((x1 - x0) * (where[1] - y0) - (y1 - y0) * (where[0] - x0))
+    assert abs(cross) < 1e-6 * np.hypot(x1 - x0, y1 - y0) and 0 < t < 22
+    assert float(np.hypot(*(where - result.crossing_m))) > 1.0
