@@ -27,9 +27,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="DIR",
         help="write DIR/<scenario>.png: paths, occluders and where each party became aware per condition",
     )
+    parser.add_argument(
+        "--realtime",
+        type=int,
+        nargs="?",
+        const=3,
+        metavar="N",
+        help="instead: play N trials per scenario (default 3, after a warm-up) of condition B through the "
+        "real processes — router, six services, UDP from the simulator, a headset on the gateway — and "
+        "compare each awareness time with the simulated-time path (about (N + 1) × 22 s per scenario)",
+    )
     args = parser.parse_args(argv)
     from simulator.experiment import CONDITIONS, ExperimentSettings, TrialResult, evaluate
     from simulator.scene import load_scene
+
+    if args.realtime is not None:
+        return _realtime(args)
 
     if args.plot is not None:
         from simulator.plot import PlotUnavailable, _pyplot
@@ -70,4 +83,44 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f" {fmt(r['other_ttc_mean_s'], r['other_ttc_sd_s']):>22s}"
                 f"   ({r['paper_pedestrian_ttc_mean_s']}, {r['paper_other_ttc_mean_s']})"
             )
+    return 0
+
+
+def _realtime(args: argparse.Namespace) -> int:
+    from arcas.realtime_ttc import realtime_trials
+    from simulator.experiment import ExperimentSettings
+    from simulator.scene import load_scene
+
+    settings = ExperimentSettings(perception_reaction_s=args.reaction, human_fov_deg=args.human_fov)
+    report = {}
+    for name in args.scenes:
+        sys.stderr.write(f"{name}: a warm-up trial, then {args.realtime} through the processes\n")
+        report[name] = realtime_trials(
+            load_scene(name),
+            args.seed,
+            args.realtime,
+            settings,
+            say=lambda line: sys.stderr.write(line + "\n"),
+        )
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{'scenario':12s} {'seed':>4s}  {'aware at [s]: simulated':>24s} {'realtime':>9s} {'Δ':>7s}"
+          f"  {'pedestrian TTC [s]: simulated':>30s} {'realtime':>9s}")  # fmt: skip
+    for name, result in report.items():
+        for row in result["trials"]:
+
+            def cell(value: object, width: int) -> str:
+                return f"{value:>{width}.3f}" if isinstance(value, float) else f"{'n/a':>{width}s}"
+
+            print(
+                f"{name:12s} {row['seed']:>4d}  {cell(row['simulated_aware_s'], 24)} "
+                f"{cell(row['realtime_aware_s'], 9)} {cell(row['delta_s'], 7)}  "
+                f"{cell(row['simulated_pedestrian_ttc_s'], 30)} {cell(row['realtime_pedestrian_ttc_s'], 9)}"
+            )
+        print(
+            f"{name}: {result['compared']} of {len(result['trials'])} compared, |Δ| p50 "
+            f"{result['abs_delta_p50_s']} s, max {result['abs_delta_max_s']} s; "
+            f"wearer calibrated with rmse {result['calibration_rmse_m']} m"
+        )
     return 0

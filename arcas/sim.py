@@ -129,7 +129,7 @@ def _play(
         truth = TruthWriter(args.truth) if args.truth else None
         start = time.time() + 0.2 if live else FILE_EPOCH_S
         if headsets is not None:
-            headsets.set_trial(trial(scene, seed), start)
+            headsets.set_trial(trial(scene, seed), start, seed)
         summary = simulate(scene, seed, args.duration, start, sinks, truth, spec.id)
         for sink in [*sinks, truth]:
             if sink is not None:

@@ -3,7 +3,9 @@
 They run on their own asyncio thread beside a live simulation and follow their agent in whichever
 trial is playing (``set_trial``), at the eye height of the agent, so the LiDAR and the headset see
 the same walk: the calibration service aligns them as it would a real wearer. What each headset
-would show is appended as JSON lines to ``log_path`` (``arcas up`` reads it for its live view).
+would show is appended as JSON lines to ``log_path``: twice a second for ``arcas up``'s live view,
+and at once, with its site position, the first alert (a cue shown at a risk above low) for each
+target in each trial (``arcas eval-ttc --realtime`` times awareness by it).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from services.tcp_gateway.client import HeadsetClient
+from services.tcp_gateway.conventions import point_to_rh
 from shared.schemas.headset import EYE_BELOW_TOP_M
 from simulator.motion import Trajectory
 from simulator.scene import Scene
@@ -40,6 +43,7 @@ class SimulatedHeadsets:
         self.seed = seed
         self.wearers = [a.id for a in scene.agents if a.wears_headset]
         self._trial: dict[str, Trajectory] = {}
+        self._trial_seed: int | None = None
         self._epoch = time.time()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -49,10 +53,12 @@ class SimulatedHeadsets:
         if self.wearers:
             self._thread.start()
 
-    def set_trial(self, trajectories: list[Trajectory], epoch_s: float) -> None:
+    def set_trial(self, trajectories: list[Trajectory], epoch_s: float, seed: int | None = None) -> None:
         with self._lock:
             self._trial = {tr.agent.id: tr for tr in trajectories}
             self._epoch = epoch_s
+            self._trial_seed = seed
+        self._log({"t": time.time(), "trial_started": seed, "epoch": epoch_s})
 
     def stop(self) -> None:
         self._stop.set()
@@ -82,9 +88,26 @@ class SimulatedHeadsets:
         clients: dict[str, HeadsetClient] = {}
         last: dict[str, float] = {}
 
+        alerted: set[tuple[str, int | None, int]] = set()
+
+        def log_alerts(agent: str, client: HeadsetClient, items: list[dict[str, Any]], now: float) -> None:
+            with self._lock:
+                seed, epoch = self._trial_seed, self._epoch
+            for item in items:
+                key = (agent, seed, int(item["id"]))
+                if item["cue"] == "none" or item["risk"] == "low" or key in alerted:
+                    continue
+                alerted.add(key)
+                in_slam = np.asarray(point_to_rh(client.convention, tuple(item["p"])))
+                site = client.slam_frame.inverse().apply(in_slam)
+                alert = {k: item[k] for k in ("id", "class", "cue", "risk", "ttc_s", "distance_m")}
+                alert["site_p"] = [round(float(c), 3) for c in site]
+                self._log({"t": now, "headset": agent, "seed": seed, "trial_t": now - epoch, "alert": alert})
+
         def on_hazards(agent: str):
             def handle(message: dict[str, Any]) -> None:
                 now = time.time()
+                log_alerts(agent, clients[agent], message["items"], now)
                 if now - last.get(agent, 0.0) < 0.5:  # the view refreshes twice a second
                     return
                 last[agent] = now

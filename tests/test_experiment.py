@@ -96,3 +96,21 @@ def test_awareness_points_lie_on_the_parties_paths() -> None:
     cross = float((x1 - x0) * (where[1] - y0) - (y1 - y0) * (where[0] - x0))
     assert abs(cross) < 1e-6 * np.hypot(x1 - x0, y1 - y0) and 0 < t < 22
     assert float(np.hypot(*(where - result.crossing_m))) > 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_realtime_trial_through_the_processes_agrees_with_simulated_time(processes: Processes) -> None:
+    """Condition B via router, six services, UDP and a calibrated headset on the gateway, against the
+    simulated-time path on the same seed."""
+    proc = processes.python(
+        "-m", "arcas", "eval-ttc", "--realtime", "1", "--scenes", "ped_scooter", "--seed", "2", "--json"
+    )  # fmt: skip
+    out, _ = proc.communicate(timeout=220)
+    assert proc.returncode == 0, out
+    result = json.loads(out.strip().splitlines()[-1])["ped_scooter"]
+    (row,) = result["trials"]
+    assert row["seed"] == 2 and result["compared"] == 1, out
+    assert abs(row["delta_s"]) < 0.6, row
+    assert abs(row["realtime_pedestrian_ttc_s"] - row["simulated_pedestrian_ttc_s"]) < 0.6, row
+    assert result["calibration_rmse_m"] is not None and result["calibration_rmse_m"] < 0.15
