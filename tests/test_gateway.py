@@ -363,6 +363,24 @@ def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(c
     run_gateway(test)
 
 
+def test_a_tentative_track_is_not_a_hazard() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs1", standing, token="secret")
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.3)
+        gateway.on_transform(calibrated("hs1", client.slam_frame))
+        now = time.time()
+        tracks = tracks_at(now, [(3, (4.0, 1.0, 0.85), (0, 0, 0)), (4, (2.0, -1.0, 0.85), (-3.0, 0, 0))])
+        young = tracks.tracks[1].model_copy(update={"state": "tentative", "hits": 1, "age_s": 0.0})
+        gateway.on_tracks(tracks.model_copy(update={"tracks": [tracks.tracks[0], young]}), now)
+        await asyncio.sleep(0.2)
+        frame = client.stats.last_hazards
+        assert frame is not None and [i["id"] for i in frame["items"]] == [3]
+        await client.close()
+
+    run_gateway(test)
+
+
 def test_tracks_are_predicted_to_the_send_time() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
         client = HeadsetClient(
@@ -570,6 +588,13 @@ def test_a_turning_vehicle_is_a_risk_before_its_straight_line_says_so() -> None:
         heading = -np.pi / 2 + 0.06 * k
         estimate = rates.update([7], 0.1 * k, np.array([[np.cos(heading) * 6.5, np.sin(heading) * 6.5, 0.0]]))
     assert estimate[0] == pytest.approx(0.6, rel=0.1)
+    # the same turn seen on a track still converging (younger than min_age_s) gives no rate
+    young = TurnRates()
+    for k in range(5):
+        heading = -np.pi / 2 + 0.06 * k
+        v = np.array([[np.cos(heading) * 6.5, np.sin(heading) * 6.5, 0.0]])
+        estimate = young.update([7], 0.1 * k, v, np.array([0.1 * k]))
+    assert estimate[0] == 0.0
 
 
 def test_two_gateways_share_one_port_and_every_headset_is_served() -> None:

@@ -187,21 +187,38 @@ def _closest_on_arc(
 
 
 class TurnRates:
-    """Each target's turn rate (rad/s) from the heading of its velocity across updates, smoothed."""
+    """Each target's turn rate (rad/s) from the heading of its velocity across updates, smoothed.
 
-    def __init__(self, min_speed_mps: float = 1.0, max_gap_s: float = 0.5, smoothing: float = 0.5) -> None:
+    A track's velocity swings while its filter converges (a car's heading turned 28° in its first
+    0.5 s, going straight: a phantom 0.7 rad/s turn that made, or hid, a risk 25 m away), so a track
+    younger than ``min_age_s`` gets no rate.
+    """
+
+    def __init__(
+        self,
+        min_speed_mps: float = 1.0,
+        max_gap_s: float = 0.5,
+        smoothing: float = 0.5,
+        min_age_s: float = 0.8,
+    ) -> None:
         self.min_speed_mps = min_speed_mps
         self.max_gap_s = max_gap_s
         self.smoothing = smoothing
+        self.min_age_s = min_age_s
         self._last: dict[object, tuple[float, float, float]] = {}  # id -> (stamp, heading, rate)
 
-    def update(self, ids: list[object], stamp_s: float, velocities: np.ndarray) -> np.ndarray:
+    def update(
+        self, ids: list[object], stamp_s: float, velocities: np.ndarray, ages_s: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Rates for ``ids`` now; ``ages_s`` (tracks' ages) holds back young tracks."""
         rates = np.zeros(len(ids))
         seen: dict[object, tuple[float, float, float]] = {}
         for k, tid in enumerate(ids):
             vx, vy = float(velocities[k, 0]), float(velocities[k, 1])
             if vx * vx + vy * vy < self.min_speed_mps**2:
                 continue  # a heading this slow is mostly noise
+            if ages_s is not None and ages_s[k] < self.min_age_s:
+                continue
             heading = float(np.arctan2(vy, vx))
             rate = 0.0
             last = self._last.get(tid)

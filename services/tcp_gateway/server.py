@@ -492,14 +492,16 @@ class Gateway:
                 live.append((conn, conn.state, wearer))
         if not live:
             return
-        n = len(tracks.tracks)
-        site_p = np.array([tr.position_m for tr in tracks.tracks], dtype=np.float64).reshape(n, 3)
-        site_v = np.array([tr.velocity_mps for tr in tracks.tracks], dtype=np.float64).reshape(n, 3)
+        # A tentative track is one or two hits of maybe nothing, with no velocity yet: not a hazard.
+        targets = [tr for tr in tracks.tracks if tr.state != "tentative"]
+        n = len(targets)
+        site_p = np.array([tr.position_m for tr in targets], dtype=np.float64).reshape(n, 3)
+        site_v = np.array([tr.velocity_mps for tr in targets], dtype=np.float64).reshape(n, 3)
         site_p = site_p + site_v * (send_t - tracks.stamp_s)  # predicted to the send time
-        sizes = [list(tr.box.size_m) for tr in tracks.tracks]
-        site_yaw = np.array([tr.box.yaw_rad for tr in tracks.tracks], dtype=np.float64)
-        ids: list[int | str] = [tr.track_id for tr in tracks.tracks]
-        classes = [tr.object_class for tr in tracks.tracks]
+        sizes = [list(tr.box.size_m) for tr in targets]
+        site_yaw = np.array([tr.box.yaw_rad for tr in targets], dtype=np.float64)
+        ids: list[int | str] = [tr.track_id for tr in targets]
+        classes = [tr.object_class for tr in targets]
 
         h_count = len(live)
         rotations = np.empty((h_count, 3, 3))
@@ -527,7 +529,7 @@ class Gateway:
             p[:, :n] = np.einsum("hij,nj->hni", rotations, site_p) + translations[:, None, :]
             v[:, :n] = np.einsum("hij,nj->hni", rotations, site_v)
             yaw[:, :n] = site_yaw[None] + np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])[:, None]
-            track_ids = np.array([tr.track_id for tr in tracks.tracks])
+            track_ids = np.array([tr.track_id for tr in targets])
             # The wearer's own track is left out by id, and by place while its id is not known.
             off_wearer = np.hypot(p[:, :n, 0] - wearer_p[:, :1], p[:, :n, 1] - wearer_p[:, 1:2]) > 0.5
             valid[:, :n] = calibrated[:, None] & (track_ids[None] != ego[:, None]) & off_wearer
@@ -543,7 +545,9 @@ class Gateway:
         fov = np.array([state.fov_deg for _, state, _ in live])
         cue = self.config.cue
         turn = np.zeros((h_count, m_count))
-        turn[:, :n] = self.turn_rates.update(list(ids), tracks.stamp_s, site_v)[None, :] if n else 0.0
+        if n:
+            ages = np.array([tr.age_s for tr in targets])
+            turn[:, :n] = self.turn_rates.update(list(ids), tracks.stamp_s, site_v, ages)[None, :]
         cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
 
         unity = np.array([state.convention == "unity" for _, state, _ in live])[:, None, None]
