@@ -20,6 +20,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenes", nargs="+", default=["ped_scooter", "ped_vehicle"])
     parser.add_argument("--reaction", type=float, default=1.5, help="perception-reaction time, seconds")
     parser.add_argument("--human-fov", type=float, default=120.0, help="unaided field of view, degrees")
+    parser.add_argument(
+        "--awareness",
+        choices=["alert", "shown"],
+        default="alert",
+        help="what makes a wearer aware in B and C: alert = a box in view or an arrow at a risk above low "
+        "(default); shown = any box in view or arrow, however far",
+    )
     parser.add_argument("--json", action="store_true")
     parser.add_argument(
         "--plot",
@@ -52,7 +59,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except PlotUnavailable as exc:
             sys.stderr.write(f"arcas eval-ttc: {exc}\n")
             return 2
-    settings = ExperimentSettings(perception_reaction_s=args.reaction, human_fov_deg=args.human_fov)
+    settings = ExperimentSettings(
+        perception_reaction_s=args.reaction, human_fov_deg=args.human_fov, awareness=args.awareness
+    )
     scenes = {s: load_scene(s) for s in args.scenes}
     details: dict[str, dict[str, list[TrialResult]]] = {}
     report = evaluate(scenes, args.trials, args.seed, settings, details)
@@ -91,7 +100,9 @@ def _realtime(args: argparse.Namespace) -> int:
     from simulator.experiment import ExperimentSettings
     from simulator.scene import load_scene
 
-    settings = ExperimentSettings(perception_reaction_s=args.reaction, human_fov_deg=args.human_fov)
+    settings = ExperimentSettings(
+        perception_reaction_s=args.reaction, human_fov_deg=args.human_fov, awareness=args.awareness
+    )
     report = {}
     for name in args.scenes:
         sys.stderr.write(f"{name}: a warm-up trial, then {args.realtime} through the processes\n")

@@ -4,11 +4,12 @@ The wiring of ``arcas up``: a router and the six services as processes, the simu
 packets over UDP at real time, and the scene's wearer as a reference headset on the gateway — in its
 own SLAM frame, calibrated by the calibration service from its walk. The first trial played is a
 warm-up (the background is learned and the wearer calibrates); then each trial seed is played once.
-The pedestrian's awareness is the first alert (a cue shown at a risk above low) the headset receives
-for a target within 2 m of the counterpart, timed on the trial's clock; the simulated-time path
-(``lidar_first_cue``) is run on the same seed, and both awareness times and the pedestrian's TTC at
-them are reported side by side. Agents do not react in the live simulation, and the simulated path
-times awareness on the same unreacted motion, so the two are comparable.
+The pedestrian's awareness is the first hazard item that makes the wearer aware (``awareness``: an
+alert, or any shown item) the headset receives for a target within 2 m of the counterpart, timed on
+the trial's clock; the simulated-time path (``lidar_first_cue``) is run on the same seed, and both
+awareness times and the pedestrian's TTC at them are reported side by side. Agents do not react in
+the live simulation, and the simulated path times awareness on the same unreacted motion, so the
+two are comparable.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 
 from arcas.supervisor import Supervisor
 from services import SERVICE_NAMES
-from simulator.experiment import ExperimentSettings, _path_crossing, lidar_first_cue, ttc_pair
+from simulator.experiment import ExperimentSettings, _path_crossing, alerts, lidar_first_cue, ttc_pair
 from simulator.motion import trial
 from simulator.scene import Scene
 
@@ -149,6 +150,8 @@ def realtime_trials(
         live = None
         for r in records:
             if r.get("seed") != seed or r.get("headset") != ped_id or "alert" not in r:
+                continue
+            if not alerts(settings, r["alert"]["cue"], r["alert"]["risk"]):
                 continue
             t = float(r["trial_t"])
             where, _, _ = other.state(np.array([t]), scene.ground)

@@ -22,6 +22,7 @@ crossing when one of them stands). Everything runs in simulated time, determinis
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -51,6 +52,10 @@ class ExperimentSettings:
     # reactions measure 1-1.5 s). One setting for every party, changeable on the command line.
     perception_reaction_s: float = 1.5
     human_fov_deg: float = 120.0  # binocular field in which an approaching party is noticed
+    # What makes a wearer aware of a hazard item: "alert" — it is shown (a box in view or an arrow)
+    # at a risk above low; "shown" — it is shown at all, the issue's "first hazard received" read
+    # literally (a far box in view counts).
+    awareness: Literal["alert", "shown"] = "alert"
     stop_short_m: float = 1.0
     max_decel_mps2: float = 3.0  # pedestrians and riders; cars brake harder
     car_decel_mps2: float = 6.0
@@ -58,6 +63,11 @@ class ExperimentSettings:
     dt_s: float = 0.02
     duration_s: float = 22.0
     headset_fov_deg: float = 106.0
+
+
+def alerts(settings: ExperimentSettings, cue: str, risk: str) -> bool:
+    """Whether a hazard item with this cue and risk makes its wearer aware (``settings.awareness``)."""
+    return cue != "none" and (settings.awareness == "shown" or risk != "low")
 
 
 def _segment_hits_box(p: np.ndarray, q: np.ndarray, box: StaticBox) -> bool:
@@ -193,7 +203,10 @@ def lidar_first_cue(
                 if not confirmed:
                     continue
                 rates = turn_rates.update(
-                    [tr.track_id for tr in confirmed], t, np.array([tr.velocity_mps for tr in confirmed])
+                    [tr.track_id for tr in confirmed],
+                    t,
+                    np.array([tr.velocity_mps for tr in confirmed]),
+                    np.array([tr.age_s for tr in confirmed]),
                 )
                 positions = np.array([tr.position_m for tr in confirmed])
                 near_other = np.hypot(*(positions[:, :2] - oth_c[0, :2]).T)
@@ -209,7 +222,7 @@ def lidar_first_cue(
                     cue,
                     rates[k : k + 1],
                 )
-                if cols.cue[0] != "none" and cols.risk[0] != "low":
+                if alerts(settings, cols.cue[0], cols.risk[0]):
                     return t + settings.pipeline_latency_s
     return None
 
@@ -263,7 +276,7 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
             cue,
             shared_turns[id(p)].update(["q"], t, velocity),
         )
-        return cols.cue[0] != "none" and cols.risk[0] != "low"
+        return alerts(settings, cols.cue[0], cols.risk[0])
 
     def become_aware(p: Party, q: Party, t: float) -> None:
         pp, hp = p.pose()

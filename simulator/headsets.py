@@ -4,8 +4,9 @@ They run on their own asyncio thread beside a live simulation and follow their a
 trial is playing (``set_trial``), at the eye height of the agent, so the LiDAR and the headset see
 the same walk: the calibration service aligns them as it would a real wearer. What each headset
 would show is appended as JSON lines to ``log_path``: twice a second for ``arcas up``'s live view,
-and at once, with its site position, the first alert (a cue shown at a risk above low) for each
-target in each trial (``arcas eval-ttc --realtime`` times awareness by it).
+and at once, with its site position, the first time each target is shown (a box in view or an
+arrow) and the first alert (shown at a risk above low) in each trial (``arcas eval-ttc --realtime``
+times awareness by them).
 """
 
 from __future__ import annotations
@@ -88,21 +89,31 @@ class SimulatedHeadsets:
         clients: dict[str, HeadsetClient] = {}
         last: dict[str, float] = {}
 
-        alerted: set[tuple[str, int | None, int]] = set()
+        alerted: set[tuple[str, int | None, int, str]] = set()
 
         def log_alerts(agent: str, client: HeadsetClient, items: list[dict[str, Any]], now: float) -> None:
             with self._lock:
                 seed, epoch = self._trial_seed, self._epoch
             for item in items:
-                key = (agent, seed, int(item["id"]))
-                if item["cue"] == "none" or item["risk"] == "low" or key in alerted:
+                if item["cue"] == "none":
                     continue
-                alerted.add(key)
-                in_slam = np.asarray(point_to_rh(client.convention, tuple(item["p"])))
-                site = client.slam_frame.inverse().apply(in_slam)
-                alert = {k: item[k] for k in ("id", "class", "cue", "risk", "ttc_s", "distance_m")}
-                alert["site_p"] = [round(float(c), 3) for c in site]
-                self._log({"t": now, "headset": agent, "seed": seed, "trial_t": now - epoch, "alert": alert})
+                for level in ("shown", "alert") if item["risk"] != "low" else ("shown",):
+                    key = (agent, seed, int(item["id"]), level)
+                    if key in alerted:
+                        continue
+                    alerted.add(key)
+                    in_slam = np.asarray(point_to_rh(client.convention, tuple(item["p"])))
+                    site = client.slam_frame.inverse().apply(in_slam)
+                    alert = {k: item[k] for k in ("id", "class", "cue", "risk", "ttc_s", "distance_m")}
+                    alert["site_p"] = [round(float(c), 3) for c in site]
+                    record = {
+                        "t": now,
+                        "headset": agent,
+                        "seed": seed,
+                        "trial_t": now - epoch,
+                        "alert": alert,
+                    }
+                    self._log({**record, "level": level})
 
         def on_hazards(agent: str):
             def handle(message: dict[str, Any]) -> None:
