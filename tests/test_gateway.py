@@ -626,3 +626,81 @@ def test_two_gateways_share_one_port_and_every_headset_is_served() -> None:
             await gateway.stop()
 
     asyncio.run(main())
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    headsets=st.integers(1, 5),
+    targets=st.integers(0, 20),
+    seed=st.integers(0, 2**31),
+)
+def test_hazard_bytes_built_with_numpy_are_what_msgpack_packs_for_the_list_form(
+    headsets: int, targets: int, seed: int
+) -> None:
+    import msgpack
+
+    from services.tcp_gateway import wire
+
+    rng = np.random.default_rng(seed)
+    shape = (headsets, targets)
+    p = rng.normal(0, 30, (*shape, 3))
+    ttc = np.where(rng.random(shape) < 0.4, np.nan, rng.uniform(0, 1e4, shape))
+    eip = rng.normal(0, 1e6, (*shape, 3))
+    valid = rng.random(shape) < 0.7
+    ids: list[int | str] = [int(i) for i in rng.integers(-(2**40), 2**40, targets)]
+    ids[: targets // 3] = [f"headset-{k}" for k in range(targets // 3)]  # teammates have string ids
+    words = [None, "left", "x" * 40]
+    label = rng.integers(0, 3, shape)
+
+    seg = wire.Segments(shape)
+    seg.fixed(wire.item_header())
+    table, lengths = wire.byte_table([msgpack.packb(i) + msgpack.packb("lidar") for i in ids] or [b""])
+    which = np.broadcast_to(np.arange(targets), shape)
+    seg.variable(table[which], lengths[which])
+    seg.fixed(wire.float_block(p, fixarray=True))
+    seg.nullable(wire.float_block(ttc[..., None], fixarray=False), np.isnan(ttc))
+    seg.nullable(wire.float_block(eip, fixarray=True), np.isnan(ttc))
+    words_table, words_len = wire.byte_table([msgpack.packb(w) for w in words])
+    seg.variable(words_table[label], words_len[label])
+    # the 18-field header is what this test does not vary: pad each item to 18 fields with fixed ones
+    for _ in range(18 - 6):
+        seg.fixed(wire.float_block(np.ones((1, 1)), fixarray=False))
+    counts = valid.sum(axis=1).tolist()
+    built = wire.frames([7 + h for h in range(headsets)], 1.5, 1.25, counts, seg.item_bytes(valid))
+    for h, frame in enumerate(built):
+        assert int.from_bytes(frame[:4], "big") == len(frame) - 4
+        body = frame[4:]
+        expected_items = [
+            [
+                ids[k], "lidar", p[h, k].tolist(),
+                None if np.isnan(ttc[h, k]) else float(ttc[h, k]),
+                None if np.isnan(ttc[h, k]) else eip[h, k].tolist(),
+                words[label[h, k]], *[1.0] * 12,
+            ]
+            for k in range(targets)
+            if valid[h, k]
+        ]  # fmt: skip
+        expected = {"type": "hazards", "seq": 7 + h, "t": 1.5, "track_stamp": 1.25, "items": expected_items}
+        assert body == msgpack.packb(expected, use_bin_type=True)
+
+
+def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses() -> None:
+    from services.tcp_gateway.server import VELOCITY_WINDOW_S, HeadsetState
+
+    gateway = Gateway(GatewayConfig(open_access=True), RecordingBus(), StatusBoard("tcp_gateway", "t"))
+    state = HeadsetState("hs1")
+    now = time.time()
+    for k in range(200):  # 72 Hz, walking +x at 1.2 m/s, then stopping for the last 0.1 s
+        t = now - 200 / 72 + k / 72
+        x = 1.2 * min(t, now - 0.1)
+        state.add_pose(t, (x, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
+    span = state.poses[-1][0] - state.poses[0][0]
+    assert VELOCITY_WINDOW_S <= span < VELOCITY_WINDOW_S + 1.5 / 72  # bounded by time, not by count
+    wearer = gateway._wearer(state, now)
+    assert wearer is not None
+    _, (vx, vy, _), forward = wearer
+    # the mean velocity over the window: walking until 0.1 s ago, standing since
+    t_last = state.poses[-1][0]
+    walked = (now - 0.1) - (t_last - span)
+    assert vx == pytest.approx(1.2 * walked / span, rel=1e-6) and vy == 0.0
+    assert forward == pytest.approx((1.0, 0.0, 0.0))

@@ -381,9 +381,7 @@ def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, o
                 assert conn.state is not None
                 conn.state.poses.clear()
                 for k in range(30):
-                    conn.state.poses.append(
-                        (now - 0.3 + k * 0.01, (k * 0.014, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
-                    )
+                    conn.state.add_pose(now - 0.3 + k * 0.01, (k * 0.014, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
             tracks = _tracks(now, targets)
             started = time.perf_counter()
             gateway.broadcast(tracks, now)

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import msgpack
 import numpy as np
 
-from services.tcp_gateway import conventions
+from services.tcp_gateway import conventions, wire
 from services.tcp_gateway.hazards import CUES, RISKS, CueSettings, TurnRates, compute_batch
 from services.tcp_gateway.protocol import (
     CLIENT_FRAMES,
@@ -58,6 +58,8 @@ from shared.service.timings import Timings
 log = logging.getLogger(__name__)
 
 TEAMMATE_SIZE_M = [0.5, 0.5, 1.8]
+VELOCITY_WINDOW_S = 0.2  # the wearer's velocity: over its last 0.2 s of poses
+Vec3 = tuple[float, float, float]
 
 
 class BusOut(Protocol):
@@ -102,9 +104,19 @@ class HeadsetState:
     calibration: dict[str, Any] | None = None
     group_frame: str | None = None
     member_to_group: RigidTransform | None = None
+    # The newest poses back to the newest one at least VELOCITY_WINDOW_S older: the wearer's velocity
+    # is the difference of the ends, read in O(1) at every broadcast.
     poses: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = field(
-        default_factory=lambda: deque(maxlen=32)
+        default_factory=lambda: deque(maxlen=256)
     )
+
+    def add_pose(
+        self, stamp: float, p: tuple[float, float, float], q: tuple[float, float, float, float]
+    ) -> None:
+        poses = self.poses
+        poses.append((stamp, p, q))
+        while len(poses) > 2 and stamp - poses[1][0] >= VELOCITY_WINDOW_S:
+            poses.popleft()
 
 
 class Connection:
@@ -165,6 +177,17 @@ class Gateway:
         self.queue_ms = Timings()  # track list on the bus -> its broadcast starts
         self.broadcast_ms = Timings()  # one broadcast to every headset
         self._packer = msgpack.Packer(use_bin_type=True)  # reused: packb builds one per call
+        labels = [
+            self._packer.pack(RISKS[r])
+            + self._packer.pack(CUES[c])
+            + self._packer.pack(("right" if sr else "left") if c == 2 else None)
+            + self._packer.pack(("up" if up else "down") if c == 2 else None)
+            for r in range(3)
+            for c in range(3)
+            for sr in (0, 1)
+            for up in (0, 1)
+        ]
+        self._label_table, self._label_lengths = wire.byte_table(labels)
         self.turn_rates = TurnRates()
         self.last_tracks_s = 0.0
         self.server: asyncio.AbstractServer | None = None
@@ -359,7 +382,7 @@ class Gateway:
             stamp = now
         p_rh = conventions.point_to_rh(state.convention, p)
         q_rh = conventions.quat_to_rh(state.convention, q)
-        state.poses.append((stamp, p_rh, q_rh))
+        state.add_pose(stamp, p_rh, q_rh)
         self.bus.pose(
             HeadsetPose.model_construct(  # validated by hand above, on the 72 Hz path
                 stamp_s=stamp,
@@ -483,7 +506,7 @@ class Gateway:
         """One hazards frame per connected headset, every headset × target pair in one array pass."""
         send_t = time.time()
         self.queue_ms.add((send_t - arrived_s) * 1e3)
-        live: list[tuple[Connection, HeadsetState, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
+        live: list[tuple[Connection, HeadsetState, tuple[Vec3, Vec3, Vec3]]] = []
         for conn in list(self.connections.values()):
             if conn.closed or conn.state is None:
                 continue
@@ -559,107 +582,68 @@ class Gateway:
             np.stack([zeros, -half_s, zeros, half_c], axis=2),
             np.stack([zeros, zeros, half_s, half_c], axis=2),
         )
-        # One array, one tolist: Python float objects are what this loop costs.
-        floats = np.concatenate(
-            [
-                np.where(unity, p @ m, p),
-                np.where(unity, v @ m, v),
-                q,
-                np.where(unity, cols.eip @ m, cols.eip),
-                np.stack(
-                    [
-                        cols.distance_m,
-                        cols.bearing_deg,
-                        cols.ttc_s,
-                        cols.ttc_other_s,
-                        cols.closest_dist_m,
-                        cols.closest_t_s,
-                    ],
-                    axis=2,
-                ),
-            ],
-            axis=2,
-        ).tolist()
-        # risk (0-2), cue (0-2), arrow side and vertical, as one small code per item
-        codes = (cols.risk * 12 + cols.cue * 4 + cols.side_right * 2 + cols.vertical_up).tolist()
-        labels = [
-            (
-                RISKS[r],
-                CUES[c],
-                ("right" if sr else "left") if c == 2 else None,
-                ("up" if up else "down") if c == 2 else None,
-            )
-            for r in range(3)
-            for c in range(3)
-            for sr in (0, 1)
-            for up in (0, 1)
-        ]
-        valid_l = valid.tolist()
-        pack = self._packer.pack
-        for h, (conn, _, _) in enumerate(live):
-            items = []
-            team = teams[h]
-            row_f, row_c, row_v = floats[h], codes[h], valid_l[h]
-            for k in range(m_count):
-                if not row_v[k]:
-                    continue
-                f = row_f[k]
-                ttc, other = f[15], f[16]
-                is_lidar = k < n
-                # the order of protocol.ITEM_FIELDS: an array, not a map, is what 100 headsets cost
-                items.append(
-                    [
-                        ids[k] if is_lidar else team[k - n][0],
-                        "lidar" if is_lidar else "teammate",
-                        classes[k] if is_lidar else "pedestrian",
-                        f[0:3],
-                        f[3:6],
-                        sizes[k] if is_lidar else TEAMMATE_SIZE_M,
-                        f[6:10],
-                        f[13],
-                        f[14],
-                        None if ttc != ttc else ttc,
-                        None if other != other else other,
-                        None if other != other else f[10:13],
-                        f[17],
-                        f[18],
-                        *labels[row_c[k]],
-                    ]
-                )
+        # Each field of every item as msgpack bytes at once, in protocol.ITEM_FIELDS order (wire.py).
+        shape = (h_count, m_count)
+        seg = wire.Segments(shape)
+        seg.fixed(wire.item_header())
+        # id, source and class: packed once per LiDAR target, and per teammate of each headset
+        chunks = [self._pack_target(ids[k], "lidar", classes[k]) for k in range(n)] + [b""]
+        which = np.full(shape, n, dtype=np.int64)
+        which[:, :n] = np.arange(n)
+        size_rows = np.array([*sizes, TEAMMATE_SIZE_M], dtype=np.float64).reshape(n + 1, 3)
+        size_of = np.full(shape, n, dtype=np.int64)  # the teammate row
+        size_of[:, :n] = np.arange(n)
+        for h, team in enumerate(teams):
+            for j, (hid, _, _) in enumerate(team):
+                which[h, n + j] = len(chunks)
+                chunks.append(self._pack_target(hid, "teammate", "pedestrian"))
+        table, lengths = wire.byte_table(chunks)
+        seg.variable(table[which], lengths[which])
+        seg.fixed(wire.float_block(np.where(unity, p @ m, p), fixarray=True))
+        seg.fixed(wire.float_block(np.where(unity, v @ m, v), fixarray=True))
+        seg.fixed(wire.float_block(size_rows, fixarray=True)[size_of])
+        seg.fixed(wire.float_block(q, fixarray=True))
+        seg.fixed(wire.float_block(np.stack([cols.distance_m, cols.bearing_deg], axis=2), fixarray=False))
+        seg.nullable(wire.float_block(cols.ttc_s[..., None], fixarray=False), np.isnan(cols.ttc_s))
+        no_other = np.isnan(cols.ttc_other_s)
+        seg.nullable(wire.float_block(cols.ttc_other_s[..., None], fixarray=False), no_other)
+        seg.nullable(wire.float_block(np.where(unity, cols.eip @ m, cols.eip), fixarray=True), no_other)
+        seg.fixed(wire.float_block(np.stack([cols.closest_dist_m, cols.closest_t_s], axis=2), fixarray=False))
+        # risk (0-2), cue (0-2), arrow side and vertical, as one code into a table of their bytes
+        codes = cols.risk * 12 + cols.cue * 4 + cols.side_right * 2 + cols.vertical_up
+        seg.variable(self._label_table[codes], self._label_lengths[codes])
+        conns = [conn for conn, _, _ in live]
+        for conn in conns:
             conn.seq += 1
-            body = pack(
-                {
-                    "type": "hazards",
-                    "seq": conn.seq,
-                    "t": send_t,
-                    "track_stamp": tracks.stamp_s,
-                    "items": items,
-                }
-            )
-            frame = HEADER.pack(len(body)) + body
+        seqs = [conn.seq for conn in conns]
+        counts = valid.sum(axis=1).tolist()
+        for conn, frame in zip(
+            conns, wire.frames(seqs, send_t, tracks.stamp_s, counts, seg.item_bytes(valid)), strict=True
+        ):
             self._deliver(conn, frame, arrived_s)
         self.broadcast_ms.add((time.time() - send_t) * 1e3)
 
-    def _wearer(self, state: HeadsetState, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def _pack_target(self, target_id: int | str, source: str, object_class: str) -> bytes:
+        pack = self._packer.pack
+        return pack(target_id) + pack(source) + pack(object_class)
+
+    def _wearer(self, state: HeadsetState, t: float) -> tuple[Vec3, Vec3, Vec3] | None:
         """Wearer position (predicted to ``t``), velocity over the last 0.2 s, and forward axis."""
         poses = state.poses
         if not poses or t - poses[-1][0] > self.config.pose_stale_s:
             return None
         t1, p1, q1 = poses[-1]
+        t0, p0, _ = poses[0]
         vx = vy = vz = 0.0
-        for k in range(len(poses) - 2, -1, -1):
-            t0, p0, _ = poses[k]
-            if t1 - t0 >= 0.2 or k == 0:
-                if t1 - t0 > 0.05:
-                    dt = t1 - t0
-                    vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
-                break
+        if t1 - t0 > 0.05:
+            dt = t1 - t0
+            vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
         x, y, z, w = q1
         ahead = t - t1
         return (
-            np.array([p1[0] + vx * ahead, p1[1] + vy * ahead, p1[2] + vz * ahead]),
-            np.array([vx, vy, vz]),
-            np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)]),
+            (p1[0] + vx * ahead, p1[1] + vy * ahead, p1[2] + vz * ahead),
+            (vx, vy, vz),
+            (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)),
         )
 
     def _teammates_for(self, state: HeadsetState, t: float) -> list[tuple[str, np.ndarray, np.ndarray]]:
