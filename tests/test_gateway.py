@@ -690,9 +690,10 @@ def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses()
     gateway = Gateway(GatewayConfig(open_access=True), RecordingBus(), StatusBoard("tcp_gateway", "t"))
     state = HeadsetState("hs1")
     now = time.time()
+    start = now - 200 / 72
     for k in range(200):  # 72 Hz, walking +x at 1.2 m/s, then stopping for the last 0.1 s
-        t = now - 200 / 72 + k / 72
-        x = 1.2 * min(t, now - 0.1)
+        t = start + k / 72
+        x = 1.2 * (min(t, now - 0.1) - start)
         state.add_pose(t, (x, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
     span = state.poses[-1][0] - state.poses[0][0]
     assert VELOCITY_WINDOW_S <= span < VELOCITY_WINDOW_S + 1.5 / 72  # bounded by time, not by count
@@ -702,5 +703,5 @@ def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses()
     # the mean velocity over the window: walking until 0.1 s ago, standing since
     t_last = state.poses[-1][0]
     walked = (now - 0.1) - (t_last - span)
-    assert vx == pytest.approx(1.2 * walked / span, rel=1e-6) and vy == 0.0
+    assert vx == pytest.approx(1.2 * walked / span, rel=1e-4) and vy == 0.0  # epoch stamps: ~1e-7 s
     assert forward == pytest.approx((1.0, 0.0, 0.0))
