@@ -89,6 +89,26 @@ def test_crossing_pedestrians_keep_their_ids() -> None:
     assert final == ids_by_side
 
 
+def test_the_unvalidated_track_list_is_a_valid_message_and_survives_the_wire() -> None:
+    from shared.schemas import TrackList, decode, encode
+
+    tracker = Tracker()
+    for k in range(12):  # confirmed, tentative (a newcomer) and coasting (one not seen since k = 8)
+        t = k * 0.1
+        points = (
+            [(1.2 * t, 0.0)] + ([(5.0, 5.0 + 0.1 * k)] if k < 8 else []) + ([(-4.0, 2.0)] if k == 11 else [])
+        )
+        built = tracker.update(dets(t, points, kind="cyclist"))
+    assert {tr.state for tr in built.tracks} == {"confirmed", "tentative", "coasting"}
+    validated = TrackList.model_validate(built.model_dump())
+    assert validated.model_dump() == built.model_dump()
+    again = decode(encode(built), TrackList)
+    for a, b in zip(again.tracks, built.tracks, strict=True):
+        assert a.track_id == b.track_id and a.state == b.state and a.object_class == b.object_class
+        assert a.position_m == b.position_m and a.box == b.box
+        assert np.array_equal(a.covariance, b.covariance)
+
+
 def test_a_target_occluded_for_1_s_keeps_its_id() -> None:
     tracker = Tracker()
     first_id = None

@@ -65,10 +65,11 @@ class _Track:
     class_votes: np.ndarray = field(default_factory=lambda: np.zeros(len(CLASSES)))
     size: np.ndarray = field(default_factory=lambda: np.zeros(3))
     yaw: float = 0.0
+    class_index: int = len(CLASSES) - 1  # argmax of class_votes, kept as the votes change
 
     @property
     def object_class(self) -> str:
-        return CLASSES[int(np.argmax(self.class_votes))]
+        return CLASSES[self.class_index]
 
 
 class Tracker:
@@ -130,6 +131,7 @@ class Tracker:
             track.confirmed = True
         track.class_votes = 0.9 * track.class_votes
         track.class_votes[CLASSES.index(det.object_class)] += max(det.class_confidence, 0.05)
+        track.class_index = int(track.class_votes.argmax())
         track.size = 0.8 * track.size + 0.2 * np.asarray(det.box.size_m)
         track.yaw = det.box.yaw_rad
 
@@ -147,7 +149,8 @@ class Tracker:
             size=np.asarray(det.box.size_m, np.float64),
             yaw=det.box.yaw_rad,
         )
-        track.class_votes[CLASSES.index(det.object_class)] = max(det.class_confidence, 0.05)
+        track.class_index = CLASSES.index(det.object_class)
+        track.class_votes[track.class_index] = max(det.class_confidence, 0.05)
         self._next_id += 1
         self.tracks.append(track)
 
@@ -175,24 +178,31 @@ class Tracker:
         raise KeyError(f"no track {track_id}")
 
     def track_list(self, stamp_s: float, sensors: list[str]) -> TrackList:
+        """Every track as a message. Built unvalidated (``model_construct``): each field is made here,
+        of the declared type, from validated detections — validating 50 tracks cost 1 ms per update,
+        more than the filter; ``tests/test_tracker.py`` checks the output validates."""
         out = []
         for t in self.tracks:
-            speed = float(np.hypot(t.x[3], t.x[4]))
-            yaw = float(np.arctan2(t.x[4], t.x[3])) if speed > 0.5 else t.yaw
+            x = t.x.tolist()
+            speed = float(np.hypot(x[3], x[4]))
+            yaw = float(np.arctan2(x[4], x[3])) if speed > 0.5 else t.yaw
             votes = t.class_votes
+            total = float(votes.sum())
+            best = t.class_index
+            position = (x[0], x[1], x[2])
             out.append(
-                Track(
+                Track.model_construct(
                     track_id=t.track_id,
-                    state=self.state_of(t),  # type: ignore[arg-type]
-                    object_class=t.object_class,  # type: ignore[arg-type]
-                    class_confidence=float(votes.max() / votes.sum()) if votes.sum() else 0.0,
-                    position_m=tuple(t.x[:3].tolist()),
-                    velocity_mps=tuple(t.x[3:].tolist()),
+                    state=self.state_of(t),
+                    object_class=CLASSES[best],
+                    class_confidence=float(votes[best]) / total if total else 0.0,
+                    position_m=position,
+                    velocity_mps=(x[3], x[4], x[5]),
                     covariance=t.p,
-                    box=Box(center_m=tuple(t.x[:3].tolist()), size_m=tuple(t.size.tolist()), yaw_rad=yaw),
+                    box=Box.model_construct(center_m=position, size_m=tuple(t.size.tolist()), yaw_rad=yaw),
                     age_s=max(0.0, self.now_s - t.born_s),
                     hits=t.hits,
                     misses=t.misses,
                 )
             )
-        return TrackList(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)
+        return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)
