@@ -296,3 +296,26 @@ def test_a_car_seen_in_pieces_is_one_object_but_a_pedestrian_beside_it_stays_sep
     assert kinds == ["car", "pedestrian"]
     car = next(d for d, _ in found if d.object_class == "car")
     assert car.num_points == 132 and abs(car.box.center_m[1] - 10.9) < 0.15  # completed away from the sensor
+
+
+def test_a_far_object_between_two_ground_rings_still_gets_its_height() -> None:
+    """A VLP-16 2 m up sees the ground at 23 m (-5°) and 38 m (-3°): nothing in between."""
+    from services.detector.boxes import fit_box
+    from services.detector.ground import GroundGrid
+
+    ground = GroundGrid()
+    az = np.linspace(0, 2 * np.pi, 2000)
+    rings = [np.column_stack([r * np.cos(az), r * np.sin(az), np.full(len(az), -2.0)]) for r in (22.9, 38.2)]
+    ground.learn(np.vstack(rings))
+    fine_cell, _ = ground.cells(np.array([[30.0, 0.0]]))
+    assert not np.isfinite(ground.height[fine_cell[0]])  # never observed
+    assert ground.height_at(np.array([[30.0, 0.0]]))[0] == pytest.approx(-2.0)
+    # one ring crosses the car's side at 30 m, 0.9 m above the road: 0.9 m of car, not 0 m
+    rng = np.random.default_rng(1)
+    side = np.column_stack([np.full(40, 30.0), np.linspace(-1.5, 1.5, 40), np.full(40, -1.1)])
+    side[:, 0] += rng.normal(0, 0.01, 40)
+    box = fit_box(side, float(ground.height_at(side[:, :2].mean(axis=0, keepdims=True))[0]), np.zeros(2))
+    assert box.size[2] == pytest.approx(0.9, abs=0.05)
+    assert (
+        GroundGrid().height_at(np.array([[1.0, 1.0]]))[0] != GroundGrid().height_at(np.array([[1.0, 1.0]]))[0]
+    )
