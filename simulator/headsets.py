@@ -104,8 +104,20 @@ class SimulatedHeadsets:
                     alerted.add(key)
                     in_slam = np.asarray(point_to_rh(client.convention, tuple(item["p"])))
                     site = client.slam_frame.inverse().apply(in_slam)
-                    alert = {k: item[k] for k in ("id", "class", "cue", "risk", "ttc_s", "distance_m")}
+                    fields = (
+                        "id",
+                        "class",
+                        "cue",
+                        "risk",
+                        "ttc_s",
+                        "distance_m",
+                        "closest_dist_m",
+                        "closest_t_s",
+                    )
+                    alert = {k: item[k] for k in fields}
                     alert["site_p"] = [round(float(c), 3) for c in site]
+                    v_slam = np.asarray(point_to_rh(client.convention, tuple(item["v"])))
+                    alert["site_v"] = [round(float(c), 3) for c in client.slam_frame.inverse().rotate(v_slam)]
                     record = {
                         "t": now,
                         "headset": agent,
