@@ -46,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="live: a panel redrawn in place; lines: one line per change (auto: live on a terminal)",
     )
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
+    parser.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        help="seconds to reach the router (default: %(default)s)",
+    )
     return parser
 
 
@@ -64,7 +70,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[{time.monotonic() - started:6.1f}s] {text}", flush=True)
 
     live = args.view == "live" or (args.view == "auto" and sys.stdout.isatty())
-    settings = BusSettings(site=args.site, connect=args.connect or [DEFAULT_ROUTER_ENDPOINT])
+    settings = BusSettings(
+        site=args.site,
+        connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
+        connect_timeout_ms=int(args.connect_timeout * 1000),
+        exit_on_connect_failure=True,  # a clear error, not a silent wait for a router that is not there
+    )
     try:
         with open_bus(settings) as bus:
             watch(bus, args.site, args.expect, args.headset_log, live, stop, say, started)

@@ -184,3 +184,12 @@ def test_arcas_sim_takes_its_headset_token_from_the_environment(monkeypatch: pyt
 
     monkeypatch.setenv("ARCAS_HEADSET_TOKEN", "-starts-with-a-dash")
     assert build_parser().parse_args(["ped_scooter"]).headset_token == "-starts-with-a-dash"
+
+
+def test_arcas_view_without_a_router_says_so_instead_of_waiting(processes: Processes) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    proc = processes.python(
+        "-m", "arcas", "view", "--connect", endpoint, "--connect-timeout", "1", "--view", "lines"
+    )
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 1 and "cannot open a Zenoh session" in out
