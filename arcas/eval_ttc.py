@@ -52,10 +52,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _realtime(args)
 
     if args.plot is not None:
-        from simulator.plot import PlotUnavailable, _pyplot
+        from simulator.plot import PlotUnavailable, pyplot
 
         try:
-            _pyplot()  # before minutes of trials, not after
+            pyplot()  # before minutes of trials, not after
         except PlotUnavailable as exc:
             sys.stderr.write(f"arcas eval-ttc: {exc}\n")
             return 2

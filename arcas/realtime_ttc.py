@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import secrets
 import socket
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -27,54 +26,38 @@ from typing import Any
 import numpy as np
 
 from arcas.supervisor import Supervisor
-from services import SERVICE_NAMES
-from simulator.experiment import ExperimentSettings, _path_crossing, alerts, lidar_first_cue, ttc_pair
+from simulator.experiment import ExperimentSettings, alerts, lidar_first_cue, path_crossing, ttc_pair
 from simulator.motion import trial
 from simulator.scene import Scene
 
 COUNTERPART_GATE_M = 2.0  # as in lidar_first_cue
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _commands(
     scene: Scene, first_seed: int, duration_s: float, state: Path
-) -> tuple[list[tuple[str, list[str], dict[str, str]]], Path]:
-    site = f"ttc{secrets.token_hex(3)}"
-    listen = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    gateway_port, udp_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
-    token = secrets.token_urlsafe(16)
-    wearers = [a.id for a in scene.agents if a.wears_headset]
-    log = state / "headsets.jsonl"
-    python = sys.executable
-    common = ["--bus.site", site, "--bus.connect", listen, "--instance", "0", "--log_level", "WARNING"]
-    env = {
-        "lidar_ingest": {
-            "ARCAS_LIDAR_INGEST__SENSORS": json.dumps(
-                [{"id": "vlp16", "source": f"udp://127.0.0.1:{udp_port}"}]
-            )
-        },
-        "tcp_gateway": {
-            "ARCAS_TCP_GATEWAY__PORT": str(gateway_port),
-            "ARCAS_TCP_GATEWAY__TOKENS": json.dumps(dict.fromkeys(wearers, token)),
-        },
-        "calibration": {"ARCAS_CALIBRATION__STATE_DIR": str(state / "calibration")},
-    }
-    router = [python, "-m", "arcas", "router", "--listen", listen, "--site", site]
-    commands: list[tuple[str, list[str], dict[str, str]]] = [("router", router, {})]
-    commands += [(n, [python, "-m", f"services.{n}", *common], env.get(n, {})) for n in SERVICE_NAMES]
-    simulator = [
-        python, "-m", "arcas", "sim", scene.name,
-        "--seed", str(first_seed - 1), "--duration", str(duration_s), "--loop",
-        "--udp", f"127.0.0.1:{udp_port}", "--headsets", f"127.0.0.1:{gateway_port}",
-        "--headset-log", str(log),
-    ]  # fmt: skip
-    commands.append(("simulator", simulator, {"ARCAS_HEADSET_TOKEN": token}))
-    return commands, log
+) -> list[tuple[str, list[str], dict[str, str]]]:
+    """``arcas up``'s wiring on free ports and a fresh site, its simulator playing ``first_seed - 1`` (the
+    warm-up) onwards, each trial ``duration_s`` long."""
+    from arcas.launcher import build_parser, child_commands
+
+    args = build_parser().parse_args(
+        [
+            "--lidar", f"sim://{scene.name}", "--site", f"ttc{secrets.token_hex(3)}",
+            "--listen", f"tcp/127.0.0.1:{_free_tcp_port()}", "--gateway-port", str(_free_tcp_port()),
+            "--state-dir", str(state), "--log-level", "WARNING",
+        ]
+    )  # fmt: skip
+    commands = child_commands(args, state)
+    for name, argv, _ in commands:
+        if name == "simulator":  # the last --seed / --duration given wins
+            argv += ["--seed", str(first_seed - 1), "--duration", str(duration_s)]
+    return commands
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def _read_log(log: Path) -> list[dict[str, Any]]:
@@ -96,7 +79,7 @@ def _pedestrian_ttc(scene: Scene, seed: int, t: float | None) -> float | None:
     ids = [a.id for a in scene.agents]
     trajectories = trial(scene, seed)
     ped, other = trajectories[ids.index(ped_id)], trajectories[ids.index(other_id)]
-    crossing = _path_crossing(ped, other)
+    crossing = path_crossing(ped, other)
     assert crossing is not None
     p, vp, _ = ped.state(np.array([t]), scene.ground)
     q, vq, _ = other.state(np.array([t]), scene.ground)
@@ -122,7 +105,7 @@ def realtime_trials(
     with tempfile.TemporaryDirectory(prefix="arcas-ttc-") as tmp:
         state = keep_in or Path(tmp)
         state.mkdir(parents=True, exist_ok=True)
-        commands, log = _commands(scene, first_seed, duration, state)
+        commands, log = _commands(scene, first_seed, duration, state), state / "headsets.jsonl"
         service_log = (state / "services.log").open("ab")
         supervisor = Supervisor(log=service_log)
         for name, argv, env in commands:

@@ -56,10 +56,8 @@ def render_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="arcas status", description="Show the ARCAS processes alive on a site."
-    )
+def add_site_options(parser: argparse.ArgumentParser) -> None:
+    """``--connect`` and ``--site``: which router, which site (``arcas status`` and ``arcas view``)."""
     parser.add_argument(
         "--connect",
         action="append",
@@ -67,6 +65,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT}; repeatable)",
     )
     parser.add_argument("--site", default=DEFAULT_SITE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="arcas status", description="Show the ARCAS processes alive on a site."
+    )
+    add_site_options(parser)
     parser.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     return parser

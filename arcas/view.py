@@ -16,21 +16,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from arcas.live_view import watch
+from arcas.status import add_site_options
 from services import SERVICE_NAMES
 from shared.bus import DEFAULT_ROUTER_ENDPOINT, BusSettings, open_bus
 from shared.errors import ArcasError
-from shared.topics import DEFAULT_SITE
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="arcas view", description=__doc__)
-    parser.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT}; repeatable)",
-    )
-    parser.add_argument("--site", default=DEFAULT_SITE)
+    add_site_options(parser)
     parser.add_argument(
         "--expect",
         nargs="+",

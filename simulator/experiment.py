@@ -138,7 +138,7 @@ class Party:
         return p0 + unit * (self.s - tr.cumulative_m[seg]), unit
 
 
-def _path_crossing(a: Trajectory, b: Trajectory) -> tuple[np.ndarray, float, float] | None:
+def path_crossing(a: Trajectory, b: Trajectory) -> tuple[np.ndarray, float, float] | None:
     """First crossing of two polylines: the point and its arc length along each."""
     for i in range(len(a.vertices) - 1):
         p, r = a.vertices[i], a.vertices[i + 1] - a.vertices[i]
@@ -241,7 +241,7 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
     ids = [a.id for a in scene.agents]
     ped_i, other_i = ids.index(ped_id), ids.index(other_id)
     trajectories = trial(scene, seed)
-    crossing = _path_crossing(trajectories[ped_i], trajectories[other_i])
+    crossing = path_crossing(trajectories[ped_i], trajectories[other_i])
     if crossing is None:
         raise ValueError(f"the paths of {ped_id} and {other_id} in {scene.name} do not cross")
     point, ped_stop, other_stop = crossing

@@ -25,7 +25,7 @@ class PlotUnavailable(RuntimeError):
     pass
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
     try:
         import matplotlib
 
@@ -49,7 +49,7 @@ def plot_scenario(
     scene: Scene, results: dict[str, list[TrialResult]], report: dict[str, dict[str, object]], path: Path
 ) -> Path:
     """Write ``path`` (PNG): ``results`` are the trials per condition, ``report`` the Table I rows."""
-    plt = _pyplot()
+    plt = pyplot()
     ped_id, other_id = scene.conflicts[0]
     fig, ax = plt.subplots(figsize=(8, 7), dpi=110)
     for item in scene.static:

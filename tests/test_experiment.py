@@ -76,11 +76,11 @@ def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
 def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from simulator.plot import PlotUnavailable, _pyplot
+    from simulator.plot import PlotUnavailable, pyplot
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # an import of it now fails
     with pytest.raises(PlotUnavailable, match="arcas\\[plot\\]"):
-        _pyplot()
+        pyplot()
 
 
 def test_awareness_points_lie_on_the_parties_paths() -> None:
