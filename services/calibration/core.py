@@ -276,6 +276,19 @@ class CalibrationCore:
             return [self.message(st, now)]
         return []
 
+    def _headset_at(self, st: HeadsetCalibration, t: float) -> np.ndarray | None:
+        """The headset position at headset time ``t``, between its poses (None: no pose near)."""
+        recent = [(tp, p) for tp, p in list(st.poses)[-128:] if abs(tp - t) <= 1.0]
+        if len(recent) < 2:
+            return None
+        values, valid = interpolate(
+            np.array([tp for tp, _ in recent]),
+            np.array([p for _, p in recent]),
+            np.array([t]),
+            self.config.limits.max_pair_gap_s,
+        )
+        return values[0] if valid[0] else None
+
     def _held_distance(
         self,
         st: HeadsetCalibration,
@@ -286,18 +299,10 @@ class CalibrationCore:
     ) -> float | None:
         """Distance from the held transform's headset position to the one track near it (inf: none or
         several within reach)."""
-        recent = [(t, p) for t, p in list(st.poses)[-128:] if abs(t - stamp - offset) <= 1.0]
-        if len(recent) < 2 or not current:
+        headset_point = self._headset_at(st, stamp + offset)
+        if headset_point is None or not current:
             return None
-        values, valid = interpolate(
-            np.array([t for t, _ in recent]),
-            np.array([p for _, p in recent]),
-            np.array([stamp + offset]),
-            self.config.limits.max_pair_gap_s,
-        )
-        if not valid[0]:
-            return None
-        in_site = transform.inverse().apply(values[0])
+        in_site = transform.inverse().apply(headset_point)
         dists = np.sort(np.linalg.norm(np.array(list(current.values())) - in_site, axis=1))
         unique = len(dists) == 1 or dists[1] > 2 * self.config.reid_gate_m
         return float(dists[0]) if unique else float("inf")
@@ -440,19 +445,9 @@ class CalibrationCore:
     ) -> list[FrameTransform]:
         assert st.transform is not None and st.quality is not None
         cfg = self.config
-        recent = [(t, p) for t, p in list(st.poses)[-128:] if abs(t - now - st.time_offset_s) <= 1.0]
-        if len(recent) < 2 or not current:
+        headset_point = self._headset_at(st, now + st.time_offset_s)
+        if headset_point is None or not current:
             return []
-        times = np.array([t for t, _ in recent])
-        values, valid = interpolate(
-            times,
-            np.array([p for _, p in recent]),
-            np.array([now + st.time_offset_s]),
-            cfg.limits.max_pair_gap_s,
-        )
-        if not valid[0]:
-            return []
-        headset_point = values[0]
         in_site = st.transform.inverse().apply(headset_point)
         ids = list(current)
         dists = np.linalg.norm(np.array([current[i] for i in ids]) - in_site, axis=1)
