@@ -45,6 +45,8 @@ class SimulatedHeadsets:
         self.wearers = [a.id for a in scene.agents if a.wears_headset]
         self._trial: dict[str, Trajectory] = {}
         self._trial_seed: int | None = None
+        self._alerted: set[tuple[str, int | str, str]] = set()  # this trial's (headset, target, level)
+        self._alerted_in: int | None = None
         self._epoch = time.time()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -82,6 +84,40 @@ class SimulatedHeadsets:
         with self.log_path.open("a") as f:
             f.write(json.dumps(record) + "\n")
 
+    def _log_alerts(self, agent: str, client: HeadsetClient, items: list[dict[str, Any]], now: float) -> None:
+        """Log the first time, in this trial, each target is shown to ``agent`` and first alerts it."""
+        with self._lock:
+            seed, epoch = self._trial_seed, self._epoch
+        if seed != self._alerted_in:
+            self._alerted.clear()
+            self._alerted_in = seed
+        for item in items:
+            if item["cue"] == "none":
+                continue
+            for level in ("shown", "alert") if item["risk"] != "low" else ("shown",):
+                key = (agent, item["id"], level)  # a track id, or a teammate's headset id
+                if key in self._alerted:
+                    continue
+                self._alerted.add(key)
+                to_site = client.slam_frame.inverse()
+                site_p = to_site.apply(np.asarray(point_to_rh(client.convention, tuple(item["p"]))))
+                site_v = to_site.rotate(np.asarray(point_to_rh(client.convention, tuple(item["v"]))))
+                fields = (
+                    "id",
+                    "class",
+                    "cue",
+                    "risk",
+                    "ttc_s",
+                    "distance_m",
+                    "closest_dist_m",
+                    "closest_t_s",
+                )
+                alert = {k: item[k] for k in fields}
+                alert["site_p"] = [round(float(c), 3) for c in site_p]
+                alert["site_v"] = [round(float(c), 3) for c in site_v]
+                record = {"t": now, "headset": agent, "seed": seed, "trial_t": now - epoch, "alert": alert}
+                self._log({**record, "level": level})
+
     def _run(self) -> None:
         asyncio.run(self._main())
 
@@ -89,48 +125,10 @@ class SimulatedHeadsets:
         clients: dict[str, HeadsetClient] = {}
         last: dict[str, float] = {}
 
-        alerted: set[tuple[str, int | None, int, str]] = set()
-
-        def log_alerts(agent: str, client: HeadsetClient, items: list[dict[str, Any]], now: float) -> None:
-            with self._lock:
-                seed, epoch = self._trial_seed, self._epoch
-            for item in items:
-                if item["cue"] == "none":
-                    continue
-                for level in ("shown", "alert") if item["risk"] != "low" else ("shown",):
-                    key = (agent, seed, int(item["id"]), level)
-                    if key in alerted:
-                        continue
-                    alerted.add(key)
-                    in_slam = np.asarray(point_to_rh(client.convention, tuple(item["p"])))
-                    site = client.slam_frame.inverse().apply(in_slam)
-                    fields = (
-                        "id",
-                        "class",
-                        "cue",
-                        "risk",
-                        "ttc_s",
-                        "distance_m",
-                        "closest_dist_m",
-                        "closest_t_s",
-                    )
-                    alert = {k: item[k] for k in fields}
-                    alert["site_p"] = [round(float(c), 3) for c in site]
-                    v_slam = np.asarray(point_to_rh(client.convention, tuple(item["v"])))
-                    alert["site_v"] = [round(float(c), 3) for c in client.slam_frame.inverse().rotate(v_slam)]
-                    record = {
-                        "t": now,
-                        "headset": agent,
-                        "seed": seed,
-                        "trial_t": now - epoch,
-                        "alert": alert,
-                    }
-                    self._log({**record, "level": level})
-
         def on_hazards(agent: str):
             def handle(message: dict[str, Any]) -> None:
                 now = time.time()
-                log_alerts(agent, clients[agent], message["items"], now)
+                self._log_alerts(agent, clients[agent], message["items"], now)
                 if now - last.get(agent, 0.0) < 0.5:  # the view refreshes twice a second
                     return
                 last[agent] = now

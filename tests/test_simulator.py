@@ -268,3 +268,48 @@ def test_a_dual_return_sensor_decodes_with_both_returns_marked() -> None:
     assert len(complete[0].points) == pytest.approx(
         (chunk.hit != -1).sum() / 2 / (len(chunk.times_s) / 150.7), rel=0.05
     )
+
+
+def test_simulated_headsets_log_each_targets_first_shown_and_first_alert_once_per_trial(tmp_path) -> None:
+    import json
+
+    from services.tcp_gateway.client import HeadsetClient
+    from shared.alignment import RigidTransform
+    from simulator.headsets import SimulatedHeadsets
+    from simulator.motion import trial
+
+    scene = load_scene("ped_scooter")
+    log = tmp_path / "headsets.jsonl"
+    headsets = SimulatedHeadsets(scene, "127.0.0.1:1", "", log)
+    frame = RigidTransform.from_yaw(0.7, [3.0, -2.0, 0.0])
+    client = HeadsetClient("pedestrian", lambda t: (np.zeros(3), 0.0), convention="rh_zup", slam_frame=frame)
+    site_p = np.array([4.0, 1.0, 0.9])
+
+    def item(target: int | str, cue: str, risk: str) -> dict:
+        return {
+            "id": target, "class": "cyclist", "cue": cue, "risk": risk, "ttc_s": None, "distance_m": 4.1,
+            "closest_dist_m": 1.0, "closest_t_s": 2.0,
+            "p": frame.apply(site_p).tolist(), "v": frame.rotate(np.array([0.0, -3.0, 0.0])).tolist(),
+        }  # fmt: skip
+
+    headsets.set_trial(trial(scene, 1), 100.0, seed=1)
+    headsets._log_alerts(
+        "pedestrian", client, [item(5, "box", "low"), item("teammate-1", "arrow", "high")], 101.5
+    )
+    headsets._log_alerts("pedestrian", client, [item(5, "box", "medium"), item(6, "none", "high")], 101.6)
+    headsets.set_trial(trial(scene, 2), 200.0, seed=2)
+    headsets._log_alerts("pedestrian", client, [item(5, "box", "low")], 201.0)
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    alerts = [(r["seed"], r["alert"]["id"], r["level"]) for r in records if "alert" in r]
+    assert alerts == [
+        (1, 5, "shown"),
+        (1, "teammate-1", "shown"),
+        (1, "teammate-1", "alert"),
+        (1, 5, "alert"),
+        (2, 5, "shown"),
+    ]
+    first = next(r for r in records if "alert" in r)
+    assert first["trial_t"] == pytest.approx(1.5)
+    assert np.allclose(first["alert"]["site_p"], site_p, atol=1e-3)
+    assert np.allclose(first["alert"]["site_v"], [0.0, -3.0, 0.0], atol=1e-3)
+    assert [r["trial_started"] for r in records if "trial_started" in r] == [1, 2]
