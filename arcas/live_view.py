@@ -95,7 +95,9 @@ class LiveView:
                     record = json.loads(line)
                 except json.JSONDecodeError:
                     continue
-                entry = self.headsets.setdefault(record.get("headset", "?"), {})
+                if "headset" not in record:
+                    continue  # the simulator's own records (a trial starting)
+                entry = self.headsets.setdefault(record["headset"], {})
                 for key in ("calibration", "hazards"):
                     if key in record:
                         entry[key] = record[key]

@@ -148,6 +148,8 @@ class SimulatedHeadsets:
                 agent, self._where(agent), token=self.token, seed=self.seed + k, on_hazards=on_hazards(agent)
             )
         seen_calibration: dict[str, Any] = {}
+        while not self._trial and not self._stop.is_set():  # no walk to follow yet: a pose would be a jump
+            await asyncio.sleep(0.05)
         while not self._stop.is_set():
             for agent, client in clients.items():
                 if not client.connected:

@@ -193,3 +193,29 @@ def test_arcas_view_without_a_router_says_so_instead_of_waiting(processes: Proce
     )
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 1 and "cannot open a Zenoh session" in out
+
+
+def test_the_live_panel_reads_the_headset_log_and_skips_what_is_not_a_headset(tmp_path: Path) -> None:
+    import time as clock
+
+    from arcas.live_view import LiveView
+
+    log = tmp_path / "headsets.jsonl"
+    now = clock.time()
+    records = [
+        {"t": now, "trial_started": 1, "epoch": now},
+        {"t": now, "headset": "pedestrian",
+         "calibration": {"status": "calibrated", "rmse_m": 0.05, "ego_track_id": 3}},
+        {"t": now, "headset": "pedestrian", "hazards": [
+            {"id": 4, "class": "cyclist", "distance_m": 4.7, "ttc_s": 2.0, "ttc_other_s": 1.8, "risk": "high",
+             "cue": "arrow", "side": "left"},
+        ]},
+    ]  # fmt: skip
+    log.write_text("".join(json.dumps(r) + "\n" for r in records) + '{"t": 1, "head')  # a line being written
+    panel = LiveView(None, "demo", ["tracker"], log)  # type: ignore[arg-type]  # the log alone: no bus needed
+    panel._read_headset_log()
+    assert set(panel.headsets) == {"pedestrian"}
+    lines = panel.lines({"tracker"})
+    assert "headset    pedestrian: calibrated (rmse 0.050 m, ego track 3)" in lines
+    assert "  hazards  cyclist #4 4.7 m TTC 2.0 s arrow left (high risk)" in lines
+    assert not any("?" in line for line in lines)
