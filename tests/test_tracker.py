@@ -203,3 +203,11 @@ def test_eval_tracking_prints_the_mot_metrics(processes) -> None:
         "vel_rmse_mps",
         "confirm_delay_revs_p90",
     } <= set(result)
+
+
+def test_bench_tracker_times_the_update_and_its_track_list() -> None:
+    from arcas.bench.tracker import run
+
+    result = run(targets=10, updates=20)
+    assert result["tracks"] == 10 and result["updates"] == 20
+    assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0

@@ -41,17 +41,22 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
     lists = [_detections(k * 0.1, start + velocity * k * 0.1, rng) for k in range(updates + 10)]
     for dl in lists[:10]:  # confirm every track first
         tracker.update(dl)
-    times = []
+    times, message_times = [], []
     for dl in lists[10:]:
         started = time.perf_counter()
-        tracker.update(dl)
+        out = tracker.update(dl)
         times.append((time.perf_counter() - started) * 1e3)
+        # the part of an update that builds the published track list, timed again on its own
+        started = time.perf_counter()
+        tracker.track_list(out.stamp_s, out.sensors)
+        message_times.append((time.perf_counter() - started) * 1e3)
     return {
         "tracks": len(tracker.tracks),
         "detections": targets,
         "updates": updates,
         "p50_ms": round(float(np.percentile(times, 50)), 3),
         "p90_ms": round(float(np.percentile(times, 90)), 3),
+        "track_list_p50_ms": round(float(np.percentile(message_times, 50)), 3),
     }
 
 
