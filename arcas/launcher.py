@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from arcas.live_view import watch
+from arcas.loopback import free_port
 from arcas.paths import default_router_config
 from arcas.supervisor import Child, Supervisor
 from services import SERVICE_NAMES
@@ -30,13 +31,6 @@ log = logging.getLogger("arcas.up")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_LIDAR = "sim://ped_scooter"
-
-
-def free_udp_port() -> int:
-    """A loopback UDP port for the simulator: the sensor port 2368 may belong to a real ingest here."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 GATEWAY_PORT = 7800
@@ -51,7 +45,7 @@ def lidar_wiring(lidar: str) -> tuple[dict[str, str], list[str] | None]:
     """The lidar_ingest environment for ``--lidar``, and the simulator's command when it is simulated."""
     kind, _, rest = lidar.partition("://")
     if kind == "sim":
-        sim_port = free_udp_port()
+        sim_port = free_port(socket.SOCK_DGRAM)
         source = f"udp://127.0.0.1:{sim_port}"
         simulator = [
             sys.executable,

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import secrets
-import socket
 import tempfile
 import time
 from collections.abc import Callable
@@ -25,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from arcas.loopback import free_port
 from arcas.supervisor import Supervisor
 from simulator.experiment import ExperimentSettings, alerts, lidar_first_cue, path_crossing, ttc_pair
 from simulator.motion import trial
@@ -43,7 +43,7 @@ def _commands(
     args = build_parser().parse_args(
         [
             "--lidar", f"sim://{scene.name}", "--site", f"ttc{secrets.token_hex(3)}",
-            "--listen", f"tcp/127.0.0.1:{_free_tcp_port()}", "--gateway-port", str(_free_tcp_port()),
+            "--listen", f"tcp/127.0.0.1:{free_port()}", "--gateway-port", str(free_port()),
             "--state-dir", str(state), "--log-level", "WARNING",
         ]
     )  # fmt: skip
@@ -52,12 +52,6 @@ def _commands(
         if name == "simulator":  # the last --seed / --duration given wins
             argv += ["--seed", str(first_seed - 1), "--duration", str(duration_s)]
     return commands
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _read_log(log: Path) -> list[dict[str, Any]]:

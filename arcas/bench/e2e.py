@@ -36,17 +36,12 @@ import numpy as np
 import yaml
 import zenoh
 
+from arcas.loopback import free_port, zenoh_config
 from shared.bus import BusSettings, open_bus
 from shared.schemas import DetectionList, PacketBatch, PointCloud, TrackList, decode
 from shared.topics import Topics
 
 SITE = "benche2e"
-
-
-def _free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _scene_at(rate_hz: float, directory: Path) -> Path:
@@ -63,10 +58,7 @@ def _scene_at(rate_hz: float, directory: Path) -> Path:
 
 def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float) -> None:
     """Baseline process: packet batches from the bus, framed onto one TCP socket."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = zenoh_config("client", endpoint)
     server = socket.create_server(("127.0.0.1", port))
     conn, _ = server.accept()
     lock = threading.Lock()
@@ -91,16 +83,12 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
     from shared.alignment import RigidTransform
     from shared.schemas import FrameTransform, TransformQuality
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    udp_ports = [_free_port(socket.SOCK_DGRAM) for _ in range(streams)]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    udp_ports = [free_port(socket.SOCK_DGRAM) for _ in range(streams)]
     sensor_ids = ["vlp16", *(f"vlp16_{k}" for k in range(1, streams))]  # stream 0 is the one timed
-    gw_port = _free_port()
-    relay_port = _free_port()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    router = zenoh.open(conf)
+    gw_port = free_port()
+    relay_port = free_port()
+    router = zenoh.open(zenoh_config("router", endpoint))
     topics = Topics(SITE)
     common = ["--bus.site", SITE, "--bus.connect", endpoint, "--instance", "e2e", "--log_level", "WARNING"]
     sources = zip(sensor_ids, udp_ports, strict=True)

@@ -18,7 +18,6 @@ import json
 import multiprocessing as mp
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,17 +29,12 @@ import numpy as np
 import psutil
 import zenoh
 
+from arcas.loopback import free_port, zenoh_config
 from shared.bus import BusSettings, open_bus
 from shared.schemas import Box, FrameTransform, Track, TrackList, TransformQuality
 from shared.topics import Topics
 
 SITE = "benchgw"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _clients(port: int, n: int, duration_s: float, out_path: str) -> None:
@@ -80,10 +74,7 @@ def _relay(endpoint: str, port: int, duration_s: float, out_path: str) -> None:
     """Baseline process: the same track list bytes from the bus, framed and written to every socket."""
     import struct
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = zenoh_config("client", endpoint)
     latencies: list[float] = []
 
     async def main() -> None:
@@ -202,13 +193,9 @@ def _transform(headset: str) -> FrameTransform:
 def run(
     clients: int, duration_s: float, rate_hz: float, targets: int, gateways: int = 1
 ) -> dict[str, object]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    port = _free_port()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    router = zenoh.open(conf)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    router = zenoh.open(zenoh_config("router", endpoint))
     # With --gateways N, N processes share the port (SO_REUSEPORT) and the kernel spreads the headsets.
     procs = [
         subprocess.Popen(
@@ -278,7 +265,7 @@ def run(
                     g.wait(10)
 
                 # Baseline, same run: the plain relay, for a quarter of the time.
-                relay_port = _free_port()
+                relay_port = free_port()
                 relay_s = max(5.0, duration_s / 4)
                 relay_path = str(Path(tmp) / "relay.json")
                 ctx = mp.get_context("spawn")

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from arcas.loopback import free_port, zenoh_config
 from shared.bus import BusSettings, open_bus
 from shared.schemas import PacketBatch, PointCloud, decode
 from shared.topics import Topics
@@ -34,12 +35,6 @@ from shared.velodyne.encode import RotatingSensor
 
 SITE = "bench"
 SENSOR = "bench"
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _sensor(rate: float) -> RotatingSensor:
@@ -88,13 +83,9 @@ def _send(port: int, rate: float, duration_s: float, start_s: float, out_path: s
 
 
 def run(rate: float, duration_s: float) -> dict[str, object]:
-    router_endpoint = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    udp_port = _free_port(socket.SOCK_DGRAM)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([router_endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    router = zenoh.open(conf)
+    router_endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    udp_port = free_port(socket.SOCK_DGRAM)
+    router = zenoh.open(zenoh_config("router", router_endpoint))
     sensors = json.dumps([{"id": SENSOR, "source": f"udp://127.0.0.1:{udp_port}"}])
     service = subprocess.Popen(
         [
