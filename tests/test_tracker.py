@@ -211,3 +211,54 @@ def test_bench_tracker_times_the_update_and_its_track_list() -> None:
     result = run(targets=10, updates=20)
     assert result["tracks"] == 10 and result["updates"] == 20
     assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0
+
+
+def test_each_detection_is_applied_at_its_own_firing_time() -> None:
+    """Two cars at 10 m/s, one seen early in each revolution and one late (0.08 s apart): taken at the
+    list's mean time each would sit 0.4 m off; taken at its own time each track is where its car is."""
+    tracker = Tracker()
+    v, offsets = 10.0, (0.01, 0.09)
+    for k in range(20):
+        stamp = 0.1 * k
+        tracker.update(
+            DetectionList(
+                stamp_s=stamp,
+                frame_id="site",
+                sensor_id="s",
+                scan_index=k,
+                detections=[
+                    Detection(
+                        box=Box(
+                            center_m=(v * (stamp + off), lane, 0.75), size_m=(4.5, 1.8, 1.5), yaw_rad=0.0
+                        ),
+                        num_points=200,
+                        object_class="car",
+                        class_confidence=0.9,
+                        sensor_id="s",
+                        time_offset_s=off,
+                    )
+                    for off, lane in zip(offsets, (0.0, 10.0), strict=True)
+                ],
+            )
+        )
+    t = tracker.now_s
+    assert len(tracker.tracks) == 2
+    for track in tracker.tracks:
+        lane = round(track.x[1] / 10.0) * 10.0
+        np.testing.assert_allclose(tracker.predict(track.track_id, t)[:2], (v * t, lane), atol=0.02)
+        assert track.x[3] == pytest.approx(v, abs=0.05)
+    listed = tracker.track_list(t, ["s"])  # the published states are all moved on to the list's stamp
+    for track in listed.tracks:
+        assert track.position_m[0] == pytest.approx(v * t, abs=0.02)
+
+
+def test_a_track_seen_twice_does_not_coast_as_long_as_an_established_one() -> None:
+    tracker = Tracker()
+    for k in range(30):  # a blip seen twice, and a walker seen 2 s: both then gone
+        blip = [(0.0, 0.0)] if k in (19, 20) else []
+        walker = [(20.0 + 0.13 * k, 0.0)] if k < 20 else []
+        tracker.update(dets(0.1 * k, blip + walker))
+        if k == 20:
+            assert sorted(t.hits for t in tracker.tracks if tracker.state_of(t) != "tentative") == [2, 20]
+    # 1 s after its last hit the walker still coasts; the blip, seen twice, went within 0.3 s
+    assert [t.hits for t in tracker.tracks] == [20]

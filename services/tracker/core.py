@@ -45,6 +45,7 @@ class TrackerSettingsCore:
     confirm_window_s: float = 0.35
     coast_after_s: float = 0.15
     max_coast_s: float = 1.5
+    coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
     tentative_timeout_s: float = 0.25
     initial_velocity_sd_mps: float = 3.0
     noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
@@ -88,38 +89,41 @@ class Tracker:
         )
 
     def update(self, detections: DetectionList) -> TrackList:
-        """Apply one detection list (at its stamp plus each detection's time offset) and return all tracks."""
+        """Apply one detection list and return all tracks, stamped at the detections' mean firing time.
+
+        Each detection is applied at its own time (the list's stamp plus its ``time_offset_s``): one
+        revolution takes 0.1 s, so a car at 10 m/s seen at the start of the turn and one seen at the end
+        are 0.5 m apart in time-shift alone. Association compares each detection with every track
+        predicted to that detection's time."""
         dets = detections.detections
-        t_meas = detections.stamp_s + (float(np.mean([d.time_offset_s for d in dets])) if dets else 0.05)
-        self.now_s = max(self.now_s, t_meas)
+        t_det = detections.stamp_s + np.array([d.time_offset_s for d in dets], np.float64)
+        t_ref = float(t_det.mean()) if dets else detections.stamp_s + 0.05
+        self.now_s = max(self.now_s, t_ref)
         live = self.tracks
-        if live:
-            x = np.stack([t.x for t in live])
-            p = np.stack([t.p for t in live])
-            dt = np.array([t_meas - t.t for t in live])
-            lam, mu, sigma = self._noise(live)
-            x, p = kalman.predict(x, p, dt, lam, mu)
-            for track, xi, pi in zip(live, x, p, strict=True):
-                track.x, track.p, track.t = xi, pi, t_meas
         z = np.array([d.box.center_m for d in dets], np.float64).reshape(-1, 3)
-        if live:
+        if live and dets:
+            x0 = np.stack([t.x for t in live])
+            p0 = np.stack([t.p for t in live])
+            t0 = np.array([t.t for t in live])
+            lam, mu, sigma = self._noise(live)
+            x, p = kalman.predict(x0, p0, t_ref - t0, lam, mu)
             s = kalman.innovation(x, p, sigma)
-            pairs, unmatched_tracks, unmatched_dets = associate(x[:, :3], s, z)
+            pairs, unmatched_tracks, unmatched_dets = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref)
         else:
-            pairs, unmatched_tracks, unmatched_dets = [], [], list(range(len(dets)))
+            pairs, unmatched_tracks, unmatched_dets = [], list(range(len(live))), list(range(len(dets)))
         if pairs:
-            idx_t = [i for i, _ in pairs]
-            idx_d = [j for _, j in pairs]
-            xu, pu = kalman.update(x[idx_t], p[idx_t], z[idx_d], sigma[idx_t])
+            idx_t = np.array([i for i, _ in pairs])
+            idx_d = np.array([j for _, j in pairs])
+            xp, pp = kalman.predict(x0[idx_t], p0[idx_t], t_det[idx_d] - t0[idx_t], lam[idx_t], mu[idx_t])
+            xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
             for i, j, xi, pi in zip(idx_t, idx_d, xu, pu, strict=True):
-                self._hit(live[i], dets[j], xi, pi, t_meas)
+                self._hit(live[i], dets[j], xi, pi, float(t_det[j]))
         for i in unmatched_tracks:
             live[i].misses += 1
         for j in unmatched_dets:
-            self._birth(dets[j], z[j], t_meas)
-        self._prune(t_meas)
-        # Stamped when the states are: the detections' mean firing time, not the revolution's first firing.
-        return self.track_list(t_meas, [detections.sensor_id])
+            self._birth(dets[j], z[j], float(t_det[j]))
+        self._prune(t_ref)
+        return self.track_list(t_ref, [detections.sensor_id])
 
     def _hit(self, track: _Track, det: Detection, x: np.ndarray, p: np.ndarray, t: float) -> None:
         track.x, track.p, track.t = x, p, t
@@ -161,7 +165,7 @@ class Tracker:
             for t in self.tracks
             if not (
                 (not t.confirmed and now - t.last_hit_s > s.tentative_timeout_s)
-                or (t.confirmed and now - t.last_hit_s > s.max_coast_s)
+                or (t.confirmed and now - t.last_hit_s > min(s.max_coast_s, s.coast_per_hit_s * t.hits))
             )
         ]
 
@@ -182,8 +186,19 @@ class Tracker:
         of the declared type, from validated detections — validating 50 tracks cost 1 ms per update,
         more than the filter; ``tests/test_tracker.py`` checks the output validates."""
         out = []
-        for t in self.tracks:
-            x = t.x.tolist()
+        if self.tracks:  # every state moved on to the list's stamp (each was last updated at its own time)
+            lam, mu, _ = self._noise(self.tracks)
+            xs, ps = kalman.predict(
+                np.stack([t.x for t in self.tracks]),
+                np.stack([t.p for t in self.tracks]),
+                stamp_s - np.array([t.t for t in self.tracks]),
+                lam,
+                mu,
+            )
+        for t, x_arr, cov in zip(
+            self.tracks, xs if self.tracks else [], ps if self.tracks else [], strict=True
+        ):
+            x = x_arr.tolist()
             speed = float(np.hypot(x[3], x[4]))
             yaw = float(np.arctan2(x[4], x[3])) if speed > 0.5 else t.yaw
             votes = t.class_votes
@@ -198,7 +213,7 @@ class Tracker:
                     class_confidence=float(votes[best]) / total if total else 0.0,
                     position_m=position,
                     velocity_mps=(x[3], x[4], x[5]),
-                    covariance=t.p,
+                    covariance=cov,
                     box=Box.model_construct(center_m=position, size_m=tuple(t.size.tolist()), yaw_rad=yaw),
                     age_s=max(0.0, self.now_s - t.born_s),
                     hits=t.hits,
