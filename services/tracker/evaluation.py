@@ -5,16 +5,18 @@ agent that returned at least ``min_visible`` points within ``max_range_m``, hypo
 confirmed and coasting tracks within the same range, matched within ``match_m`` (2D). Position and
 velocity RMSE are over those matches; the confirmation delay is the number of revolutions from an
 agent's first eligible revolution to the first one in which a confirmed track matches it (agents
-already tracked when scoring starts, after ``settle_s``, count as 0).
+already tracked when scoring starts, after ``settle_s``, count as 0). Agents present but not eligible
+(hidden, or beyond the range) are "don't care": a track on one is neither a hit nor a false positive.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from services.detector.core import Detector
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from services.tracker.core import Tracker
+from services.tracker.core import Tracker, TrackerSettingsCore
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
@@ -30,6 +32,7 @@ def evaluate(
     min_visible: int = 5,
     match_m: float = 1.0,
     settle_s: float = 3.5,
+    settings: TrackerSettingsCore | None = None,
 ) -> dict[str, object]:
     import motmetrics as mm
 
@@ -42,7 +45,7 @@ def evaluate(
         trajectories = trial(scene, seed)
         lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
         pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
-        detector, tracker = Detector(), Tracker()
+        detector, tracker = Detector(), Tracker(settings)
         offsets = lidar.model.firing_offsets_s(lidar.dual)
         first_eligible: dict[int, int] = {}
         first_confirmed: dict[int, int] = {}
@@ -66,7 +69,7 @@ def evaluate(
                         [hits[times >= scan.start_s - 0.05]],
                     )
                     t = tracker.now_s
-                    gt_ids, gt_pos, gt_vel = [], [], []
+                    gt_ids, gt_pos, gt_vel, ignored_pos = [], [], [], []
                     for k, traj in enumerate(trajectories):
                         centre, velocity, _ = traj.state(np.array([t]), scene.ground)
                         if (
@@ -77,6 +80,8 @@ def evaluate(
                             gt_pos.append(centre[0, :2])
                             gt_vel.append(velocity[0, :2])
                             first_eligible.setdefault(k, revolution)
+                        else:
+                            ignored_pos.append(centre[0, :2])
                     # hypotheses are scored over the same disc as the truth
                     hyp = [
                         tr
@@ -88,6 +93,9 @@ def evaluate(
                         <= max_range_m
                     ]
                     hyp_pos = [tracker.predict(tr.track_id, t)[:2] for tr in hyp]
+                    keep = _not_on_ignored(gt_pos, ignored_pos, hyp_pos, match_m)
+                    hyp = [h for h, k in zip(hyp, keep, strict=True) if k]
+                    hyp_pos = [h for h, k in zip(hyp_pos, keep, strict=True) if k]
                     dist = mm.distances.norm2squared_matrix(
                         np.array(gt_pos).reshape(-1, 2), np.array(hyp_pos).reshape(-1, 2), max_d2=match_m**2
                     )
@@ -105,7 +113,11 @@ def evaluate(
                     revolution += 1
         gt_tracks += len(first_eligible)
         delays += [first_confirmed[k] - first_eligible[k] for k in first_confirmed]
-    summary = mm.metrics.create().compute(acc, metrics=["mota", "motp", "num_switches"], name="all")
+    summary = mm.metrics.create().compute(
+        acc,
+        metrics=["mota", "motp", "num_switches", "num_false_positives", "num_misses", "num_objects"],
+        name="all",
+    )
     return {
         "scene": scene.name,
         "seeds": seeds,
@@ -113,7 +125,28 @@ def evaluate(
         "motp": round(float(np.sqrt(summary["motp"].iloc[0])), 4),
         "id_switches": int(summary["num_switches"].iloc[0]),
         "gt_tracks": gt_tracks,
+        "false_positives": int(summary["num_false_positives"].iloc[0]),
+        "misses": int(summary["num_misses"].iloc[0]),
+        "gt_objects": int(summary["num_objects"].iloc[0]),
         "pos_rmse_m": round(float(np.sqrt(np.mean(np.square(pos_err)))), 4) if pos_err else None,
         "vel_rmse_mps": round(float(np.sqrt(np.mean(np.square(vel_err)))), 4) if vel_err else None,
         "confirm_delay_revs_p90": float(np.percentile(delays, 90)) if delays else None,
     }
+
+
+def _not_on_ignored(
+    gt_pos: list[np.ndarray], ignored_pos: list[np.ndarray], hyp_pos: list[np.ndarray], match_m: float
+) -> list[bool]:
+    """Which hypotheses to score. Agents that are too hidden (or too far) to count are "don't care", as
+    MOTChallenge treats its ignored boxes: a track that matches one of them (one-to-one, over all agents)
+    is left out, neither a hit nor a false positive — coasting on a hidden road user is right."""
+    if not hyp_pos or not ignored_pos:
+        return [True] * len(hyp_pos)
+    agents = np.array(gt_pos + ignored_pos).reshape(-1, 2)
+    d = np.linalg.norm(np.array(hyp_pos)[:, None, :] - agents[None, :, :], axis=2)
+    rows, cols = linear_sum_assignment(np.where(d <= match_m, d, 1e6))
+    keep = [True] * len(hyp_pos)
+    for r, c in zip(rows, cols, strict=True):
+        if d[r, c] <= match_m and c >= len(gt_pos):
+            keep[r] = False
+    return keep
