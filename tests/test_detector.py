@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.detector.background import BackgroundSettings, RangeImageBackground
-from services.detector.boxes import classify
+from services.detector.boxes import classify, fit_box, rectangle_yaw
 from services.detector.clustering import cluster
 from services.detector.core import Detector, DetectorSettingsCore
 from services.detector.evaluation import evaluate_seed
@@ -319,3 +319,91 @@ def test_a_far_object_between_two_ground_rings_still_gets_its_height() -> None:
     assert (
         GroundGrid().height_at(np.array([[1.0, 1.0]]))[0] != GroundGrid().height_at(np.array([[1.0, 1.0]]))[0]
     )
+
+
+def _visible_faces(
+    yaw: float, centre: np.ndarray, size: tuple[float, float], sensor: np.ndarray
+) -> np.ndarray:
+    """Points on the faces of a rectangle that face the sensor (what a LiDAR sees of a car), 5 cm apart."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    axes = np.array([[c, s], [-s, c]])  # rows: length axis, width axis
+    half = np.array(size) / 2
+    to_sensor = axes @ (sensor - centre)
+    faces = []
+    for axis in (0, 1):
+        other = 1 - axis
+        along = np.arange(-half[other], half[other], 0.05)
+        local = np.zeros((len(along), 2))
+        local[:, axis] = np.sign(to_sensor[axis]) * half[axis]
+        local[:, other] = along
+        faces.append(local)
+    return np.vstack(faces) @ axes + centre
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 12.0, 33.0, 47.0, 71.0, 89.0])
+def test_rectangle_fit_finds_a_cars_axes_from_the_two_faces_it_shows(yaw_deg: float) -> None:
+    """Seen at an angle a car is an L: its principal axes lie between the faces, the fitted rectangle's
+    along them."""
+    yaw, centre, sensor = np.deg2rad(yaw_deg), np.array([18.0, 7.0]), np.zeros(2)
+    xy = _visible_faces(yaw, centre, (4.5, 1.8), sensor)
+    found = rectangle_yaw(xy)
+    assert abs((found - yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4) <= np.deg2rad(1.0)
+    pca_axis = np.linalg.eigh(np.cov((xy - xy.mean(axis=0)).T))[1][:, -1]
+    pca_yaw = np.arctan2(pca_axis[1], pca_axis[0])
+    if 20.0 <= yaw_deg <= 70.0:  # both faces long enough to pull PCA off (an L at ±45° to the beam)
+        assert abs((pca_yaw - yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4) > np.deg2rad(3.0)
+    xyz = np.column_stack([xy, np.full(len(xy), 0.75)])
+    box = fit_box(xyz, 0.0, sensor)
+    assert box.object_class == "car"
+    assert np.hypot(*(box.center[:2] - centre)) < 0.1  # completed away from the sensor, on the true axes
+    assert box.size[:2] == pytest.approx((4.5, 1.8), abs=0.1)
+
+
+def _passing(agents: list[dict], static: list[dict]) -> Scene:
+    return Scene.model_validate(
+        {"name": "passing", "sensors": [{"position_m": [0, 0, 2.0]}], "agents": agents, "static": static}
+    )
+
+
+def _car_behind_pole(settings: DetectorSettingsCore | None = None) -> list[DetectionList]:
+    """A car crossing 20 m away behind a pole 8 m away: the pole's shadow cuts it in two for a while."""
+    scene = _passing(
+        [
+            {
+                "id": "car",
+                "kind": "car",
+                "path_m": [[-12, 20], [12, 20]],
+                "speed_mps": {"mean": 6.0},
+                "start_s": {"mean": 3.5},
+            }
+        ],
+        [{"kind": "pole", "position_m": [0.0, 8.0], "radius_m": 0.15, "height_m": 4.0}],
+    )
+    return [d for t, d in run_scene(scene, 8.0, Detector(settings)) if 4.0 < t < 7.5]
+
+
+def test_a_car_cut_in_two_by_a_poles_shadow_is_one_car() -> None:
+    from services.detector.occlusion import OcclusionSettings
+
+    unmerged = _car_behind_pole(DetectorSettingsCore(occlusion=OcclusionSettings(max_gap_m=0.0)))
+    assert any(len(_near(d, (0.0, 20.0), 4.0)) >= 2 for d in unmerged)  # the case exists in this scene
+    for d in _car_behind_pole():
+        near = [x for x in d.detections if x.box.center_m[1] > 15]
+        assert len(near) == 1 and near[0].object_class == "car"
+
+
+def test_two_cyclists_one_behind_the_other_stay_two() -> None:
+    """The gap between them is empty space (its beams go on to the ground), not a shadow."""
+    ride = {"kind": "cyclist", "speed_mps": {"mean": 4.0}, "start_s": {"mean": 3.5}}
+    scene = _passing(
+        [
+            {"id": "lead", "path_m": [[-7.0, 15], [20.0, 15]], **ride},
+            {"id": "follow", "path_m": [[-10.0, 15], [17.0, 15]], **ride},
+        ],
+        [],
+    )
+    # from 5 s: before, each one stands where the other waited during learning (in the background)
+    counts = [
+        len([x for x in d.detections if x.box.center_m[1] > 12]) for t, d in run_scene(scene, 8.0) if t > 5
+    ]
+    assert counts and min(counts) == 2

@@ -61,11 +61,18 @@ class RangeImageBackground:
         return s.margin_m + s.margin_per_m * np.where(np.isfinite(background_m), background_m, 0.0)
 
     def update(
-        self, ring: np.ndarray, azimuth_deg: np.ndarray, range_m: np.ndarray, stamp_s: float
+        self,
+        ring: np.ndarray,
+        azimuth_deg: np.ndarray,
+        range_m: np.ndarray,
+        stamp_s: float,
+        cell: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Classify one revolution's points (True = foreground) and update the model with them."""
+        """Classify one revolution's points (True = foreground) and update the model with them
+        (``cell``: the points' ``cells``, when the caller has them already)."""
         self.frames += 1
-        cell = self.cells(ring, azimuth_deg)
+        if cell is None:
+            cell = self.cells(ring, azimuth_deg)
         flat = self.range_m.reshape(-1)
         if self.started_s is None:
             self.started_s = stamp_s

@@ -1,9 +1,13 @@
 """An object's points to an oriented box and a class.
 
-The box is the points' extent along their principal axes in the ground plane (PCA), from the local
-ground to the highest point. A car seen from one side shows one or two faces only, so a car-sized
-cluster is completed to the nominal car footprint by growing it away from the sensor. The class comes
-from size and shape with a confidence that falls off outside the class's typical dimensions.
+The box is the points' extent along the axes of the rectangle that best fits them in the ground plane,
+from the local ground to the highest point. The axes come from L-shape fitting (Zhang et al., "Efficient
+L-Shape Fitting for Vehicle Detection Using Laser Scanners", IV 2017, closeness criterion): a car seen
+at an angle shows two faces at right angles, and the principal axes (PCA) of such an L lie between the
+faces — 15° off at the median on the simulated scenes, which put the completed box 0.5 m to the side.
+A car seen from one side shows one or two faces only, so a car-sized cluster is completed to the
+nominal car footprint by growing it away from the sensor. The class comes from size and shape with a
+confidence that falls off outside the class's typical dimensions.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import numpy as np
 # (length, width, height) ranges in metres: what each class usually measures. The width has no lower
 # bound: seen from one side an object shows a single face, a few centimetres thick.
 CLASS_SIZES = {
-    "pedestrian": ((0.1, 1.1), (0.0, 1.0), (1.0, 2.2)),
+    "pedestrian": ((0.1, 0.9), (0.0, 1.0), (1.0, 2.2)),
     "cyclist": ((1.0, 2.4), (0.0, 1.2), (1.0, 2.3)),
     "car": ((2.2, 6.5), (0.0, 2.6), (1.0, 2.6)),
 }
@@ -52,16 +56,50 @@ def classify(size: np.ndarray) -> tuple[str, float]:
     return best, float(np.clip(scores[best] - 0.5 * others, 0.05, 1.0))
 
 
+COARSE_ANGLES = np.deg2rad(np.arange(0.0, 90.0, 5.0))
+FINE_OFFSETS = np.deg2rad(np.arange(-4.0, 5.0))
+MAX_FIT_POINTS = 256  # a near car returns thousands; a spread subset has the same faces
+MIN_CLOSENESS_M = 0.01  # the paper's d0: a point on a face is not infinitely close
+
+
+def _edge_directions(angles: np.ndarray) -> np.ndarray:
+    """(2K, 2) unit vectors: each rectangle's two edge directions, all first edges then all second."""
+    both = np.concatenate([angles, angles + np.pi / 2])
+    return np.stack([np.cos(both), np.sin(both)], axis=1)
+
+
+COARSE_DIRECTIONS = _edge_directions(COARSE_ANGLES)
+FINE_ANGLES = COARSE_ANGLES[:, None] + FINE_OFFSETS[None, :]  # the fine search around each coarse angle
+FINE_DIRECTIONS = [_edge_directions(row) for row in FINE_ANGLES]
+
+
+def _closeness(xy: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """The closeness score of the rectangle with each pair of edge directions: every point scores 1 / its
+    distance to the nearest edge, so a rectangle whose edges lie along the faces scores highest."""
+    proj = directions @ xy.T  # (2K, N)
+    to_edge = np.minimum(proj.max(axis=1, keepdims=True) - proj, proj - proj.min(axis=1, keepdims=True))
+    k = len(directions) // 2
+    nearest = np.maximum(np.minimum(to_edge[:k], to_edge[k:]), MIN_CLOSENESS_M)
+    return np.asarray((1.0 / nearest).sum(axis=1))
+
+
+def rectangle_yaw(xy: np.ndarray) -> float:
+    """The angle in [0, 90°) of the rectangle that best fits the points (closeness criterion), searched
+    in 5° steps and then 1° steps around the best."""
+    if len(xy) < 3:
+        return 0.0
+    if len(xy) > MAX_FIT_POINTS:
+        xy = xy[np.linspace(0, len(xy) - 1, MAX_FIT_POINTS).astype(int)]
+    xy = xy - xy.mean(axis=0)
+    coarse = int(np.argmax(_closeness(xy, COARSE_DIRECTIONS)))
+    fine = int(np.argmax(_closeness(xy, FINE_DIRECTIONS[coarse])))
+    return float(FINE_ANGLES[coarse, fine] % (np.pi / 2))
+
+
 def fit_box(xyz: np.ndarray, ground_z: float, sensor_xy: np.ndarray) -> FittedBox:
     xy = xyz[:, :2]
     mean = xy.mean(axis=0)
-    if len(xyz) >= 3:
-        cov = np.cov((xy - mean).T)
-        eigvals, eigvecs = np.linalg.eigh(cov)
-        major = eigvecs[:, int(np.argmax(eigvals))]
-    else:
-        major = np.array([1.0, 0.0])
-    yaw = float(np.arctan2(major[1], major[0]))
+    yaw = rectangle_yaw(xy)
     rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
     local = (xy - mean) @ rot.T
     lo, hi = local.min(axis=0), local.max(axis=0)

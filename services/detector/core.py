@@ -6,6 +6,7 @@ grid) -> clustering in the ground plane -> oriented boxes and classes -> the nea
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from services.detector.background import BackgroundSettings, RangeImageBackgroun
 from services.detector.boxes import FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
+from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
 
 GROUND_EVERY_FRAMES = 20
@@ -39,6 +41,7 @@ class DetectorSettingsCore:
     eps_per_m: float = 0.012
     max_height_m: float = 4.0  # foreground taller than this above ground is not a road user (trees, signs)
     background: BackgroundSettings = field(default_factory=BackgroundSettings)
+    occlusion: OcclusionSettings = field(default_factory=OcclusionSettings)
 
 
 @dataclass
@@ -83,21 +86,34 @@ class Detector:
     def detect(self, cloud: PointCloud) -> DetectionList:
         state = self._state(cloud)
         pts = cloud.points
-        xyz_sensor = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64)
+        x, y, z = pts["x"], pts["y"], pts["z"]
         rot = rotation(cloud.sensor_pose)
         origin = np.asarray(cloud.sensor_pose.position_m)
-        xyz = xyz_sensor @ rot.T + origin
-        range_m = np.linalg.norm(xyz_sensor, axis=1)
-        foreground = state.background.update(pts["ring"], pts["azimuth_deg"], range_m, cloud.stamp_s)
+
+        def site(index: np.ndarray | slice) -> np.ndarray:  # only the points needed go to the site frame
+            return np.column_stack([x[index], y[index], z[index]]).astype(np.float64) @ rot.T + origin
+
+        range_m = np.sqrt(x * x + y * y + z * z)
+        background = state.background
+        cell = background.cells(pts["ring"], pts["azimuth_deg"])
+        foreground = background.update(pts["ring"], pts["azimuth_deg"], range_m, cloud.stamp_s, cell)
         if not state.background.learned:
-            state.ground.learn(xyz)
+            state.ground.learn(site(slice(None)))
         elif state.background.frames % GROUND_EVERY_FRAMES == 0:  # the road does not change between turns
-            state.ground.learn(xyz[~foreground])
+            state.ground.learn(site(~foreground))
         candidates = np.nonzero(foreground)[0]
+        xyz = site(candidates)
         if len(candidates):
-            candidates = candidates[state.ground.above_ground(xyz[candidates])]
+            above = state.ground.above_ground(xyz)
+            candidates, xyz = candidates[above], xyz[above]
         detections = self._objects(
-            xyz[candidates], range_m[candidates], pts["time_s"][candidates], cloud, state, origin
+            xyz,
+            range_m[candidates].astype(np.float64),
+            pts["time_s"][candidates],
+            cloud,
+            state,
+            origin,
+            lambda: (cell[candidates], range_image(cell, range_m, background.rings, background.bins)),
         )
         dropped = max(0, len(detections) - self.settings.max_targets)
         detections.sort(
@@ -121,12 +137,28 @@ class Detector:
         cloud: PointCloud,
         state: SensorState,
         origin: np.ndarray,
+        shadows: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> list[tuple[Detection, int]]:
+        """Clusters of the foreground points to detections; ``shadows`` gives the points' range-image cells
+        and the revolution's range image, to join objects cut in two by something in front of them."""
         s = self.settings
         labels = cluster(xyz[:, :2], range_m, s.eps_m, s.eps_per_m, s.min_points)
         members = [np.nonzero(labels == label)[0] for label in range(labels.max() + 1 if len(labels) else 0)]
+        if shadows is not None and len(members) >= 2:
+            cell, image = shadows()
+            members = merge_shadowed(
+                members, cell, range_m, xyz[:, :2], image, s.background.azimuth_bin_deg, s.occlusion
+            )
         members.sort(key=len, reverse=True)
-        boxes: list[FittedBox | None] = [self._fit(xyz[m], state, origin) for m in members]
+        # one ground lookup for all clusters (a lookup costs as much as a small cluster's box)
+        grounds = (
+            state.ground.height_at(np.array([xyz[m, :2].mean(axis=0) for m in members]))
+            if members
+            else np.empty(0)
+        )
+        boxes: list[FittedBox | None] = [
+            fit_box(xyz[m], float(g), origin[:2]) for m, g in zip(members, grounds, strict=True)
+        ]
         # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
         # completed box are part of it
         for i in range(len(members)):
@@ -169,7 +201,7 @@ class Detector:
     @staticmethod
     def _fit(points: np.ndarray, state: SensorState, origin: np.ndarray) -> FittedBox:
         ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
-        return fit_box(points, float(ground) if np.isfinite(ground) else np.nan, origin[:2])
+        return fit_box(points, float(ground), origin[:2])
 
 
 def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
