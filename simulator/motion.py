@@ -35,26 +35,40 @@ class Trajectory:
     def length_m(self) -> float:
         return float(self.cumulative_m[-1])
 
+    def _profile(self) -> tuple[float, float, float, float]:
+        """(ramp time, ramp distance, time braking starts, distance it starts at), from ``start_s``.
+
+        The agent accelerates from rest at ``accel_mps2`` (at speed at once without one), cruises, and
+        brakes at the kind's rate to stop at the path's end; on a path too short for both it does not
+        brake (stops at the end)."""
+        v, a, b = self.speed_mps, self.agent.accel_mps2, self.agent.brake
+        t_ramp, d_ramp = (v / a, 0.5 * v * v / a) if a is not None else (0.0, 0.0)
+        d_brake_start = self.length_m - 0.5 * v * v / b
+        if d_brake_start < d_ramp:
+            return t_ramp, d_ramp, np.inf, self.length_m
+        return t_ramp, d_ramp, t_ramp + (d_brake_start - d_ramp) / v, d_brake_start
+
     def distance(self, t: np.ndarray) -> np.ndarray:
         """Arc length travelled at times ``t`` (clamped to the path)."""
         tau = np.maximum(0.0, np.asarray(t, np.float64) - self.start_s)
-        v, a = self.speed_mps, self.agent.accel_mps2
-        if a is None:
-            s = v * tau
-        else:  # accelerate from rest to v, then cruise
-            t_ramp = v / a
-            s = np.where(tau < t_ramp, 0.5 * a * tau**2, 0.5 * a * t_ramp**2 + v * (tau - t_ramp))
+        v, a, b = self.speed_mps, self.agent.accel_mps2, self.agent.brake
+        t_ramp, d_ramp, t_brake, d_brake = self._profile()
+        s = v * tau if a is None else np.where(tau < t_ramp, 0.5 * a * tau**2, d_ramp + v * (tau - t_ramp))
+        braking = np.minimum(np.maximum(tau - t_brake, 0.0), v / b)
+        s = np.where(tau > t_brake, d_brake + v * braking - 0.5 * b * braking**2, s)
         return np.minimum(s, self.length_m)
 
     def speed(self, t: np.ndarray) -> np.ndarray:
         tau = np.asarray(t, np.float64) - self.start_s
-        a = self.agent.accel_mps2
-        moving = (tau > 0) & (self.distance(t) < self.length_m)
+        a, b = self.agent.accel_mps2, self.agent.brake
+        _, _, t_brake, _ = self._profile()
         v = (
             np.full(np.shape(tau), self.speed_mps)
             if a is None
             else np.minimum(self.speed_mps, a * np.maximum(tau, 0))
         )
+        v = np.where(tau > t_brake, np.maximum(0.0, self.speed_mps - b * (tau - t_brake)), v)
+        moving = (tau > 0) & (self.distance(t) < self.length_m)
         return np.where(moving, v, 0.0)
 
     def state(self, t: np.ndarray, ground: Ground) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -26,6 +26,8 @@ DEFAULT_SIZE_M: dict[str, tuple[float, float, float]] = {
     "cyclist": (1.8, 0.6, 1.7),
     "car": (4.5, 1.8, 1.5),
 }
+# comfortable braking to a stop at the end of a path (nobody stops dead from speed)
+DEFAULT_BRAKE_MPS2: dict[str, float] = {"pedestrian": 1.5, "scooter": 2.0, "cyclist": 2.0, "car": 3.0}
 # reflectivity 0-255 as a VLP-16 reports it
 SURFACE_REFLECTIVITY: dict[str, int] = {
     "asphalt": 12,
@@ -130,6 +132,9 @@ class Agent(_Model):
     accel_mps2: float | None = Field(
         default=None, gt=0, description="ramp from rest; none = at speed from start"
     )
+    brake_mps2: float | None = Field(
+        default=None, gt=0, description="braking to a stop at the path's end; none = the kind's usual"
+    )
     size_m: tuple[float, float, float] | None = None
     surface: str | None = None
     wears_headset: bool = Field(default=False, description="this agent wears an AR headset")
@@ -142,6 +147,10 @@ class Agent(_Model):
     @property
     def size(self) -> tuple[float, float, float]:
         return self.size_m or DEFAULT_SIZE_M[self.kind]
+
+    @property
+    def brake(self) -> float:
+        return self.brake_mps2 or DEFAULT_BRAKE_MPS2[self.kind]
 
     @property
     def reflectivity(self) -> int:

@@ -313,3 +313,39 @@ def test_simulated_headsets_log_each_targets_first_shown_and_first_alert_once_pe
     assert np.allclose(first["alert"]["site_p"], site_p, atol=1e-3)
     assert np.allclose(first["alert"]["site_v"], [0.0, -3.0, 0.0], atol=1e-3)
     assert [r["trial_started"] for r in records if "trial_started" in r] == [1, 2]
+
+
+@pytest.mark.parametrize("accel", [None, 1.5])
+def test_agents_brake_to_a_stop_at_the_end_of_their_path(accel: float | None) -> None:
+    """Speed is the derivative of the distance, braking is at the kind's rate, and the end is reached."""
+    scene = Scene.model_validate(
+        {
+            "name": "stop",
+            "sensors": [{"position_m": [0, 0, 2.0]}],
+            "agents": [
+                {
+                    "id": "car",
+                    "kind": "car",
+                    "path_m": [[0, 0], [40, 0]],
+                    "speed_mps": {"mean": 8.0},
+                    "start_s": {"mean": 1.0},
+                    "accel_mps2": accel,
+                },
+                {
+                    "id": "ped",
+                    "kind": "pedestrian",
+                    "path_m": [[0, 5], [6, 5]],
+                    "speed_mps": {"mean": 1.4},
+                    "brake_mps2": 0.7,
+                },
+            ],
+        }
+    )
+    for trajectory, brake in zip(trial(scene, 1), (3.0, 0.7), strict=True):
+        t = np.arange(0.0, 20.0, 1e-3)
+        s, v = trajectory.distance(t), trajectory.speed(t)
+        away = np.abs(t - trajectory.start_s) > 3e-3  # without a ramp the start is a step
+        np.testing.assert_allclose(np.gradient(s, t)[away][2:-2], v[away][2:-2], atol=0.01)
+        decel = -np.diff(v) / 1e-3
+        assert decel.max() == pytest.approx(brake, rel=1e-6)  # never a dead stop from speed
+        assert s[-1] == pytest.approx(trajectory.length_m) and v[-1] == 0.0
