@@ -26,10 +26,9 @@ from typing import Literal
 
 import numpy as np
 
-from services.detector.core import Detector
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
 from services.tcp_gateway.hazards import CueSettings, Targets, TurnRates, compute
-from services.tracker.core import Tracker
+from services.tracker.offline import Perception
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
@@ -187,15 +186,13 @@ def lidar_first_cue(
     trajectories = trial(scene, seed)
     lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
     pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
-    detector, tracker = Detector(), Tracker()
+    perception = Perception()
     cue = CueSettings(fov_deg=settings.headset_fov_deg)
     turn_rates = TurnRates()
     for chunk in lidar.stream(0.0, settings.duration_s):
         for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
             for scan in pipeline.feed(payload, float(stamp)).scans:
-                tracks = tracker.update(
-                    detector.detect(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
-                )
+                _, tracks = perception(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
                 t = tracks.stamp_s
                 ped_c, ped_v, ped_h = trajectories[ped].state(np.array([t]), scene.ground)
                 oth_c, _, _ = trajectories[other].state(np.array([t]), scene.ground)

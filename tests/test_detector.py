@@ -231,9 +231,14 @@ def test_detector_service_publishes_detections(processes: Processes, router_endp
         "--learn_s",
         "2",
     )
+    # the tracker's lists come back to the detector as priors
+    tracker = processes.python(
+        "-m", "services.tracker", "--bus.site", "det", "--bus.connect", router_endpoint
+    )
     inbox = Inbox()
     with open_bus(settings) as bus:
         assert wait_until(lambda: bool(bus.alive_keys(Topics("det").alive("detector", "d1"), 1.0)), 20.0)
+        assert wait_until(lambda: bool(bus.alive_keys(Topics("det").alive("tracker", "*"), 1.0)), 20.0)
         bus.subscribe(Topics("det").detections("*"), inbox, depth=500)
         time.sleep(0.3)
         sink = BusSink(bus, load_scene("ped_scooter").sensors[0])
@@ -256,8 +261,10 @@ def test_detector_service_publishes_detections(processes: Processes, router_endp
     assert any(len(d.detections) >= 1 for d in lists[-20:])
     assert status["state"]["background"] == {"vlp16": "ready"}
     assert set(status["state"]["processing_ms"]) == {"p50", "p90"}
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(10) == 0
+    assert status["counters"]["tracks_received"] >= 0.5 * len(lists)
+    for p in (proc, tracker):
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(10) == 0
 
 
 def test_eval_detection_cli_prints_the_metrics(processes: Processes) -> None:
@@ -407,3 +414,75 @@ def test_two_cyclists_one_behind_the_other_stay_two() -> None:
         len([x for x in d.detections if x.box.center_m[1] > 12]) for t, d in run_scene(scene, 8.0) if t > 5
     ]
     assert counts and min(counts) == 2
+
+
+def _objects_with(points: np.ndarray, priors) -> list:
+    from services.detector.core import SensorState
+    from services.detector.ground import GroundGrid
+
+    ground = GroundGrid()
+    ground.learn(np.array([[x, y, 0.0] for x in np.arange(10, 40, 0.5) for y in np.arange(-5, 5, 0.5)]))
+    cloud_stub = type("C", (), {"sensor_id": "s"})()
+    found = Detector()._objects(
+        points,
+        np.linalg.norm(points, axis=1),
+        np.zeros(len(points)),
+        cloud_stub,
+        SensorState(RangeImageBackground(16), ground),
+        np.zeros(3),
+        priors=priors,
+    )
+    return [d for d, _ in found]
+
+
+def _prior(centres, yaws, sizes, cars):
+    from services.detector.priors import Priors
+
+    return Priors(np.array(centres, float), np.array(yaws, float), np.array(sizes, float), np.array(cars))
+
+
+def test_a_car_seen_end_on_is_completed_from_its_track() -> None:
+    """A car driving away at 30 m shows its 1.8 m rear face only: cyclist-sized, centre 2.25 m short."""
+    from services.detector.priors import NO_PRIORS
+
+    rng = np.random.default_rng(3)
+    face = np.column_stack(
+        [np.full(40, 30.0) + rng.normal(0, 0.01, 40), np.linspace(-0.85, 0.85, 40), rng.uniform(0.4, 1.3, 40)]
+    )
+    alone = _objects_with(face, NO_PRIORS)
+    assert [d.object_class for d in alone] != ["car"]
+    ahead = _prior([(32.3, 0.0)], [0.0], [(4.5, 1.8)], [True])  # its track: a car heading away
+    (det,) = _objects_with(face, ahead)
+    assert det.object_class == "car"
+    assert det.box.center_m[0] == pytest.approx(32.25, abs=0.1) and det.box.size_m[:2] == pytest.approx(
+        (4.5, 1.8)
+    )
+    # a track of something else there does not make it a car
+    assert [
+        d.object_class for d in _objects_with(face, _prior([(32.3, 0.0)], [0.0], [(4.5, 1.8)], [False]))
+    ] != ["car"]
+
+
+def test_a_pedestrian_touching_a_cars_cluster_is_split_off_by_the_two_tracks() -> None:
+    rng = np.random.default_rng(4)
+    side = np.column_stack(
+        [
+            np.linspace(17.75, 22.25, 150),
+            np.full(150, -0.9) + rng.normal(0, 0.01, 150),
+            rng.uniform(0.2, 1.45, 150),
+        ]
+    )
+    walker = np.column_stack(
+        [rng.normal(22.7, 0.08, 30), rng.normal(-1.0, 0.08, 30), rng.uniform(0.1, 1.7, 30)]
+    )
+    points = np.vstack([side, walker])
+    from services.detector.priors import NO_PRIORS
+
+    assert len(_objects_with(points, NO_PRIORS)) == 1  # within the clustering radius: one object
+    both = _prior([(20.0, 0.0), (22.7, -1.0)], [0.0, 0.0], [(4.5, 1.8), (0.5, 0.5)], [True, False])
+    found = sorted(_objects_with(points, both), key=lambda d: d.num_points)
+    assert [d.object_class for d in found] == ["pedestrian", "car"]
+    assert found[0].num_points == 30 and found[1].num_points == 150
+    # two tracks on one object (overlapping footprints) never split it
+    twice = _prior([(20.0, 0.0), (20.3, 0.0)], [0.0, 0.0], [(4.5, 1.8), (4.5, 1.8)], [True, True])
+    assert len(_objects_with(side, twice)) == 1

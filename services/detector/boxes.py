@@ -96,10 +96,20 @@ def rectangle_yaw(xy: np.ndarray) -> float:
     return float(FINE_ANGLES[coarse, fine] % (np.pi / 2))
 
 
-def fit_box(xyz: np.ndarray, ground_z: float, sensor_xy: np.ndarray) -> FittedBox:
+KNOWN_CAR_CONFIDENCE = 0.5  # the shape alone did not say car; the track did
+
+
+def fit_box(
+    xyz: np.ndarray,
+    ground_z: float,
+    sensor_xy: np.ndarray,
+    known_car: tuple[float, float, float] | None = None,
+) -> FittedBox:
+    """The box and class of one object's points. ``known_car`` = (yaw, length, width) of the car its
+    track says is here (seen end-on it is one face): the box takes that car's axes and size."""
     xy = xyz[:, :2]
     mean = xy.mean(axis=0)
-    yaw = rectangle_yaw(xy)
+    yaw = known_car[0] if known_car is not None else rectangle_yaw(xy)
     rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
     local = (xy - mean) @ rot.T
     lo, hi = local.min(axis=0), local.max(axis=0)
@@ -109,9 +119,16 @@ def fit_box(xyz: np.ndarray, ground_z: float, sensor_xy: np.ndarray) -> FittedBo
     height = float(xyz[:, 2].max()) - bottom
     size = np.array([extent[0], extent[1], height])
     object_class, confidence = classify(np.array([max(extent), min(extent), height]))
+    if known_car is not None:
+        object_class, confidence = (
+            "car",
+            max(confidence if object_class == "car" else 0.0, KNOWN_CAR_CONFIDENCE),
+        )
     if object_class == "car":  # grow the visible faces to a whole car, away from the sensor
         to_sensor_local = (sensor_xy - mean) @ rot.T - centre_local
-        for axis, nominal in zip(np.argsort(-extent), NOMINAL_CAR, strict=True):
+        axes = np.array([0, 1]) if known_car is not None else np.argsort(-extent)
+        nominals = known_car[1:] if known_car is not None else NOMINAL_CAR
+        for axis, nominal in zip(axes, nominals, strict=True):
             missing = nominal - extent[axis]
             if missing > 0:
                 centre_local[axis] -= np.sign(to_sensor_local[axis]) * missing / 2

@@ -17,6 +17,7 @@ from services.detector.boxes import FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
+from services.detector.priors import NO_PRIORS, Priors
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
 
 GROUND_EVERY_FRAMES = 20
@@ -83,7 +84,9 @@ class Detector:
             if state.background.learned:
                 state.background.save(self._path(sensor_id))
 
-    def detect(self, cloud: PointCloud) -> DetectionList:
+    def detect(self, cloud: PointCloud, priors: Priors = NO_PRIORS) -> DetectionList:
+        """One revolution's detections; ``priors``: the tracker's established objects predicted to this
+        revolution (``priors.priors_from``), which split merged neighbours and complete cars seen end-on."""
         state = self._state(cloud)
         pts = cloud.points
         x, y, z = pts["x"], pts["y"], pts["z"]
@@ -114,6 +117,7 @@ class Detector:
             state,
             origin,
             lambda: (cell[candidates], range_image(cell, range_m, background.rings, background.bins)),
+            priors,
         )
         dropped = max(0, len(detections) - self.settings.max_targets)
         detections.sort(
@@ -138,6 +142,7 @@ class Detector:
         state: SensorState,
         origin: np.ndarray,
         shadows: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
+        priors: Priors = NO_PRIORS,
     ) -> list[tuple[Detection, int]]:
         """Clusters of the foreground points to detections; ``shadows`` gives the points' range-image cells
         and the revolution's range image, to join objects cut in two by something in front of them."""
@@ -149,6 +154,9 @@ class Detector:
             members = merge_shadowed(
                 members, cell, range_m, xyz[:, :2], image, s.background.azimuth_bin_deg, s.occlusion
             )
+        prior_distance = priors.distances(xyz[:, :2]) if len(priors) and members else None
+        if prior_distance is not None:
+            members = split_by_priors(members, prior_distance, priors, s.min_points)
         members.sort(key=len, reverse=True)
         # one ground lookup for all clusters (a lookup costs as much as a small cluster's box)
         grounds = (
@@ -159,6 +167,14 @@ class Detector:
         boxes: list[FittedBox | None] = [
             fit_box(xyz[m], float(g), origin[:2]) for m, g in zip(members, grounds, strict=True)
         ]
+        expected: list[tuple[float, float, float] | None] = [None] * len(members)
+        if prior_distance is not None:  # not a car by its shape, but inside a car's predicted footprint
+            for i, (m, g) in enumerate(zip(members, grounds, strict=True)):
+                box = boxes[i]
+                if box is not None and box.object_class != "car":
+                    expected[i] = known_car(prior_distance[m], priors)
+                    if expected[i] is not None:
+                        boxes[i] = fit_box(xyz[m], float(g), origin[:2], expected[i])
         # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
         # completed box are part of it
         for i in range(len(members)):
@@ -172,7 +188,7 @@ class Detector:
             ]
             if absorbed:
                 members[i] = np.concatenate([members[i], *(members[j] for j in absorbed)])
-                boxes[i] = self._fit(xyz[members[i]], state, origin)
+                boxes[i] = self._fit(xyz[members[i]], state, origin, expected[i])
                 for j in absorbed:
                     boxes[j] = None
         out = []
@@ -199,9 +215,14 @@ class Detector:
         return out
 
     @staticmethod
-    def _fit(points: np.ndarray, state: SensorState, origin: np.ndarray) -> FittedBox:
+    def _fit(
+        points: np.ndarray,
+        state: SensorState,
+        origin: np.ndarray,
+        known: tuple[float, float, float] | None = None,
+    ) -> FittedBox:
         ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
-        return fit_box(points, float(ground), origin[:2])
+        return fit_box(points, float(ground), origin[:2], known)
 
 
 def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
@@ -209,3 +230,57 @@ def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
     dx, dy = point[0] - box.center[0], point[1] - box.center[1]
     along, across = c * dx + s * dy, -s * dx + c * dy
     return bool(abs(along) <= box.size[0] / 2 + margin_m and abs(across) <= box.size[1] / 2 + margin_m)
+
+
+TOUCH_M = 0.3  # a point this close to a predicted footprint may belong to it
+CAR_HOLDS_M = 0.5
+
+
+def split_by_priors(
+    members: list[np.ndarray], distance: np.ndarray, priors: Priors, min_points: int
+) -> list[np.ndarray]:
+    """Clusters touched by two or more established tracks whose footprints do not overlap (a pedestrian
+    beside a car) are split between them, each point to the nearest footprint; points more than 1 m from
+    all of them stay together as something else. ``distance``: (points, priors), from ``Priors``."""
+    out = []
+    for m in members:
+        d = distance[m]
+        touching = np.nonzero((d <= TOUCH_M).sum(axis=0) >= min_points)[0]
+        if len(touching) < 2 or _overlapping(priors, touching):
+            out.append(m)
+            continue
+        owner = touching[np.argmin(d[:, touching], axis=1)]
+        owner = np.where(d[np.arange(len(m)), owner] <= 1.0, owner, -1)
+        groups = [m[owner == k] for k in np.unique(owner)]
+        big = [g for g in groups if len(g) >= min_points]
+        if len(big) < 2:
+            out.append(m)
+            continue
+        small = [g for g in groups if len(g) < min_points]
+        big.sort(key=len, reverse=True)
+        big[0] = np.concatenate([big[0], *small])  # no point is lost
+        out.extend(big)
+    return out
+
+
+def _overlapping(priors: Priors, which: np.ndarray) -> bool:
+    """Whether any two of these footprints overlap (two tracks on one object: not a reason to split)."""
+    sub = Priors(priors.center_xy[which], priors.yaw[which], priors.length_width[which], priors.is_car[which])
+    d = sub.distances(sub.center_xy)  # [i, j]: centre i from footprint j
+    np.fill_diagonal(d, np.inf)
+    return bool((d < 0.2).any())
+
+
+def known_car(distance: np.ndarray, priors: Priors) -> tuple[float, float, float] | None:
+    """(yaw, length, width) of the car track whose predicted footprint holds (almost) all these points
+    (within ``CAR_HOLDS_M``: the prediction is a revolution old), unless another established object
+    (a pedestrian behind the car) holds most of them."""
+    held = (distance <= CAR_HOLDS_M).mean(axis=0)
+    if ((distance <= TOUCH_M).mean(axis=0)[~priors.is_car] >= 0.5).any():
+        return None
+    held = np.where(priors.is_car, held, 0.0)
+    best = int(np.argmax(held))
+    if held[best] < 0.9:
+        return None
+    length, width = priors.length_width[best]
+    return float(priors.yaw[best]), float(length), float(width)

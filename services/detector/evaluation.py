@@ -4,7 +4,9 @@ An agent counts (for recall) in a revolution where it returned at least ``min_vi
 within ``max_range_m`` of the sensor. Each detection is compared with the agents' true positions at its
 own time (the mean firing time of its points: agents move up to 0.6 m during one revolution) and matched
 one-to-one within ``gate_m``; a detection within ``max_range_m`` that matches no agent at all is a false
-positive (recall and precision are scored over the same disc around the sensor).
+positive (recall and precision are scored over the same disc around the sensor). Agents whose footprints
+intersect (the scenes do not steer a car round a pedestrian) are not scored while they do. The detector
+runs as it does in the system: with the tracker's established tracks fed back (``priors``).
 """
 
 from __future__ import annotations
@@ -17,11 +19,12 @@ from scipy.optimize import linear_sum_assignment
 
 from services.detector.core import Detector, DetectorSettingsCore
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+from services.tracker.offline import Perception
 from shared.schemas import DetectionList
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
-from simulator.motion import Trajectory, trial
+from simulator.motion import Trajectory, colliding, trial
 from simulator.scene import Scene
 
 EXPECTED_CLASS = {"pedestrian": "pedestrian", "scooter": "cyclist", "cyclist": "cyclist", "car": "car"}
@@ -33,6 +36,7 @@ class DetectionScore:
     found: int = 0
     detections: int = 0
     false_positives: int = 0
+    collided: int = 0  # agent-revolutions not scored: inside another agent (a collision in the simulation)
     centre_errors: list[float] = field(default_factory=list)
     class_hits: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
 
@@ -41,6 +45,7 @@ class DetectionScore:
         self.found += other.found
         self.detections += other.detections
         self.false_positives += other.false_positives
+        self.collided += other.collided
         self.centre_errors += other.centre_errors
         for kind, hits in other.class_hits.items():
             self.class_hits[kind] += hits
@@ -54,6 +59,7 @@ class DetectionScore:
             "eligible": self.eligible,
             "detections": self.detections,
             "false_positives": self.false_positives,
+            "collided": self.collided,
         }
 
 
@@ -73,6 +79,7 @@ def evaluate_seed(
     lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
     pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
     detector = Detector(settings)
+    perception = Perception(detector)
     pose = sensor_pose(spec)
     offsets = lidar.model.firing_offsets_s(lidar.dual)
     score = DetectionScore()
@@ -85,7 +92,7 @@ def evaluate_seed(
         for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
             for scan in pipeline.feed(payload, float(stamp)).scans:
                 cloud = scan_to_cloud(scan, spec.id, model, pose)
-                detections = detector.detect(cloud)
+                detections, _ = perception(cloud)
                 if scan.start_s < learn_s + settle_s or not scan.complete:
                     continue
                 times, hits = np.concatenate(ray_times), np.concatenate(ray_hits)
@@ -135,11 +142,15 @@ def _score_revolution(
             cost[i, k] = float(np.hypot(*(np.asarray(det.box.center_m[:2]) - centre[0, :2])))
     mid = detections.stamp_s + 0.05
     eligible = set()
+    inside_another = colliding(trajectories, mid, scene.ground)
     for k, traj in enumerate(trajectories):
         centre, _, _ = traj.state(np.array([mid]), scene.ground)
         distance = float(np.hypot(*(centre[0, :2] - np.asarray(sensor_position[:2]))))
         if visible[k] >= min_visible and distance <= max_range_m:
-            eligible.add(k)
+            if inside_another[k]:
+                score.collided += 1
+            else:
+                eligible.add(k)
     matched: dict[int, int] = {}
     if len(dets) and n:
         rows, cols = linear_sum_assignment(cost)

@@ -7,9 +7,10 @@ from collections.abc import Sequence
 
 from services.detector.background import BackgroundSettings
 from services.detector.core import Detector, DetectorSettingsCore
+from services.detector.priors import NO_PRIORS, revolution_priors
 from services.detector.settings import DetectorSettings
 from shared.bus import RawSample, TypedPublisher
-from shared.schemas import DetectionList, PointCloud
+from shared.schemas import DetectionList, PointCloud, TrackList
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
 from shared.service.timings import Timings
@@ -29,10 +30,15 @@ def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
     detector = Detector(core_settings(ctx.settings), ctx.settings.model_dir)
     timings_ms = Timings()
     publishers: dict[str, TypedPublisher] = {}
+    latest_tracks: list[TrackList] = []  # the newest track list, fed back as priors
+
+    def on_tracks(tracks: TrackList, sample: RawSample) -> None:
+        latest_tracks[:] = [tracks]
 
     def on_cloud(cloud: PointCloud, sample: RawSample) -> None:
         started = time.perf_counter()
-        detections = detector.detect(cloud)
+        priors = revolution_priors(latest_tracks[0], cloud) if latest_tracks else NO_PRIORS
+        detections = detector.detect(cloud, priors)
         timings_ms.add((time.perf_counter() - started) * 1e3)
         pub = publishers.get(cloud.sensor_id)
         if pub is None:
@@ -53,6 +59,9 @@ def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
     for sensor in ctx.settings.sensors:
         name = ctx.bus.subscribe(ctx.bus.topics.lidar_cloud(sensor), ctx.inbox, depth=2)
         handlers[name] = typed(ctx, PointCloud, "clouds_received", on_cloud)
+    if ctx.settings.use_tracks:
+        name = ctx.bus.subscribe(ctx.bus.topics.tracks(), ctx.inbox, depth=2)
+        handlers[name] = typed(ctx, TrackList, "tracks_received", on_tracks)
     ctx.board.add_state_provider(state)
     ctx.every(ctx.settings.save_every_s, detector.save)
     ctx.on_shutdown(detector.save)

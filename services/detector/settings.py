@@ -28,3 +28,7 @@ class DetectorSettings(ServiceSettings):
         default=None, description="where the learned background is saved and reloaded"
     )
     save_every_s: float = Field(default=60.0, gt=0, description="how often a learned background is saved")
+    use_tracks: bool = Field(
+        default=True,
+        description="take the tracker's established tracks as priors (cars seen end-on, neighbours split)",
+    )

@@ -6,7 +6,8 @@ confirmed and coasting tracks within the same range, matched within ``match_m`` 
 velocity RMSE are over those matches; the confirmation delay is the number of revolutions from an
 agent's first eligible revolution to the first one in which a confirmed track matches it (agents
 already tracked when scoring starts, after ``settle_s``, count as 0). Agents present but not eligible
-(hidden, or beyond the range) are "don't care": a track on one is neither a hit nor a false positive.
+(hidden, beyond the range, or inside another agent: the scenes do not steer a car round a pedestrian)
+are "don't care": a track on one is neither a hit nor a false positive.
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ from scipy.optimize import linear_sum_assignment
 from services.detector.core import Detector
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
 from services.tracker.core import Tracker, TrackerSettingsCore
+from services.tracker.offline import Perception
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
-from simulator.motion import trial
+from simulator.motion import colliding, trial
 from simulator.scene import Scene
 
 
@@ -45,7 +47,8 @@ def evaluate(
         trajectories = trial(scene, seed)
         lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
         pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
-        detector, tracker = Detector(), Tracker(settings)
+        tracker = Tracker(settings)
+        perception = Perception(Detector(), tracker)
         offsets = lidar.model.firing_offsets_s(lidar.dual)
         first_eligible: dict[int, int] = {}
         first_confirmed: dict[int, int] = {}
@@ -56,9 +59,7 @@ def evaluate(
             buffer_h.append(chunk.hit.reshape(-1))
             for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
                 for scan in pipeline.feed(payload, float(stamp)).scans:
-                    tracks = tracker.update(
-                        detector.detect(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
-                    )
+                    _, tracks = perception(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
                     if scan.start_s < settle_s or not scan.complete:
                         continue
                     times, hits = np.concatenate(buffer_t), np.concatenate(buffer_h)
@@ -70,10 +71,12 @@ def evaluate(
                     )
                     t = tracker.now_s
                     gt_ids, gt_pos, gt_vel, ignored_pos = [], [], [], []
+                    inside_another = colliding(trajectories, t, scene.ground)
                     for k, traj in enumerate(trajectories):
                         centre, velocity, _ = traj.state(np.array([t]), scene.ground)
                         if (
-                            visible[k] >= min_visible
+                            not inside_another[k]
+                            and visible[k] >= min_visible
                             and np.hypot(*(centre[0, :2] - spec.position_m[:2])) <= max_range_m
                         ):
                             gt_ids.append(k)
