@@ -93,3 +93,29 @@ def trial(scene: Scene, seed: int) -> list[Trajectory]:
     """Every agent's trajectory for one seeded trial (deterministic per seed)."""
     rng = np.random.default_rng(seed)
     return [Trajectory.of(agent, rng) for agent in scene.agents]
+
+
+def _corners(centre: np.ndarray, heading: float, length: float, width: float) -> np.ndarray:
+    c, s = np.cos(heading), np.sin(heading)
+    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
+    return np.asarray(centre[:2] + local @ np.array([[c, s], [-s, c]]))
+
+
+def colliding(trajectories: list[Trajectory], t: float, ground: Ground) -> np.ndarray:
+    """Per agent: whether its footprint intersects another agent's at ``t`` (separating-axis test).
+
+    The scenes do not steer agents round each other, so in some trials a car drives through a
+    pedestrian: two bodies in one place, which no sensor can tell apart."""
+    boxes = []
+    for traj in trajectories:
+        centre, _, heading = traj.state(np.array([t]), ground)
+        boxes.append(_corners(centre[0], float(heading[0]), *traj.agent.size[:2]))
+    out = np.zeros(len(boxes), bool)
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            a, b = boxes[i], boxes[j]
+            axes = np.vstack([np.diff(a[:3], axis=0), np.diff(b[:3], axis=0)])
+            pa, pb = a @ axes.T, b @ axes.T
+            if np.all((pa.max(axis=0) >= pb.min(axis=0)) & (pb.max(axis=0) >= pa.min(axis=0))):
+                out[i] = out[j] = True
+    return out

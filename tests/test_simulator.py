@@ -349,3 +349,36 @@ def test_agents_brake_to_a_stop_at_the_end_of_their_path(accel: float | None) ->
         decel = -np.diff(v) / 1e-3
         assert decel.max() == pytest.approx(brake, rel=1e-6)  # never a dead stop from speed
         assert s[-1] == pytest.approx(trajectory.length_m) and v[-1] == 0.0
+
+
+def test_colliding_agents_are_those_whose_footprints_intersect() -> None:
+    from simulator.motion import colliding
+
+    scene = Scene.model_validate(
+        {
+            "name": "crash",
+            "sensors": [{"position_m": [0, 0, 2.0]}],
+            "agents": [
+                {"id": "car", "kind": "car", "path_m": [[0, 0], [40, 0]], "speed_mps": {"mean": 5.0}},
+                {
+                    "id": "ped",
+                    "kind": "pedestrian",
+                    "path_m": [[10, -3], [10, 5]],
+                    "speed_mps": {"mean": 1.0},
+                },
+                {
+                    "id": "far",
+                    "kind": "pedestrian",
+                    "path_m": [[-10, -5], [-10, 5]],
+                    "speed_mps": {"mean": 1.0},
+                },
+            ],
+        }
+    )
+    trajectories = trial(scene, 1)
+    # the car (x = 5 t ± 2.25, y = ±0.9) spans the walker's x = 10 ± 0.25 from 1.5 s to 2.5 s; the
+    # walker is at y = -3 + t (± 0.25)
+    assert colliding(trajectories, 1.0, scene.ground).tolist() == [False, False, False]  # car not there yet
+    assert colliding(trajectories, 1.6, scene.ground).tolist() == [False, False, False]  # y = -1.4: beside
+    assert colliding(trajectories, 2.3, scene.ground).tolist() == [True, True, False]  # y = -0.7: inside
+    assert colliding(trajectories, 2.8, scene.ground).tolist() == [False, False, False]  # car gone past

@@ -30,11 +30,14 @@ class NoiseSettings:
     sigma_m: float
 
 
-# μ per 0.1 s is acceleration × 0.1 s: about 1 m/s² for a pedestrian, 2 for a cyclist, 3 for a car
+# μ per 0.1 s is acceleration × 0.1 s: about 1 m/s² for a pedestrian, 2 for a cyclist, 4.5 for a car (a
+# 10 m radius turn at 6.5 m/s is 4.2 m/s² sideways). σ is the detector's accuracy (the paper: "determined
+# by the accuracy of the positioning sensor"): `arcas eval-detection` centre errors are 0.05 m at the
+# median; a car's box, completed from one or two faces, is off more often than a pedestrian's.
 DEFAULT_NOISE = {
     "pedestrian": NoiseSettings(0.02, 0.1, 0.12),
     "cyclist": NoiseSettings(0.03, 0.2, 0.15),
-    "car": NoiseSettings(0.05, 0.3, 0.25),
+    "car": NoiseSettings(0.05, 0.45, 0.15),
     "unknown": NoiseSettings(0.05, 0.3, 0.2),
 }
 
@@ -108,6 +111,9 @@ class Tracker:
             lam, mu, sigma = self._noise(live)
             x, p = kalman.predict(x0, p0, t_ref - t0, lam, mu)
             s = kalman.innovation(x, p, sigma)
+            # each detection is compared at its own time, up to half a revolution from t_ref: the gate
+            # widens by the velocity's uncertainty over that (a new track's velocity is barely known)
+            s = s + float(np.max(np.abs(t_det - t_ref))) ** 2 * p[:, 3:, 3:]
             pairs, unmatched_tracks, unmatched_dets = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref)
         else:
             pairs, unmatched_tracks, unmatched_dets = [], list(range(len(live))), list(range(len(dets)))
