@@ -262,3 +262,25 @@ def test_a_track_seen_twice_does_not_coast_as_long_as_an_established_one() -> No
             assert sorted(t.hits for t in tracker.tracks if tracker.state_of(t) != "tentative") == [2, 20]
     # 1 s after its last hit the walker still coasts; the blip, seen twice, went within 0.3 s
     assert [t.hits for t in tracker.tracks] == [20]
+
+
+def test_a_confirmed_track_reacquires_its_object_outside_the_gate() -> None:
+    """A walker seen again after a short occlusion 0.75 m to the side of where its track coasted (its
+    partly seen centre had pulled the velocity aside): outside the 99 % gate, still the same walker."""
+    from services.tracker.core import TrackerSettingsCore
+
+    def walk(settings: TrackerSettingsCore | None) -> set[int]:
+        tracker = Tracker(settings)
+        ids = set()
+        for k in range(30):
+            hidden = 15 <= k < 18
+            side = 0.75 if k >= 18 else 0.0
+            listed = tracker.update(dets(0.1 * k, [] if hidden else [(1.3 * 0.1 * k, 5.0 + side)]))
+            if k >= 18:
+                ids |= {t.track_id for t in listed.tracks if t.state != "tentative"}
+        return ids
+
+    assert len(walk(TrackerSettingsCore(reacquire_m=0.0))) >= 1 and walk(
+        TrackerSettingsCore(reacquire_m=0.0)
+    ) != {1}
+    assert walk(None) == {1}

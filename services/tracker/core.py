@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from services.tracker import kalman
 from services.tracker.association import associate
@@ -49,6 +50,7 @@ class TrackerSettingsCore:
     coast_after_s: float = 0.15
     max_coast_s: float = 1.5
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
+    reacquire_m: float = 0.8  # a confirmed track outside every gate still takes a free detection this near
     tentative_timeout_s: float = 0.25
     initial_velocity_sd_mps: float = 3.0
     noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
@@ -115,6 +117,11 @@ class Tracker:
             # widens by the velocity's uncertainty over that (a new track's velocity is barely known)
             s = s + float(np.max(np.abs(t_det - t_ref))) ** 2 * p[:, 3:, 3:]
             pairs, unmatched_tracks, unmatched_dets = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref)
+            if unmatched_tracks and unmatched_dets:
+                more = self._reacquire(live, unmatched_tracks, unmatched_dets, x, z, t_det - t_ref)
+                pairs += more
+                unmatched_tracks = [i for i in unmatched_tracks if i not in {a for a, _ in more}]
+                unmatched_dets = [j for j in unmatched_dets if j not in {b for _, b in more}]
         else:
             pairs, unmatched_tracks, unmatched_dets = [], list(range(len(live))), list(range(len(dets)))
         if pairs:
@@ -130,6 +137,28 @@ class Tracker:
             self._birth(dets[j], z[j], float(t_det[j]))
         self._prune(t_ref)
         return self.track_list(t_ref, [detections.sensor_id])
+
+    def _reacquire(
+        self,
+        live: list[_Track],
+        tracks: list[int],
+        dets: list[int],
+        x: np.ndarray,
+        z: np.ndarray,
+        dt: np.ndarray,
+    ) -> list[tuple[int, int]]:
+        """Second chance for confirmed tracks the gate left alone: an object coming out from behind
+        something was seen in part before (its centre, then its velocity, pulled aside), and its track
+        coasts a few decimetres off with a covariance that grew too little to gate it. Within
+        ``reacquire_m`` in the ground plane, and only detections no other track took."""
+        confirmed = [i for i in tracks if live[i].confirmed]
+        if not confirmed:
+            return []
+        predicted = x[confirmed][:, None, :2] + x[confirmed][:, None, 3:5] * dt[dets][None, :, None]
+        d = np.linalg.norm(z[dets][None, :, :2] - predicted, axis=2)
+        reach = self.settings.reacquire_m
+        rows, cols = linear_sum_assignment(np.where(d <= reach, d, 1e6))
+        return [(confirmed[r], dets[c]) for r, c in zip(rows, cols, strict=True) if d[r, c] <= reach]
 
     def _hit(self, track: _Track, det: Detection, x: np.ndarray, p: np.ndarray, t: float) -> None:
         track.x, track.p, track.t = x, p, t
