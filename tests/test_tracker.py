@@ -107,6 +107,18 @@ def test_the_unvalidated_track_list_is_a_valid_message_and_survives_the_wire() -
         assert a.track_id == b.track_id and a.state == b.state and a.object_class == b.object_class
         assert a.position_m == b.position_m and a.box == b.box
         assert np.array_equal(a.covariance, b.covariance)
+    # filled directly, each object is what model_construct makes of the same fields
+    from shared.schemas import Box, Track
+
+    for track in built.tracks:
+        fields = {name: getattr(track, name) for name in Track.model_fields}
+        slow = Track.model_construct(**fields)
+        assert (
+            slow.model_fields_set == track.model_fields_set and slow.__dict__.keys() == track.__dict__.keys()
+        )
+        assert slow.model_dump_json() == track.model_dump_json()
+        box = Box.model_construct(**track.box.model_dump())
+        assert box == track.box and box.model_fields_set == track.box.model_fields_set
 
 
 def test_a_target_occluded_for_1_s_keeps_its_id() -> None:
@@ -210,7 +222,7 @@ def test_bench_tracker_times_the_update_and_its_track_list() -> None:
 
     result = run(targets=10, updates=20)
     assert result["tracks"] == 10 and result["updates"] == 20
-    assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0
+    assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0 and result["apply_p50_ms"] > 0
 
 
 def test_each_detection_is_applied_at_its_own_firing_time() -> None:

@@ -1,8 +1,13 @@
-"""Tracker update time: 50 confirmed tracks and 50 detections per update, p50 / p90 on one core."""
+"""Tracker update time: 50 confirmed tracks and 50 detections per update, p50 / p90 on one core.
+
+``p50_ms`` is the whole ``Tracker.update`` (what the service calls per detection list); it is timed
+again in its two parts, ``apply_p50_ms`` (filter, association, lifecycle) and ``track_list_p50_ms``
+(building the published 50-track message), each on the same lists in the same run."""
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from collections.abc import Sequence
@@ -41,14 +46,19 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
     lists = [_detections(k * 0.1, start + velocity * k * 0.1, rng) for k in range(updates + 10)]
     for dl in lists[:10]:  # confirm every track first
         tracker.update(dl)
-    times, message_times = [], []
+    # the same run twice from the same state: whole updates, then each update in its two parts
+    twin = copy.deepcopy(tracker)
+    times, apply_times, message_times = [], [], []
     for dl in lists[10:]:
         started = time.perf_counter()
-        out = tracker.update(dl)
+        tracker.update(dl)
         times.append((time.perf_counter() - started) * 1e3)
-        # the part of an update that builds the published track list, timed again on its own
+    for dl in lists[10:]:
         started = time.perf_counter()
-        tracker.track_list(out.stamp_s, out.sensors)
+        stamp = twin.apply(dl)
+        apply_times.append((time.perf_counter() - started) * 1e3)
+        started = time.perf_counter()
+        twin.track_list(stamp, [dl.sensor_id])
         message_times.append((time.perf_counter() - started) * 1e3)
     return {
         "tracks": len(tracker.tracks),
@@ -56,6 +66,8 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         "updates": updates,
         "p50_ms": round(float(np.percentile(times, 50)), 3),
         "p90_ms": round(float(np.percentile(times, 90)), 3),
+        "apply_p50_ms": round(float(np.percentile(apply_times, 50)), 3),
+        "apply_p90_ms": round(float(np.percentile(apply_times, 90)), 3),
         "track_list_p50_ms": round(float(np.percentile(message_times, 50)), 3),
     }
 

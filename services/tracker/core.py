@@ -6,6 +6,10 @@ tracks. Because tracks are predicted to each list's time, sensors whose revoluti
 update one track set without duplicates. A track's state follows from its history in time (so the
 number of sensors does not matter): tentative until ``confirm_hits`` hits within ``confirm_window_s``,
 confirmed, coasting when not seen for ``coast_after_s``, deleted after ``max_coast_s``.
+
+The track set is held as arrays, one row per track (state, covariance, times, hits, class votes, box),
+so that an update is a handful of batched numpy operations whatever the number of tracks; only the
+published message is built per track.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from scipy.optimize import linear_sum_assignment
 
 from services.tracker import kalman
 from services.tracker.association import associate
-from shared.schemas import Box, Detection, DetectionList, Track, TrackList
+from shared.schemas import Box, DetectionList, Track, TrackList, construct_all
 
 CLASSES = ("pedestrian", "cyclist", "car", "unknown")
 
@@ -56,203 +60,274 @@ class TrackerSettingsCore:
     noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
 
 
-@dataclass
-class _Track:
+@dataclass(frozen=True)
+class TrackView:
+    """One track as the core holds it (a copy): for status, tests and tools."""
+
     track_id: int
-    x: np.ndarray  # (6,)
+    x: np.ndarray  # (6,) at time t
     p: np.ndarray  # (6, 6)
-    t: float  # time of x, p
+    t: float
     born_s: float
     last_hit_s: float
-    hits: int = 1
-    misses: int = 0
-    confirmed: bool = False
-    hit_times: list[float] = field(default_factory=list)
-    class_votes: np.ndarray = field(default_factory=lambda: np.zeros(len(CLASSES)))
-    size: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    yaw: float = 0.0
-    class_index: int = len(CLASSES) - 1  # argmax of class_votes, kept as the votes change
+    hits: int
+    misses: int
+    confirmed: bool
+    object_class: str
 
-    @property
-    def object_class(self) -> str:
-        return CLASSES[self.class_index]
+
+_NO_TIME = -np.inf
+
+
+@dataclass(frozen=True)
+class _Measured:
+    """What a detection list says besides the centres, one row per detection."""
+
+    cls: np.ndarray  # class index
+    weight: np.ndarray  # its class vote
+    size: np.ndarray  # (D, 3) box size
+    yaw: np.ndarray
+
+    def take(self, rows: np.ndarray) -> _Measured:
+        return _Measured(self.cls[rows], self.weight[rows], self.size[rows], self.yaw[rows])
 
 
 class Tracker:
     def __init__(self, settings: TrackerSettingsCore | None = None) -> None:
         self.settings = settings or TrackerSettingsCore()
-        self.tracks: list[_Track] = []
+        s = self.settings
+        noise = [s.noise[c] for c in CLASSES]
+        self._lam = np.array([n.lam_m for n in noise])  # per class index
+        self._mu = np.array([n.mu_mps for n in noise])
+        self._sigma = np.array([n.sigma_m for n in noise])
+        self._class_index = {c: i for i, c in enumerate(CLASSES)}
+        k = max(1, s.confirm_hits)
+        # one row per track
+        self.ids = np.empty(0, np.int64)
+        self.x = np.empty((0, 6))
+        self.p = np.empty((0, 6, 6))
+        self.t = np.empty(0)  # time of x, p
+        self.born_s = np.empty(0)
+        self.last_hit_s = np.empty(0)
+        self.hits = np.empty(0, np.int64)
+        self.misses = np.empty(0, np.int64)
+        self.confirmed = np.empty(0, bool)
+        self.recent_hits = np.empty((0, k))  # the last confirm_hits hit times, oldest first
+        self.votes = np.empty((0, len(CLASSES)))  # decaying class votes
+        self.cls = np.empty(0, np.int64)  # argmax of votes
+        self.size = np.empty((0, 3))
+        self.yaw = np.empty(0)
         self._next_id = 1
         self.now_s = 0.0
 
-    def _noise(self, tracks: list[_Track]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = [self.settings.noise[t.object_class] for t in tracks]
-        return (
-            np.array([a.lam_m for a in n]),
-            np.array([a.mu_mps for a in n]),
-            np.array([a.sigma_m for a in n]),
-        )
+    @property
+    def tracks(self) -> list[TrackView]:
+        return [
+            TrackView(
+                int(self.ids[i]),
+                self.x[i].copy(),
+                self.p[i].copy(),
+                float(self.t[i]),
+                float(self.born_s[i]),
+                float(self.last_hit_s[i]),
+                int(self.hits[i]),
+                int(self.misses[i]),
+                bool(self.confirmed[i]),
+                CLASSES[self.cls[i]],
+            )
+            for i in range(len(self.ids))
+        ]
 
     def update(self, detections: DetectionList) -> TrackList:
-        """Apply one detection list and return all tracks, stamped at the detections' mean firing time.
+        """Apply one detection list and return all tracks, stamped at the detections' mean firing time."""
+        return self.track_list(self.apply(detections), [detections.sensor_id])
+
+    def apply(self, detections: DetectionList) -> float:
+        """Apply one detection list to the track set; the time the updated states describe.
 
         Each detection is applied at its own time (the list's stamp plus its ``time_offset_s``): one
         revolution takes 0.1 s, so a car at 10 m/s seen at the start of the turn and one seen at the end
         are 0.5 m apart in time-shift alone. Association compares each detection with every track
         predicted to that detection's time."""
         dets = detections.detections
-        t_det = detections.stamp_s + np.array([d.time_offset_s for d in dets], np.float64)
+        # one pass over the detections: time offset, centre, size, yaw, vote weight
+        rows = np.array(
+            [
+                (d.time_offset_s, *d.box.center_m, *d.box.size_m, d.box.yaw_rad, d.class_confidence)
+                for d in dets
+            ],
+            np.float64,
+        ).reshape(-1, 9)
+        t_det = detections.stamp_s + rows[:, 0]
+        z = rows[:, 1:4]
+        measured = _Measured(
+            np.array([self._class_index[d.object_class] for d in dets], np.int64),
+            np.maximum(rows[:, 8], 0.05),
+            rows[:, 4:7],
+            rows[:, 7],
+        )
         t_ref = float(t_det.mean()) if dets else detections.stamp_s + 0.05
         self.now_s = max(self.now_s, t_ref)
-        live = self.tracks
-        z = np.array([d.box.center_m for d in dets], np.float64).reshape(-1, 3)
-        if live and dets:
-            x0 = np.stack([t.x for t in live])
-            p0 = np.stack([t.p for t in live])
-            t0 = np.array([t.t for t in live])
-            lam, mu, sigma = self._noise(live)
-            x, p = kalman.predict(x0, p0, t_ref - t0, lam, mu)
+        n = len(self.ids)
+        if n and dets:
+            lam, mu, sigma = self._lam[self.cls], self._mu[self.cls], self._sigma[self.cls]
+            x, p = kalman.predict(self.x, self.p, t_ref - self.t, lam, mu)
             s = kalman.innovation(x, p, sigma)
             # each detection is compared at its own time, up to half a revolution from t_ref: the gate
             # widens by the velocity's uncertainty over that (a new track's velocity is barely known)
             s = s + float(np.max(np.abs(t_det - t_ref))) ** 2 * p[:, 3:, 3:]
-            pairs, unmatched_tracks, unmatched_dets = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref)
-            if unmatched_tracks and unmatched_dets:
-                more = self._reacquire(live, unmatched_tracks, unmatched_dets, x, z, t_det - t_ref)
-                pairs += more
-                unmatched_tracks = [i for i in unmatched_tracks if i not in {a for a, _ in more}]
-                unmatched_dets = [j for j in unmatched_dets if j not in {b for _, b in more}]
+            idx_t, idx_d, free_t, free_d = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref)
+            if len(free_t) and len(free_d):
+                more_t, more_d = self._reacquire(free_t, free_d, x, z, t_det - t_ref)
+                if len(more_t):
+                    idx_t, idx_d = np.concatenate([idx_t, more_t]), np.concatenate([idx_d, more_d])
+                    free_t, free_d = np.setdiff1d(free_t, more_t), np.setdiff1d(free_d, more_d)
+            if len(idx_t):
+                xp, pp = kalman.predict(
+                    self.x[idx_t], self.p[idx_t], t_det[idx_d] - self.t[idx_t], lam[idx_t], mu[idx_t]
+                )
+                xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
+                self._hit(idx_t, measured.take(idx_d), xu, pu, t_det[idx_d])
+            self.misses[free_t] += 1
         else:
-            pairs, unmatched_tracks, unmatched_dets = [], list(range(len(live))), list(range(len(dets)))
-        if pairs:
-            idx_t = np.array([i for i, _ in pairs])
-            idx_d = np.array([j for _, j in pairs])
-            xp, pp = kalman.predict(x0[idx_t], p0[idx_t], t_det[idx_d] - t0[idx_t], lam[idx_t], mu[idx_t])
-            xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
-            for i, j, xi, pi in zip(idx_t, idx_d, xu, pu, strict=True):
-                self._hit(live[i], dets[j], xi, pi, float(t_det[j]))
-        for i in unmatched_tracks:
-            live[i].misses += 1
-        for j in unmatched_dets:
-            self._birth(dets[j], z[j], float(t_det[j]))
+            free_d = np.arange(len(dets))
+            self.misses += 1
+        if len(free_d):
+            self._birth(measured.take(free_d), z[free_d], t_det[free_d])
         self._prune(t_ref)
-        return self.track_list(t_ref, [detections.sensor_id])
+        return t_ref
 
     def _reacquire(
-        self,
-        live: list[_Track],
-        tracks: list[int],
-        dets: list[int],
-        x: np.ndarray,
-        z: np.ndarray,
-        dt: np.ndarray,
-    ) -> list[tuple[int, int]]:
+        self, tracks: np.ndarray, dets: np.ndarray, x: np.ndarray, z: np.ndarray, dt: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Second chance for confirmed tracks the gate left alone: an object coming out from behind
         something was seen in part before (its centre, then its velocity, pulled aside), and its track
         coasts a few decimetres off with a covariance that grew too little to gate it. Within
         ``reacquire_m`` in the ground plane, and only detections no other track took."""
-        confirmed = [i for i in tracks if live[i].confirmed]
-        if not confirmed:
-            return []
+        confirmed = tracks[self.confirmed[tracks]]
+        if not len(confirmed):
+            return confirmed, confirmed
         predicted = x[confirmed][:, None, :2] + x[confirmed][:, None, 3:5] * dt[dets][None, :, None]
         d = np.linalg.norm(z[dets][None, :, :2] - predicted, axis=2)
         reach = self.settings.reacquire_m
         rows, cols = linear_sum_assignment(np.where(d <= reach, d, 1e6))
-        return [(confirmed[r], dets[c]) for r, c in zip(rows, cols, strict=True) if d[r, c] <= reach]
+        near = d[rows, cols] <= reach
+        return confirmed[rows[near]], dets[cols[near]]
 
-    def _hit(self, track: _Track, det: Detection, x: np.ndarray, p: np.ndarray, t: float) -> None:
-        track.x, track.p, track.t = x, p, t
-        track.hits += 1
-        track.misses = 0
-        track.last_hit_s = t
-        track.hit_times = [h for h in track.hit_times if t - h <= self.settings.confirm_window_s] + [t]
-        if len(track.hit_times) >= self.settings.confirm_hits:
-            track.confirmed = True
-        track.class_votes = 0.9 * track.class_votes
-        track.class_votes[CLASSES.index(det.object_class)] += max(det.class_confidence, 0.05)
-        track.class_index = int(track.class_votes.argmax())
-        track.size = 0.8 * track.size + 0.2 * np.asarray(det.box.size_m)
-        track.yaw = det.box.yaw_rad
+    def _hit(self, rows: np.ndarray, det: _Measured, x: np.ndarray, p: np.ndarray, t: np.ndarray) -> None:
+        self.x[rows], self.p[rows], self.t[rows] = x, p, t
+        self.hits[rows] += 1
+        self.misses[rows] = 0
+        self.last_hit_s[rows] = t
+        recent = np.concatenate([self.recent_hits[rows, 1:], t[:, None]], axis=1)
+        self.recent_hits[rows] = recent
+        self.confirmed[rows] |= t - recent[:, 0] <= self.settings.confirm_window_s
+        cls, weight, size, yaw = det.cls, det.weight, det.size, det.yaw
+        votes = 0.9 * self.votes[rows]
+        votes[np.arange(len(rows)), cls] += weight
+        self.votes[rows] = votes
+        self.cls[rows] = votes.argmax(axis=1)
+        self.size[rows] = 0.8 * self.size[rows] + 0.2 * size
+        self.yaw[rows] = yaw
 
-    def _birth(self, det: Detection, z: np.ndarray, t: float) -> None:
-        noise = self.settings.noise[det.object_class]
-        p = np.diag([noise.sigma_m**2] * 3 + [self.settings.initial_velocity_sd_mps**2] * 3)
-        track = _Track(
-            self._next_id,
-            np.concatenate([z, np.zeros(3)]),
-            p,
-            t,
-            born_s=t,
-            last_hit_s=t,
-            hit_times=[t],
-            size=np.asarray(det.box.size_m, np.float64),
-            yaw=det.box.yaw_rad,
-        )
-        track.class_index = CLASSES.index(det.object_class)
-        track.class_votes[track.class_index] = max(det.class_confidence, 0.05)
-        self._next_id += 1
-        self.tracks.append(track)
+    def _birth(self, det: _Measured, z: np.ndarray, t: np.ndarray) -> None:
+        m = len(t)
+        cls, weight, size, yaw = det.cls, det.weight, det.size, det.yaw
+        p = np.zeros((m, 6, 6))
+        idx = np.arange(3)
+        p[:, idx, idx] = (self._sigma[cls] ** 2)[:, None]
+        p[:, idx + 3, idx + 3] = self.settings.initial_velocity_sd_mps**2
+        votes = np.zeros((m, len(CLASSES)))
+        votes[np.arange(m), cls] = weight
+        recent = np.full((m, self.recent_hits.shape[1]), _NO_TIME)
+        recent[:, -1] = t
+        self.ids = np.concatenate([self.ids, self._next_id + np.arange(m)])
+        self._next_id += m
+        self.x = np.concatenate([self.x, np.hstack([z, np.zeros((m, 3))])])
+        self.p = np.concatenate([self.p, p])
+        self.t = np.concatenate([self.t, t])
+        self.born_s = np.concatenate([self.born_s, t])
+        self.last_hit_s = np.concatenate([self.last_hit_s, t])
+        self.hits = np.concatenate([self.hits, np.ones(m, np.int64)])
+        self.misses = np.concatenate([self.misses, np.zeros(m, np.int64)])
+        self.confirmed = np.concatenate([self.confirmed, self.settings.confirm_hits <= 1 + np.zeros(m, bool)])
+        self.recent_hits = np.concatenate([self.recent_hits, recent])
+        self.votes = np.concatenate([self.votes, votes])
+        self.cls = np.concatenate([self.cls, cls])
+        self.size = np.concatenate([self.size, size])
+        self.yaw = np.concatenate([self.yaw, yaw])
 
     def _prune(self, now: float) -> None:
         s = self.settings
-        self.tracks = [
-            t
-            for t in self.tracks
-            if not (
-                (not t.confirmed and now - t.last_hit_s > s.tentative_timeout_s)
-                or (t.confirmed and now - t.last_hit_s > min(s.max_coast_s, s.coast_per_hit_s * t.hits))
-            )
-        ]
+        unseen = now - self.last_hit_s
+        gone = np.where(
+            self.confirmed,
+            unseen > np.minimum(s.max_coast_s, s.coast_per_hit_s * self.hits),
+            unseen > s.tentative_timeout_s,
+        )
+        if gone.any():
+            keep = ~gone
+            for name in (
+                "ids", "x", "p", "t", "born_s", "last_hit_s", "hits", "misses", "confirmed", "recent_hits",
+                "votes", "cls", "size", "yaw",
+            ):  # fmt: skip
+                setattr(self, name, getattr(self, name)[keep])
 
-    def state_of(self, track: _Track) -> str:
+    def _states(self) -> np.ndarray:
+        coasting = self.now_s - self.last_hit_s > self.settings.coast_after_s
+        return np.where(self.confirmed, np.where(coasting, "coasting", "confirmed"), "tentative")
+
+    def state_of(self, track: TrackView) -> str:
         if not track.confirmed:
             return "tentative"
         return "coasting" if self.now_s - track.last_hit_s > self.settings.coast_after_s else "confirmed"
 
     def predict(self, track_id: int, t: float) -> np.ndarray:
         """A track's position at time ``t`` (latency compensation): x + v (t − t_k)."""
-        for track in self.tracks:
-            if track.track_id == track_id:
-                return track.x[:3] + track.x[3:] * (t - track.t)
-        raise KeyError(f"no track {track_id}")
+        row = np.nonzero(self.ids == track_id)[0]
+        if not len(row):
+            raise KeyError(f"no track {track_id}")
+        i = int(row[0])
+        return np.asarray(self.x[i, :3] + self.x[i, 3:] * (t - self.t[i]))
 
     def track_list(self, stamp_s: float, sensors: list[str]) -> TrackList:
-        """Every track as a message. Built unvalidated (``model_construct``): each field is made here,
-        of the declared type, from validated detections — validating 50 tracks cost 1 ms per update,
-        more than the filter; ``tests/test_tracker.py`` checks the output validates."""
+        """Every track as a message, its state moved on to ``stamp_s`` (each was last updated at its own
+        detection's time). Built unvalidated (``model_construct``): each field is made here, of the
+        declared type, from validated detections — validating 50 tracks cost 1 ms per update, more than
+        the filter; ``tests/test_tracker.py`` checks the output validates. Every field is set, so the
+        objects are filled directly (``construct_all``)."""
+        if not len(self.ids):
+            return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=[], sensors=sensors)
+        xs, ps = kalman.predict(self.x, self.p, stamp_s - self.t, self._lam[self.cls], self._mu[self.cls])
+        moving = np.hypot(xs[:, 3], xs[:, 4]) > 0.5
+        yaws = np.where(moving, np.arctan2(xs[:, 4], xs[:, 3]), self.yaw).tolist()
+        total = self.votes.sum(axis=1)
+        best = self.votes[np.arange(len(self.ids)), self.cls]
+        confidence = np.divide(best, total, out=np.zeros_like(total), where=total > 0).tolist()
+        ages = np.maximum(0.0, self.now_s - self.born_s).tolist()
+        states = self._states().tolist()
+        ids, classes, hits, misses = (
+            self.ids.tolist(),
+            self.cls.tolist(),
+            self.hits.tolist(),
+            self.misses.tolist(),
+        )
         out = []
-        if self.tracks:  # every state moved on to the list's stamp (each was last updated at its own time)
-            lam, mu, _ = self._noise(self.tracks)
-            xs, ps = kalman.predict(
-                np.stack([t.x for t in self.tracks]),
-                np.stack([t.p for t in self.tracks]),
-                stamp_s - np.array([t.t for t in self.tracks]),
-                lam,
-                mu,
-            )
-        for t, x_arr, cov in zip(
-            self.tracks, xs if self.tracks else [], ps if self.tracks else [], strict=True
-        ):
-            x = x_arr.tolist()
-            speed = float(np.hypot(x[3], x[4]))
-            yaw = float(np.arctan2(x[4], x[3])) if speed > 0.5 else t.yaw
-            votes = t.class_votes
-            total = float(votes.sum())
-            best = t.class_index
+        for i, (x, size) in enumerate(zip(xs.tolist(), self.size.tolist(), strict=True)):
             position = (x[0], x[1], x[2])
-            out.append(
-                Track.model_construct(
-                    track_id=t.track_id,
-                    state=self.state_of(t),
-                    object_class=CLASSES[best],
-                    class_confidence=float(votes[best]) / total if total else 0.0,
-                    position_m=position,
-                    velocity_mps=(x[3], x[4], x[5]),
-                    covariance=cov,
-                    box=Box.model_construct(center_m=position, size_m=tuple(t.size.tolist()), yaw_rad=yaw),
-                    age_s=max(0.0, self.now_s - t.born_s),
-                    hits=t.hits,
-                    misses=t.misses,
-                )
-            )
+            box = {"center_m": position, "size_m": tuple(size), "yaw_rad": yaws[i]}
+            track = {
+                "track_id": ids[i],
+                "state": states[i],
+                "object_class": CLASSES[classes[i]],
+                "class_confidence": confidence[i],
+                "position_m": position,
+                "velocity_mps": (x[3], x[4], x[5]),
+                "covariance": ps[i],
+                "box": construct_all(Box, box),
+                "age_s": ages[i],
+                "hits": hits[i],
+                "misses": misses[i],
+            }
+            out.append(construct_all(Track, track))
         return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)

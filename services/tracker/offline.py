@@ -12,8 +12,8 @@ from shared.schemas import DetectionList, PointCloud, TrackList
 
 class Perception:
     def __init__(self, detector: Detector | None = None, tracker: Tracker | None = None) -> None:
-        self.detector = detector or Detector()
-        self.tracker = tracker or Tracker()
+        self.detector = detector if detector is not None else Detector()
+        self.tracker = tracker if tracker is not None else Tracker()
         self.tracks: TrackList | None = None
 
     def __call__(self, cloud: PointCloud) -> tuple[DetectionList, TrackList]:

@@ -4,7 +4,7 @@ Import message classes from here; ``decode(payload)`` turns any ARCAS payload ba
 """
 
 from shared.schemas.arrays import Array
-from shared.schemas.base import REGISTRY, Message
+from shared.schemas.base import REGISTRY, Message, construct_all
 from shared.schemas.codec import decode, encode, zenoh_encoding_string
 from shared.schemas.geometry import IDENTITY_QUAT, Pose, Quat, Vec3
 from shared.schemas.headset import (
@@ -54,6 +54,7 @@ __all__ = [
     "TrackList",
     "TransformQuality",
     "Vec3",
+    "construct_all",
     "decode",
     "encode",
     "zenoh_encoding_string",
