@@ -2,7 +2,9 @@
 
 ``p50_ms`` is the whole ``Tracker.update`` (what the service calls per detection list); it is timed
 again in its two parts, ``apply_p50_ms`` (filter, association, lifecycle) and ``track_list_p50_ms``
-(building the published 50-track message), each on the same lists in the same run."""
+(building the published 50-track message), each on the same lists in the same run. Baseline, in the
+same run: the filter step (predict + update of all 50 tracks) batched, ``filter_p50_ms``, against the
+same step one track at a time, ``filter_per_track_p50_ms``."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from services.tracker import kalman
 from services.tracker.core import Tracker
 from shared.schemas import Box, Detection, DetectionList
 
@@ -60,6 +63,7 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         started = time.perf_counter()
         twin.track_list(stamp, [dl.sensor_id])
         message_times.append((time.perf_counter() - started) * 1e3)
+    batched, per_track = _filter_step_times(twin)
     return {
         "tracks": len(tracker.tracks),
         "detections": targets,
@@ -69,7 +73,31 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         "apply_p50_ms": round(float(np.percentile(apply_times, 50)), 3),
         "apply_p90_ms": round(float(np.percentile(apply_times, 90)), 3),
         "track_list_p50_ms": round(float(np.percentile(message_times, 50)), 3),
+        "filter_p50_ms": round(float(np.percentile(batched, 50)), 3),
+        "filter_per_track_p50_ms": round(float(np.percentile(per_track, 50)), 3),
     }
+
+
+def _filter_step_times(tracker: Tracker, rounds: int = 200) -> tuple[list[float], list[float]]:
+    """The Kalman predict + update of every track: batched as the tracker does it, and the textbook
+    way, one track at a time (the baseline), alternating on the same states."""
+    x, p = tracker.x, tracker.p
+    n = len(x)
+    dt, lam, mu, sigma = np.full(n, 0.1), np.full(n, 0.02), np.full(n, 0.1), np.full(n, 0.12)
+    z = x[:, :3] + 0.05
+    batched, per_track = [], []
+    for _ in range(rounds):
+        started = time.perf_counter()
+        xp, pp = kalman.predict(x, p, dt, lam, mu)
+        kalman.update(xp, pp, z, sigma)
+        batched.append((time.perf_counter() - started) * 1e3)
+        started = time.perf_counter()
+        for i in range(n):
+            one = slice(i, i + 1)
+            xp, pp = kalman.predict(x[one], p[one], dt[one], lam[one], mu[one])
+            kalman.update(xp, pp, z[one], sigma[one])
+        per_track.append((time.perf_counter() - started) * 1e3)
+    return batched, per_track
 
 
 def main(argv: Sequence[str] | None = None) -> int:
