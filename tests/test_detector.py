@@ -50,11 +50,13 @@ def _near(detections: DetectionList, xy: tuple[float, float], within: float = 1.
     ]
 
 
-def test_paper_scene_meets_the_targets() -> None:
-    score = evaluate_seed(load_scene("ped_scooter"), 1, 15.0).summary()
+@pytest.mark.parametrize("scene", ["ped_scooter", "ped_vehicle", "busy"])
+def test_simulated_scenes_meet_the_targets(scene: str) -> None:
+    score = evaluate_seed(load_scene(scene), 1, 15.0).summary()
     assert score["recall"] >= 0.98 and score["precision"] >= 0.98
     assert score["center_error_m"] <= 0.2
     assert score["class_accuracy"]["pedestrian"] >= 0.9
+    assert score["class_accuracy"].get("car", 1.0) >= 0.9
 
 
 def test_static_structure_never_becomes_a_detection_after_learning() -> None:
