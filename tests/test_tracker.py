@@ -296,3 +296,17 @@ def test_a_confirmed_track_reacquires_its_object_outside_the_gate() -> None:
         TrackerSettingsCore(reacquire_m=0.0)
     ) != {1}
     assert walk(None) == {1}
+
+
+def test_a_tentative_track_takes_detections_of_its_own_class_only() -> None:
+    """A car's first sighting and, next turn, a cyclist half a metre on: a wide young gate must not make
+    them one track (it made a 'car' moving at 18 m/s out of a cyclist beside a car)."""
+    tracker = Tracker()
+    tracker.update(dets(0.0, [(10.0, 0.0)], kind="car"))
+    listed = tracker.update(dets(0.1, [(10.5, 0.0)], kind="cyclist"))
+    assert sorted(t.object_class for t in listed.tracks) == ["car", "cyclist"]
+    confirmed = Tracker()  # once confirmed, a track takes what its gate holds (classes flicker)
+    for k in range(3):
+        confirmed.update(dets(0.1 * k, [(10.0 + 0.5 * k, 0.0)], kind="car"))
+    listed = confirmed.update(dets(0.3, [(11.5, 0.0)], kind="cyclist"))
+    assert len(listed.tracks) == 1 and listed.tracks[0].hits == 4

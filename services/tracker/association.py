@@ -45,14 +45,17 @@ def associate(
     velocity: np.ndarray | None = None,
     dt: np.ndarray | None = None,
     gate: float = GATE_CHI2_3DOF_99,
+    allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(matched tracks, their detections, unmatched tracks, unmatched detections) as index arrays;
-    ``velocity``, ``dt`` as in ``mahalanobis``."""
+    ``velocity``, ``dt`` as in ``mahalanobis``; ``allowed`` (T, D) rules pairs out beyond the gate."""
     n_tracks, n_dets = len(predicted), len(z)
     if n_tracks == 0 or n_dets == 0:
         none = np.empty(0, np.int64)
         return none, none, np.arange(n_tracks), np.arange(n_dets)
     d2 = mahalanobis(predicted, s, z, velocity, dt)
+    if allowed is not None:
+        d2 = np.where(allowed, d2, np.inf)
     # the likelihood cost: d² + ln|S| prefers the confident track when two compete
     cost = d2 + np.log(np.linalg.det(s))[:, None]
     cost = np.where(d2 <= gate, cost, 1e9)

@@ -56,7 +56,12 @@ class TrackerSettingsCore:
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
     reacquire_m: float = 0.8  # a confirmed track outside every gate still takes a free detection this near
     tentative_timeout_s: float = 0.25
-    initial_velocity_sd_mps: float = 3.0
+    # a new track's velocity is unknown: its prior spread is wider for cars (one at 8 m/s is 2.7 σ out on
+    # a 3 m/s prior and took 0.6 s to get its velocity right; 8 m/s let young car tracks take detections
+    # of the cyclist beside them); until it is confirmed a track only takes detections of its own class
+    initial_velocity_sd_mps: dict[str, float] = field(
+        default_factory=lambda: {"pedestrian": 3.0, "cyclist": 3.0, "car": 5.0, "unknown": 3.0}
+    )
     noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
 
 
@@ -101,6 +106,7 @@ class Tracker:
         self._mu = np.array([n.mu_mps for n in noise])
         self._sigma = np.array([n.sigma_m for n in noise])
         self._class_index = {c: i for i, c in enumerate(CLASSES)}
+        self._velocity_sd = np.array([s.initial_velocity_sd_mps[c] for c in CLASSES])
         k = max(1, s.confirm_hits)
         # one row per track
         self.ids = np.empty(0, np.int64)
@@ -176,7 +182,14 @@ class Tracker:
             # each detection is compared at its own time, up to half a revolution from t_ref: the gate
             # widens by the velocity's uncertainty over that (a new track's velocity is barely known)
             s = s + float(np.max(np.abs(t_det - t_ref))) ** 2 * p[:, 3:, 3:]
-            idx_t, idx_d, free_t, free_d = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref)
+            unknown = self._class_index["unknown"]
+            allowed = (
+                self.confirmed[:, None]
+                | (self.cls[:, None] == measured.cls[None, :])
+                | (self.cls[:, None] == unknown)
+                | (measured.cls[None, :] == unknown)
+            )
+            idx_t, idx_d, free_t, free_d = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref, allowed=allowed)
             if len(free_t) and len(free_d):
                 more_t, more_d = self._reacquire(free_t, free_d, x, z, t_det - t_ref)
                 if len(more_t):
@@ -236,7 +249,7 @@ class Tracker:
         p = np.zeros((m, 6, 6))
         idx = np.arange(3)
         p[:, idx, idx] = (self._sigma[cls] ** 2)[:, None]
-        p[:, idx + 3, idx + 3] = self.settings.initial_velocity_sd_mps**2
+        p[:, idx + 3, idx + 3] = (self._velocity_sd[cls] ** 2)[:, None]
         votes = np.zeros((m, len(CLASSES)))
         votes[np.arange(m), cls] = weight
         recent = np.full((m, self.recent_hits.shape[1]), _NO_TIME)
