@@ -292,10 +292,11 @@ def test_a_confirmed_track_reacquires_its_object_outside_the_gate() -> None:
                 ids |= {t.track_id for t in listed.tracks if t.state != "tentative"}
         return ids
 
-    assert len(walk(TrackerSettingsCore(reacquire_m=0.0))) >= 1 and walk(
-        TrackerSettingsCore(reacquire_m=0.0)
-    ) != {1}
+    neither = TrackerSettingsCore(reacquire_m=0.0, stitch_m=0.0)
+    assert walk(neither) != {1}  # a new id
     assert walk(None) == {1}
+    # without the second chance, the new track is stitched onto the old one once it is confirmed
+    assert walk(TrackerSettingsCore(reacquire_m=0.0)) == {1}
 
 
 def test_a_tentative_track_takes_detections_of_its_own_class_only() -> None:

@@ -55,6 +55,7 @@ class TrackerSettingsCore:
     max_coast_s: float = 1.5
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
     reacquire_m: float = 0.8  # a confirmed track outside every gate still takes a free detection this near
+    stitch_m: float = 1.5  # a newly confirmed track this near an unseen confirmed one continues it
     tentative_timeout_s: float = 0.25
     # a new track's velocity is unknown: its prior spread is wider for cars (one at 8 m/s is 2.7 σ out on
     # a 3 m/s prior and took 0.6 s to get its velocity right; 8 m/s let young car tracks take detections
@@ -200,8 +201,11 @@ class Tracker:
                     self.x[idx_t], self.p[idx_t], t_det[idx_d] - self.t[idx_t], lam[idx_t], mu[idx_t]
                 )
                 xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
+                was_confirmed = self.confirmed[idx_t]
                 self._hit(idx_t, measured.take(idx_d), xu, pu, t_det[idx_d])
             self.misses[free_t] += 1
+            if len(idx_t):
+                self._stitch(idx_t[~was_confirmed & self.confirmed[idx_t]], free_t)
         else:
             free_d = np.arange(len(dets))
             self.misses += 1
@@ -209,6 +213,37 @@ class Tracker:
             self._birth(measured.take(free_d), z[free_d], t_det[free_d])
         self._prune(t_ref)
         return t_ref
+
+    def _stitch(self, new: np.ndarray, lost: np.ndarray) -> None:
+        """A track confirmed just now within ``stitch_m`` of a confirmed track that went unseen this
+        turn is that object again, seen after a gap (its old track coasted aside and the first new
+        sightings fell outside its gate): the old track, updated with the new one's position, goes on
+        under its id."""
+        old = lost[self.confirmed[lost]]
+        if not len(new) or not len(old):
+            return
+        ahead = self.x[old, :2] + self.x[old, 3:5] * (self.t[new][:, None] - self.t[old])[..., None]
+        d = np.linalg.norm(ahead - self.x[new, None, :2], axis=2)  # (new, old)
+        rows, cols = linear_sum_assignment(np.where(d <= self.settings.stitch_m, d, 1e6))
+        near = d[rows, cols] <= self.settings.stitch_m
+        taken, keep = new[rows[near]], old[cols[near]]
+        if not len(taken):
+            return
+        # the new track's position is a measurement of the old track (its velocity, from two hits, is not
+        # worth the old one's)
+        cls = self.cls[keep]
+        dt = self.t[taken] - self.t[keep]
+        xp, pp = kalman.predict(self.x[keep], self.p[keep], dt, self._lam[cls], self._mu[cls])
+        self.x[keep], self.p[keep] = kalman.update(xp, pp, self.x[taken, :3], self._sigma[cls])
+        for name in ("t", "last_hit_s", "recent_hits", "size", "yaw"):
+            getattr(self, name)[keep] = getattr(self, name)[taken]
+        self.hits[keep] += self.hits[taken]
+        self.misses[keep] = 0
+        self.votes[keep] += self.votes[taken]
+        self.cls[keep] = self.votes[keep].argmax(axis=1)
+        gone = np.zeros(len(self.ids), bool)
+        gone[taken] = True
+        self._keep(~gone)
 
     def _reacquire(
         self, tracks: np.ndarray, dets: np.ndarray, x: np.ndarray, z: np.ndarray, dt: np.ndarray
@@ -279,12 +314,15 @@ class Tracker:
             unseen > s.tentative_timeout_s,
         )
         if gone.any():
-            keep = ~gone
-            for name in (
-                "ids", "x", "p", "t", "born_s", "last_hit_s", "hits", "misses", "confirmed", "recent_hits",
-                "votes", "cls", "size", "yaw",
-            ):  # fmt: skip
-                setattr(self, name, getattr(self, name)[keep])
+            self._keep(~gone)
+
+    def _keep(self, keep: np.ndarray) -> None:
+        """Only the rows where ``keep`` is true stay."""
+        for name in (
+            "ids", "x", "p", "t", "born_s", "last_hit_s", "hits", "misses", "confirmed", "recent_hits",
+            "votes", "cls", "size", "yaw",
+        ):  # fmt: skip
+            setattr(self, name, getattr(self, name)[keep])
 
     def _states(self) -> np.ndarray:
         coasting = self.now_s - self.last_hit_s > self.settings.coast_after_s
