@@ -488,3 +488,15 @@ def test_a_pedestrian_touching_a_cars_cluster_is_split_off_by_the_two_tracks() -
     # two tracks on one object (overlapping footprints) never split it
     twice = _prior([(20.0, 0.0), (20.3, 0.0)], [0.0, 0.0], [(4.5, 1.8), (4.5, 1.8)], [True, True])
     assert len(_objects_with(side, twice)) == 1
+
+
+def test_a_car_piece_is_completed_towards_its_tracks_prediction_not_just_away_from_the_sensor() -> None:
+    """Only the far 1.5 m of a car's side shows (its near end hidden): growing it away from the sensor
+    would put the car 2.75 m too far; the track's predicted footprint puts it back."""
+    rng = np.random.default_rng(5)
+    piece = np.column_stack(
+        [np.linspace(20.5, 22.0, 40), np.full(40, -0.9) + rng.normal(0, 0.01, 40), rng.uniform(0.3, 1.4, 40)]
+    )
+    (det,) = _objects_with(piece, _prior([(20.0, 0.0)], [0.0], [(4.5, 1.8)], [True]))
+    assert det.object_class == "car"
+    assert det.box.center_m[:2] == pytest.approx((20.0, 0.0), abs=0.05)

@@ -99,17 +99,31 @@ def rectangle_yaw(xy: np.ndarray) -> float:
 KNOWN_CAR_CONFIDENCE = 0.5  # the shape alone did not say car; the track did
 
 
+@dataclass(frozen=True)
+class ExpectedCar:
+    """The car a track says is here, predicted to this revolution."""
+
+    yaw: float
+    length: float
+    width: float
+    center_xy: np.ndarray
+
+
 def fit_box(
     xyz: np.ndarray,
     ground_z: float,
     sensor_xy: np.ndarray,
-    known_car: tuple[float, float, float] | None = None,
+    known_car: ExpectedCar | None = None,
 ) -> FittedBox:
-    """The box and class of one object's points. ``known_car`` = (yaw, length, width) of the car its
-    track says is here (seen end-on it is one face): the box takes that car's axes and size."""
+    """The box and class of one object's points. ``known_car``: the car its track says is here (seen
+    end-on it is one face, partly hidden a piece): the box takes that car's axes and size, placed to hold
+    every point and, along what was not seen, as near the predicted centre as that allows."""
     xy = xyz[:, :2]
     mean = xy.mean(axis=0)
-    yaw = known_car[0] if known_car is not None else rectangle_yaw(xy)
+    yaw = rectangle_yaw(xy)
+    if known_car is not None:  # the faces give the axes; the track says which one is the length
+        turns = np.round((known_car.yaw - yaw) / (np.pi / 2))
+        yaw = yaw + turns * np.pi / 2 if len(xy) >= 3 else known_car.yaw
     rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
     local = (xy - mean) @ rot.T
     lo, hi = local.min(axis=0), local.max(axis=0)
@@ -124,11 +138,16 @@ def fit_box(
             "car",
             max(confidence if object_class == "car" else 0.0, KNOWN_CAR_CONFIDENCE),
         )
-    if object_class == "car":  # grow the visible faces to a whole car, away from the sensor
+    if known_car is not None:  # the track's car, holding every point, as near its prediction as that allows
+        predicted = (known_car.center_xy - mean) @ rot.T
+        for axis, nominal in enumerate((known_car.length, known_car.width)):
+            if nominal > extent[axis]:
+                centre_local[axis] = np.clip(predicted[axis], hi[axis] - nominal / 2, lo[axis] + nominal / 2)
+                extent[axis] = nominal
+        size = np.array([extent[0], extent[1], height])
+    elif object_class == "car":  # grow the visible faces to a whole car, away from the sensor
         to_sensor_local = (sensor_xy - mean) @ rot.T - centre_local
-        axes = np.array([0, 1]) if known_car is not None else np.argsort(-extent)
-        nominals = known_car[1:] if known_car is not None else NOMINAL_CAR
-        for axis, nominal in zip(axes, nominals, strict=True):
+        for axis, nominal in zip(np.argsort(-extent), NOMINAL_CAR, strict=True):
             missing = nominal - extent[axis]
             if missing > 0:
                 centre_local[axis] -= np.sign(to_sensor_local[axis]) * missing / 2

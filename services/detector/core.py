@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from services.detector.background import BackgroundSettings, RangeImageBackground
-from services.detector.boxes import FittedBox, fit_box
+from services.detector.boxes import ExpectedCar, FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
@@ -167,10 +167,12 @@ class Detector:
         boxes: list[FittedBox | None] = [
             fit_box(xyz[m], float(g), origin[:2]) for m, g in zip(members, grounds, strict=True)
         ]
-        expected: list[tuple[float, float, float] | None] = [None] * len(members)
+        expected: list[ExpectedCar | None] = [None] * len(members)
         if prior_distance is not None:  # not a car by its shape, but inside a car's predicted footprint
             for i, (m, g) in enumerate(zip(members, grounds, strict=True)):
                 box = boxes[i]
+                # (a car-shaped cluster keeps its own fit: completing it from the track, too, fed the
+                # constant-velocity prediction's lag in a turn back into the detections)
                 if box is not None and box.object_class != "car":
                     expected[i] = known_car(prior_distance[m], priors)
                     if expected[i] is not None:
@@ -219,7 +221,7 @@ class Detector:
         points: np.ndarray,
         state: SensorState,
         origin: np.ndarray,
-        known: tuple[float, float, float] | None = None,
+        known: ExpectedCar | None = None,
     ) -> FittedBox:
         ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
         return fit_box(points, float(ground), origin[:2], known)
@@ -271,10 +273,10 @@ def _overlapping(priors: Priors, which: np.ndarray) -> bool:
     return bool((d < 0.2).any())
 
 
-def known_car(distance: np.ndarray, priors: Priors) -> tuple[float, float, float] | None:
-    """(yaw, length, width) of the car track whose predicted footprint holds (almost) all these points
-    (within ``CAR_HOLDS_M``: the prediction is a revolution old), unless another established object
-    (a pedestrian behind the car) holds most of them."""
+def known_car(distance: np.ndarray, priors: Priors) -> ExpectedCar | None:
+    """The car track whose predicted footprint holds (almost) all these points (within
+    ``CAR_HOLDS_M``: the prediction is a revolution old), unless another established object (a
+    pedestrian behind the car) holds most of them."""
     held = (distance <= CAR_HOLDS_M).mean(axis=0)
     if ((distance <= TOUCH_M).mean(axis=0)[~priors.is_car] >= 0.5).any():
         return None
@@ -283,4 +285,4 @@ def known_car(distance: np.ndarray, priors: Priors) -> tuple[float, float, float
     if held[best] < 0.9:
         return None
     length, width = priors.length_width[best]
-    return float(priors.yaw[best]), float(length), float(width)
+    return ExpectedCar(float(priors.yaw[best]), float(length), float(width), priors.center_xy[best])
