@@ -1,7 +1,9 @@
 """The detector's pure core: one revolution in, the objects in it out (site frame).
 
 cloud -> site frame (sensor pose) -> background subtraction (range image) -> ground removal (local ground
-grid) -> clustering in the ground plane -> oriented boxes and classes -> the nearest ``max_targets``.
+grid) -> clustering in the ground plane -> parts cut apart by a shadow joined (``occlusion``) ->
+clusters split between established tracks (``priors``) -> oriented boxes and classes (cars the tracks
+know completed from them) -> the nearest ``max_targets``.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from services.detector.boxes import ExpectedCar, FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
-from services.detector.priors import NO_PRIORS, Priors
+from services.detector.priors import NO_PRIORS, Priors, known_car, split_by_priors
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
 
 GROUND_EVERY_FRAMES = 20
@@ -86,7 +88,8 @@ class Detector:
 
     def detect(self, cloud: PointCloud, priors: Priors = NO_PRIORS) -> DetectionList:
         """One revolution's detections; ``priors``: the tracker's established objects predicted to this
-        revolution (``priors.priors_from``), which split merged neighbours and complete cars seen end-on."""
+        revolution (``priors.revolution_priors``), which split merged neighbours and complete cars seen
+        end-on or in part."""
         state = self._state(cloud)
         pts = cloud.points
         x, y, z = pts["x"], pts["y"], pts["z"]
@@ -232,57 +235,3 @@ def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
     dx, dy = point[0] - box.center[0], point[1] - box.center[1]
     along, across = c * dx + s * dy, -s * dx + c * dy
     return bool(abs(along) <= box.size[0] / 2 + margin_m and abs(across) <= box.size[1] / 2 + margin_m)
-
-
-TOUCH_M = 0.3  # a point this close to a predicted footprint may belong to it
-CAR_HOLDS_M = 0.5
-
-
-def split_by_priors(
-    members: list[np.ndarray], distance: np.ndarray, priors: Priors, min_points: int
-) -> list[np.ndarray]:
-    """Clusters touched by two or more established tracks whose footprints do not overlap (a pedestrian
-    beside a car) are split between them, each point to the nearest footprint; points more than 1 m from
-    all of them stay together as something else. ``distance``: (points, priors), from ``Priors``."""
-    out = []
-    for m in members:
-        d = distance[m]
-        touching = np.nonzero((d <= TOUCH_M).sum(axis=0) >= min_points)[0]
-        if len(touching) < 2 or _overlapping(priors, touching):
-            out.append(m)
-            continue
-        owner = touching[np.argmin(d[:, touching], axis=1)]
-        owner = np.where(d[np.arange(len(m)), owner] <= 1.0, owner, -1)
-        groups = [m[owner == k] for k in np.unique(owner)]
-        big = [g for g in groups if len(g) >= min_points]
-        if len(big) < 2:
-            out.append(m)
-            continue
-        small = [g for g in groups if len(g) < min_points]
-        big.sort(key=len, reverse=True)
-        big[0] = np.concatenate([big[0], *small])  # no point is lost
-        out.extend(big)
-    return out
-
-
-def _overlapping(priors: Priors, which: np.ndarray) -> bool:
-    """Whether any two of these footprints overlap (two tracks on one object: not a reason to split)."""
-    sub = Priors(priors.center_xy[which], priors.yaw[which], priors.length_width[which], priors.is_car[which])
-    d = sub.distances(sub.center_xy)  # [i, j]: centre i from footprint j
-    np.fill_diagonal(d, np.inf)
-    return bool((d < 0.2).any())
-
-
-def known_car(distance: np.ndarray, priors: Priors) -> ExpectedCar | None:
-    """The car track whose predicted footprint holds (almost) all these points (within
-    ``CAR_HOLDS_M``: the prediction is a revolution old), unless another established object (a
-    pedestrian behind the car) holds most of them."""
-    held = (distance <= CAR_HOLDS_M).mean(axis=0)
-    if ((distance <= TOUCH_M).mean(axis=0)[~priors.is_car] >= 0.5).any():
-        return None
-    held = np.where(priors.is_car, held, 0.0)
-    best = int(np.argmax(held))
-    if held[best] < 0.9:
-        return None
-    length, width = priors.length_width[best]
-    return ExpectedCar(float(priors.yaw[best]), float(length), float(width), priors.center_xy[best])

@@ -1,8 +1,9 @@
 """What the tracker already knows, fed back to the detector: where each established object should be now.
 
 One revolution cannot tell some things apart that the track's history can:
-- a car driving away seen end-on shows one 1.8 m face, cyclist-sized; its track knows it is a 4.5 m car
-  heading along the beam, so the face is completed to a car behind it, not reported as a cyclist 2 m off;
+- a car driving away seen end-on shows one 1.8 m face, cyclist-sized (and one partly hidden, a piece);
+  its track knows it is a 4.5 m car and where it should be, so the face is completed to that car,
+  not reported as a cyclist 2 m off;
 - a pedestrian a few decimetres from a car joins the car's cluster; the two tracks' predicted footprints
   split the cluster between them again.
 Priors are confirmed tracks predicted to the revolution's time; only established ones (``min_hits``)
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.detector.boxes import ExpectedCar
 from shared.schemas import PointCloud, TrackList
 
 MIN_SPEED_FOR_HEADING_MPS = 1.0  # slower than this the velocity's direction is noise; the box's yaw is kept
@@ -65,3 +67,57 @@ def revolution_priors(tracks: TrackList | None, cloud: PointCloud) -> Priors:
     if tracks is None or not len(cloud.points):
         return NO_PRIORS
     return priors_from(tracks, cloud.stamp_s + 0.5 * float(cloud.points["time_s"][-1]))
+
+
+TOUCH_M = 0.3  # a point this close to a predicted footprint may belong to it
+CAR_HOLDS_M = 0.5
+
+
+def split_by_priors(
+    members: list[np.ndarray], distance: np.ndarray, priors: Priors, min_points: int
+) -> list[np.ndarray]:
+    """Clusters touched by two or more established tracks whose footprints do not overlap (a pedestrian
+    beside a car) are split between them, each point to the nearest footprint; points more than 1 m from
+    all of them stay together as something else. ``distance``: (points, priors), from ``Priors``."""
+    out = []
+    for m in members:
+        d = distance[m]
+        touching = np.nonzero((d <= TOUCH_M).sum(axis=0) >= min_points)[0]
+        if len(touching) < 2 or _overlapping(priors, touching):
+            out.append(m)
+            continue
+        owner = touching[np.argmin(d[:, touching], axis=1)]
+        owner = np.where(d[np.arange(len(m)), owner] <= 1.0, owner, -1)
+        groups = [m[owner == k] for k in np.unique(owner)]
+        big = [g for g in groups if len(g) >= min_points]
+        if len(big) < 2:
+            out.append(m)
+            continue
+        small = [g for g in groups if len(g) < min_points]
+        big.sort(key=len, reverse=True)
+        big[0] = np.concatenate([big[0], *small])  # no point is lost
+        out.extend(big)
+    return out
+
+
+def _overlapping(priors: Priors, which: np.ndarray) -> bool:
+    """Whether any two of these footprints overlap (two tracks on one object: not a reason to split)."""
+    sub = Priors(priors.center_xy[which], priors.yaw[which], priors.length_width[which], priors.is_car[which])
+    d = sub.distances(sub.center_xy)  # [i, j]: centre i from footprint j
+    np.fill_diagonal(d, np.inf)
+    return bool((d < 0.2).any())
+
+
+def known_car(distance: np.ndarray, priors: Priors) -> ExpectedCar | None:
+    """The car track whose predicted footprint holds (almost) all these points (within
+    ``CAR_HOLDS_M``: the prediction is a revolution old), unless another established object (a
+    pedestrian behind the car) holds most of them."""
+    held = (distance <= CAR_HOLDS_M).mean(axis=0)
+    if ((distance <= TOUCH_M).mean(axis=0)[~priors.is_car] >= 0.5).any():
+        return None
+    held = np.where(priors.is_car, held, 0.0)
+    best = int(np.argmax(held))
+    if held[best] < 0.9:
+        return None
+    length, width = priors.length_width[best]
+    return ExpectedCar(float(priors.yaw[best]), float(length), float(width), priors.center_xy[best])
