@@ -1,11 +1,14 @@
 """The tracker's pure core: detection lists in (any sensor, any order of arrival), one fused track set out.
 
-Each detection list is applied at its own time: every track is predicted to it, detections are
-associated (Mahalanobis gate + Hungarian), matched tracks are updated, new detections start tentative
-tracks. Because tracks are predicted to each list's time, sensors whose revolutions are not synchronised
-update one track set without duplicates. A track's state follows from its history in time (so the
-number of sensors does not matter): tentative until ``confirm_hits`` hits within ``confirm_window_s``,
-confirmed, coasting when not seen for ``coast_after_s``, deleted after ``max_coast_s``.
+Each detection is applied at its own firing time: detections are associated with the tracks predicted
+to their times (Mahalanobis gate + Hungarian; a confirmed track outside every gate may still take a
+free detection within ``reacquire_m``), matched tracks are updated, new detections start tentative
+tracks (which take detections of their own class only). Because tracks are predicted to each
+detection's time, sensors whose revolutions are not synchronised update one track set without
+duplicates. A track's state follows from its history in time (so the number of sensors does not
+matter): tentative until ``confirm_hits`` hits within ``confirm_window_s`` (then, if a confirmed track
+went unseen within ``stitch_m``, it continues that one), confirmed, coasting when not seen for
+``coast_after_s``, deleted after ``max_coast_s`` (a young one sooner: ``coast_per_hit_s``).
 
 The track set is held as arrays, one row per track (state, covariance, times, hits, class votes, box),
 so that an update is a handful of batched numpy operations whatever the number of tracks; only the
