@@ -264,15 +264,15 @@ def test_each_detection_is_applied_at_its_own_firing_time() -> None:
         assert track.position_m[0] == pytest.approx(v * t, abs=0.02)
 
 
-def test_a_track_seen_twice_does_not_coast_as_long_as_an_established_one() -> None:
+def test_a_track_seen_three_times_does_not_coast_as_long_as_an_established_one() -> None:
     tracker = Tracker()
-    for k in range(30):  # a blip seen twice, and a walker seen 2 s: both then gone
-        blip = [(0.0, 0.0)] if k in (19, 20) else []
+    for k in range(30):  # a blip seen three times (just confirmed), and a walker seen 2 s: both then gone
+        blip = [(0.0, 0.0)] if k in (18, 19, 20) else []
         walker = [(20.0 + 0.13 * k, 0.0)] if k < 20 else []
         tracker.update(dets(0.1 * k, blip + walker))
         if k == 20:
-            assert sorted(t.hits for t in tracker.tracks if tracker.state_of(t) != "tentative") == [2, 20]
-    # 1 s after its last hit the walker still coasts; the blip, seen twice, went within 0.3 s
+            assert sorted(t.hits for t in tracker.tracks if tracker.state_of(t) != "tentative") == [3, 20]
+    # 1 s after its last hit the walker still coasts; the blip, seen three times, went within 0.45 s
     assert [t.hits for t in tracker.tracks] == [20]
 
 

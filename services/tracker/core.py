@@ -52,7 +52,9 @@ DEFAULT_NOISE = {
 
 @dataclass(frozen=True)
 class TrackerSettingsCore:
-    confirm_hits: int = 2
+    confirm_hits: int = (
+        3  # with 2, one-off fragments were confirmed (busy, 10 seeds: 159 false positives; 116)
+    )
     confirm_window_s: float = 0.35
     coast_after_s: float = 0.15
     max_coast_s: float = 1.5
@@ -232,7 +234,7 @@ class Tracker:
         taken, keep = new[rows[near]], old[cols[near]]
         if not len(taken):
             return
-        # the new track's position is a measurement of the old track (its velocity, from two hits, is not
+        # the new track's position is a measurement of the old track (its velocity, from three hits, is not
         # worth the old one's)
         cls = self.cls[keep]
         dt = self.t[taken] - self.t[keep]
