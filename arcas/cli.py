@@ -6,6 +6,7 @@ arcas status [--json]        who is alive on a site, with counters
 arcas view                   the live panel of arcas up, from any machine on the router
 arcas headset [options]      a reference headset client of the tcp_gateway
 arcas eval-calibration       calibration and group-sync errors on seeded walks
+arcas detect CAPTURE         the detector over a Velodyne pcap, a line per revolution
 arcas <service> [settings]   one service (lidar_ingest, detector, tracker, calibration,
                              multi_headset_sync, tcp_gateway); `arcas <service> --help` lists settings
 """
@@ -24,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "status": "arcas.status",
     "view": "arcas.view",
     "decode": "arcas.decode",
+    "detect": "arcas.detect_capture",
     "bench": "arcas.bench",
     "sim": "arcas.sim",
     "eval_calibration": "arcas.eval_calibration",

@@ -500,3 +500,18 @@ def test_a_car_piece_is_completed_towards_its_tracks_prediction_not_just_away_fr
     (det,) = _objects_with(piece, _prior([(20.0, 0.0)], [0.0], [(4.5, 1.8)], [True]))
     assert det.object_class == "car"
     assert det.box.center_m[:2] == pytest.approx((20.0, 0.0), abs=0.05)
+
+
+def test_arcas_detect_tells_a_fixed_sensor_from_a_moving_one(capsys: pytest.CaptureFixture[str]) -> None:
+    """The einride VLP-16 stands at a roadside; the HDL-32E capture (GPS sentences in it) is on a vehicle."""
+    from arcas.detect_capture import main, revolutions
+
+    fixed = list(revolutions(capture("vlp16_einride_strongest.pcap")))
+    moving = list(revolutions(capture("hdl32e_rustlidar_example.pcap")))
+    assert max(r["changed_fraction"] or 0.0 for r in fixed) < 0.01
+    assert min(r["changed_fraction"] for r in moving[1:]) > 0.15
+    assert [r["background"] for r in fixed][-1] == "ready" and sum(r["detections"] for r in fixed) <= 4
+    assert main([str(capture("vlp16_einride_strongest.pcap")), "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(rows) == len(fixed) and rows[-1]["revolution"] == len(fixed) - 1
+    assert main(["/nonexistent.pcap"]) == 2

@@ -7,9 +7,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from services.lidar_ingest.assembler import Scan
-from services.lidar_ingest.pipeline import SensorPipeline, model_by_name
+from services.lidar_ingest.pipeline import SensorPipeline, model_by_name, scan_to_cloud
 from services.lidar_ingest.sources import read_capture, replay
-from shared.velodyne import DATA_PACKET_BYTES
+from shared.schemas import PointCloud, Pose
+from shared.velodyne import DATA_PACKET_BYTES, LaserModel
 
 
 def data_packets(path: Path, rejections: Counter[str] | None = None) -> list[bytes]:
@@ -31,6 +32,25 @@ def decode_capture(
     rejections: Counter[str] | None = None,
 ) -> Iterator[Scan]:
     """Every revolution of a capture, stamped in capture time (the first packet at its file time)."""
+    for scan, _ in _scans(path, model, cut_azimuth_deg, min_range_m, max_range_m, rejections):
+        yield scan
+
+
+def capture_clouds(path: Path, model: str = "auto", sensor_id: str = "capture") -> Iterator[PointCloud]:
+    """Every revolution of a capture as the cloud ``lidar_ingest`` would publish (sensor frame = site
+    frame), with the laser table the packets named."""
+    for scan, laser in _scans(path, model, 0.0, 0.3, None, None):
+        yield scan_to_cloud(scan, sensor_id, laser, Pose())
+
+
+def _scans(
+    path: Path,
+    model: str,
+    cut_azimuth_deg: float,
+    min_range_m: float,
+    max_range_m: float | None,
+    rejections: Counter[str] | None,
+) -> Iterator[tuple[Scan, LaserModel]]:
     rejections = Counter() if rejections is None else rejections
     pipeline = SensorPipeline(
         "capture",
@@ -43,6 +63,10 @@ def decode_capture(
     for payload, stamp in replay(
         path, lambda reason: rejections.update([reason]), speed=0, capture_time=True
     ):
-        yield from pipeline.feed(payload, stamp).scans
-    yield from pipeline.finish().scans
+        for scan in pipeline.feed(payload, stamp).scans:
+            assert pipeline.model is not None  # known once a data packet has been read
+            yield scan, pipeline.model
+    for scan in pipeline.finish().scans:
+        assert pipeline.model is not None
+        yield scan, pipeline.model
     rejections.update({k: v for k, v in pipeline.counts.items() if k == "position_packets" and v})
