@@ -4,7 +4,7 @@ The box is the points' extent along the axes of the rectangle that best fits the
 from the local ground to the highest point. The axes come from L-shape fitting (Zhang et al., "Efficient
 L-Shape Fitting for Vehicle Detection Using Laser Scanners", IV 2017, closeness criterion): a car seen
 at an angle shows two faces at right angles, and the principal axes (PCA) of such an L lie between the
-faces — 15° off at the median on the simulated scenes, which put the completed box 0.5 m to the side.
+faces, and the box completed from them ended up beside the car.
 A car seen from one side shows one or two faces only, so a car-sized cluster is completed to the
 nominal car footprint by growing it away from the sensor. The class comes from size and shape with a
 confidence that falls off outside the class's typical dimensions.
