@@ -418,17 +418,17 @@ def test_two_cyclists_one_behind_the_other_stay_two() -> None:
     assert counts and min(counts) == 2
 
 
-def _objects_with(points: np.ndarray, priors) -> list:
+def _objects_with(points: np.ndarray, priors, times: np.ndarray | None = None) -> list:
     from services.detector.core import SensorState
     from services.detector.ground import GroundGrid
 
     ground = GroundGrid()
     ground.learn(np.array([[x, y, 0.0] for x in np.arange(10, 40, 0.5) for y in np.arange(-5, 5, 0.5)]))
-    cloud_stub = type("C", (), {"sensor_id": "s"})()
+    cloud_stub = type("C", (), {"sensor_id": "s", "stamp_s": 0.0})()
     found = Detector()._objects(
         points,
         np.linalg.norm(points, axis=1),
-        np.zeros(len(points)),
+        np.zeros(len(points)) if times is None else times,
         cloud_stub,
         SensorState(RangeImageBackground(16), ground),
         np.zeros(3),
@@ -437,10 +437,17 @@ def _objects_with(points: np.ndarray, priors) -> list:
     return [d for d, _ in found]
 
 
-def _prior(centres, yaws, sizes, cars):
+def _prior(centres, yaws, sizes, cars, velocities=None, t_s: float = 0.0):
     from services.detector.priors import Priors
 
-    return Priors(np.array(centres, float), np.array(yaws, float), np.array(sizes, float), np.array(cars))
+    return Priors(
+        np.array(centres, float),
+        np.array(yaws, float),
+        np.array(sizes, float),
+        np.array(cars),
+        np.zeros((len(centres), 2)) if velocities is None else np.array(velocities, float),
+        t_s,
+    )
 
 
 def test_a_car_seen_end_on_is_completed_from_its_track() -> None:
@@ -500,6 +507,73 @@ def test_a_car_piece_is_completed_towards_its_tracks_prediction_not_just_away_fr
     (det,) = _objects_with(piece, _prior([(20.0, 0.0)], [0.0], [(4.5, 1.8)], [True]))
     assert det.object_class == "car"
     assert det.box.center_m[:2] == pytest.approx((20.0, 0.0), abs=0.05)
+
+
+def _side_face(x0: float, x1: float, n: int, seed: int, y: float = -0.9) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.column_stack(
+        [np.linspace(x0, x1, n), np.full(n, y) + rng.normal(0, 0.01, n), rng.uniform(0.3, 1.4, n)]
+    )
+
+
+def test_a_car_on_the_revolutions_seam_is_put_together_with_its_tracks_velocity() -> None:
+    """A car at 8 m/s across the azimuth where the revolution starts: its front was scanned at 0.005 s,
+    its rear at 0.095 s, 0.72 m further on. Its track's velocity moves the early part on to the late
+    part's time: one 4.5 m car where it was at 0.095 s."""
+    v = 8.0
+    front = _side_face(20.0, 22.25, 60, 6) + np.array([v * 0.005, 0.0, 0.0])
+    rear = _side_face(17.75, 19.95, 60, 7) + np.array([v * 0.095, 0.0, 0.0])
+    points = np.vstack([front, rear])
+    times = np.concatenate([np.full(60, 0.005), np.full(60, 0.095)])
+    prior = _prior([(20.0 + v * 0.05, 0.0)], [0.0], [(4.5, 1.8)], [True], [(v, 0.0)], t_s=0.05)
+    (det,) = _objects_with(points.copy(), prior, times.copy())
+    assert det.time_offset_s == pytest.approx(0.095)
+    assert det.box.center_m[0] == pytest.approx(20.0 + v * 0.095, abs=0.05)
+    assert det.box.size_m[0] == pytest.approx(4.5, abs=0.05)
+    # with no track to move it by, the box over both parts is 0.36 m off the car at its mean time
+    from services.detector.priors import NO_PRIORS
+
+    (smeared,) = _objects_with(points.copy(), NO_PRIORS, times.copy())
+    assert abs(smeared.box.center_m[0] - (20.0 + v * smeared.time_offset_s)) > 0.3
+
+
+def test_a_cars_roof_seen_apart_from_its_side_is_part_of_the_same_car(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The side face and a strip of roof further in, more than a clustering radius apart (the windows
+    return nothing): the roof's own box, grown to a car away from the sensor, lies beyond the side's
+    box, but its points are inside it."""
+    side = _side_face(17.75, 22.25, 150, 8, y=4.1)  # the sensor is at the origin: this is the near side
+    rng = np.random.default_rng(9)
+    roof = np.column_stack([rng.uniform(17.9, 22.1, 60), rng.uniform(5.2, 5.85, 60), np.full(60, 1.42)])
+    points = np.vstack([side, roof])
+    track = _prior([(20.0, 5.0)], [0.0], [(4.5, 1.8)], [True])
+    found = _objects_with(points, track)
+    assert [(d.object_class, d.num_points) for d in found] == [("car", 210)]
+    assert found[0].box.center_m[:2] == pytest.approx((20.0, 5.0), abs=0.1)
+    import services.detector.core as core
+
+    monkeypatch.setattr(core, "PIECE_SHARE", 1.01)  # judged by the completed box's centre alone: two cars
+    assert len(_objects_with(points, track)) == 2
+
+
+def test_a_strip_of_a_cars_roof_takes_its_tracks_axes() -> None:
+    """A strip of roof between two shadows is bounded by the shadows' rays, slanted to the car: its own
+    rectangle is skewed; the track's heading gives the car's axes."""
+    rng = np.random.default_rng(10)
+    y = rng.uniform(-0.85, 0.85, 80)
+    strip = np.column_stack([20.0 + 0.5 * y + rng.uniform(0.0, 0.6, 80), y, np.full(80, 1.42)])
+    (det,) = _objects_with(strip, _prior([(20.2, 0.0)], [0.0], [(4.5, 1.8)], [True]))
+    assert det.object_class == "car"
+    assert abs(det.box.yaw_rad) < np.radians(1.0)
+
+
+def test_a_cars_prediction_is_moved_on_to_the_time_its_points_were_scanned() -> None:
+    from services.detector.priors import known_car
+
+    prior = _prior([(20.0, 0.0)], [0.0], [(4.5, 1.8)], [True], [(8.0, 0.0)], t_s=10.05)
+    car = known_car(np.zeros((40, 1)), prior, 10.005)
+    assert car is not None and car.center_xy == pytest.approx((20.0 - 8.0 * 0.045, 0.0))
 
 
 def test_arcas_detect_tells_a_fixed_sensor_from_a_moving_one(capsys: pytest.CaptureFixture[str]) -> None:

@@ -107,6 +107,17 @@ class ExpectedCar:
     length: float
     width: float
     center_xy: np.ndarray
+    # a short piece of the car (a strip of its roof between two things in front of it) has no faces
+    # to give the axes: the track's heading does (and does for any piece that is not one face)
+    track_axes: bool = False
+
+
+FACE_THICKNESS_M = 0.3  # points within this of a line are one face of a car, whose direction is an axis
+
+
+def _one_face(xy: np.ndarray, yaw: float) -> bool:
+    local = xy @ np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    return bool(np.ptp(local, axis=0).min() <= FACE_THICKNESS_M)
 
 
 def fit_box(
@@ -123,7 +134,9 @@ def fit_box(
     yaw = rectangle_yaw(xy)
     if known_car is not None:  # the faces give the axes; the track says which one is the length
         turns = np.round((known_car.yaw - yaw) / (np.pi / 2))
-        yaw = yaw + turns * np.pi / 2 if len(xy) >= 3 else known_car.yaw
+        yaw = yaw + turns * np.pi / 2
+        if len(xy) < 3 or known_car.track_axes or not _one_face(xy - mean, yaw):
+            yaw = known_car.yaw
     rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
     local = (xy - mean) @ rot.T
     lo, hi = local.min(axis=0), local.max(axis=0)

@@ -8,6 +8,7 @@ know completed from them) -> the nearest ``max_targets``.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from services.detector.boxes import ExpectedCar, FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
-from services.detector.priors import NO_PRIORS, Priors, known_car, split_by_priors
+from services.detector.priors import NO_PRIORS, Priors, deskew_seam, known_car, split_by_priors
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
 
 GROUND_EVERY_FRAMES = 20
@@ -121,6 +122,7 @@ class Detector:
             origin,
             lambda: (cell[candidates], range_image(cell, range_m, background.rings, background.bins)),
             priors,
+            float(pts["time_s"][-1]) if len(pts) else 0.0,
         )
         dropped = max(0, len(detections) - self.settings.max_targets)
         detections.sort(
@@ -146,9 +148,11 @@ class Detector:
         origin: np.ndarray,
         shadows: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
         priors: Priors = NO_PRIORS,
+        revolution_s: float = 0.1,
     ) -> list[tuple[Detection, int]]:
         """Clusters of the foreground points to detections; ``shadows`` gives the points' range-image cells
-        and the revolution's range image, to join objects cut in two by something in front of them."""
+        and the revolution's range image, to join objects cut in two by something in front of them;
+        ``times``: the points' offsets from the cloud's stamp, ``revolution_s`` the revolution's span."""
         s = self.settings
         labels = cluster(xyz[:, :2], range_m, s.eps_m, s.eps_per_m, s.min_points)
         members = [np.nonzero(labels == label)[0] for label in range(labels.max() + 1 if len(labels) else 0)]
@@ -160,6 +164,7 @@ class Detector:
         prior_distance = priors.distances(xyz[:, :2]) if len(priors) and members else None
         if prior_distance is not None:
             members = split_by_priors(members, prior_distance, priors, s.min_points)
+        deskew_seam(members, xyz, times, revolution_s, prior_distance, priors)
         members.sort(key=len, reverse=True)
         # one ground lookup for all clusters (a lookup costs as much as a small cluster's box)
         grounds = (
@@ -171,25 +176,41 @@ class Detector:
             fit_box(xyz[m], float(g), origin[:2]) for m, g in zip(members, grounds, strict=True)
         ]
         expected: list[ExpectedCar | None] = [None] * len(members)
-        if prior_distance is not None:  # not a car by its shape, but inside a car's predicted footprint
+        if (
+            prior_distance is not None
+        ):  # inside a car's predicted footprint: not a car by its shape, or a piece
             for i, (m, g) in enumerate(zip(members, grounds, strict=True)):
                 box = boxes[i]
-                # (a car-shaped cluster keeps its own fit: completing it from the track, too, fed the
-                # constant-velocity prediction's lag in a turn back into the detections)
-                if box is not None and box.object_class != "car":
-                    expected[i] = known_car(prior_distance[m], priors)
-                    if expected[i] is not None:
-                        boxes[i] = fit_box(xyz[m], float(g), origin[:2], expected[i])
+                # (a car-shaped cluster half its car's length or more keeps its own fit: completing it from
+                # the track, too, fed the constant-velocity prediction's lag in a turn back into the
+                # detections)
+                if box is None:
+                    continue
+                tracked = known_car(prior_distance[m], priors, cloud.stamp_s + float(times[m].mean()))
+                if tracked is None:
+                    continue
+                if box.object_class == "car":
+                    if not _piece_of(xyz[m, :2], tracked):
+                        continue
+                    tracked = dataclasses.replace(tracked, track_axes=True)
+                expected[i] = tracked
+                boxes[i] = fit_box(xyz[m], float(g), origin[:2], tracked)
         # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
         # completed box are part of it
         for i in range(len(members)):
             car = boxes[i]
             if car is None or car.object_class != "car":
                 continue
+            # (its points tell, not its box: a roof seen apart from the side face, completed from the
+            # track to a whole car, has its box's centre a car's width off)
             absorbed = [
                 j
                 for j in range(i + 1, len(members))
-                if (other := boxes[j]) is not None and _inside(other.center, car, margin_m=0.0)
+                if (other := boxes[j]) is not None
+                and (
+                    _inside(other.center, car, margin_m=0.0)
+                    or _share_inside(xyz[members[j], :2], car, margin_m=PIECE_MARGIN_M) >= PIECE_SHARE
+                )
             ]
             if absorbed:
                 members[i] = np.concatenate([members[i], *(members[j] for j in absorbed)])
@@ -228,6 +249,26 @@ class Detector:
     ) -> FittedBox:
         ground = state.ground.height_at(points[:, :2].mean(axis=0, keepdims=True))[0]
         return fit_box(points, float(ground), origin[:2], known)
+
+
+PIECE_OF_LENGTH = 0.5  # a car-shaped cluster shorter than this share of its track's car is a piece of it
+
+
+def _piece_of(xy: np.ndarray, car: ExpectedCar) -> bool:
+    along = xy @ np.array([np.cos(car.yaw), np.sin(car.yaw)])
+    return bool(np.ptp(along) < PIECE_OF_LENGTH * car.length)
+
+
+PIECE_MARGIN_M = 0.1
+PIECE_SHARE = 0.9  # of a smaller cluster's points inside a car's box: a piece of that car
+
+
+def _share_inside(xy: np.ndarray, box: FittedBox, margin_m: float) -> float:
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    d = xy - box.center[:2]
+    along, across = d @ np.array([c, s]), d @ np.array([-s, c])
+    inside = (np.abs(along) <= box.size[0] / 2 + margin_m) & (np.abs(across) <= box.size[1] / 2 + margin_m)
+    return float(inside.mean())
 
 
 def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:

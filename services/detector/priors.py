@@ -30,6 +30,8 @@ class Priors:
     yaw: np.ndarray  # (N,)
     length_width: np.ndarray  # (N, 2)
     is_car: np.ndarray  # (N,) bool
+    velocity_xy: np.ndarray  # (N, 2)
+    t_s: float = 0.0  # the time the centres are predicted to
 
     def __len__(self) -> int:
         return len(self.yaw)
@@ -43,7 +45,7 @@ class Priors:
         return np.asarray(np.hypot(np.maximum(along, 0.0), np.maximum(across, 0.0)))
 
 
-NO_PRIORS = Priors(np.empty((0, 2)), np.empty(0), np.empty((0, 2)), np.empty(0, bool))
+NO_PRIORS = Priors(np.empty((0, 2)), np.empty(0), np.empty((0, 2)), np.empty(0, bool), np.empty((0, 2)))
 
 
 def priors_from(tracks: TrackList | None, t: float, min_hits: int = 5, max_age_s: float = 0.5) -> Priors:
@@ -59,7 +61,7 @@ def priors_from(tracks: TrackList | None, t: float, min_hits: int = 5, max_age_s
     moving = np.hypot(vel[:, 0], vel[:, 1]) > MIN_SPEED_FOR_HEADING_MPS
     yaw = np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), [tr.box.yaw_rad for tr in kept])
     size = np.array([tr.box.size_m[:2] for tr in kept])
-    return Priors(pos, yaw, size, np.array([tr.object_class == "car" for tr in kept]))
+    return Priors(pos, yaw, size, np.array([tr.object_class == "car" for tr in kept]), vel, t)
 
 
 def revolution_priors(tracks: TrackList | None, cloud: PointCloud) -> Priors:
@@ -102,16 +104,25 @@ def split_by_priors(
 
 def _overlapping(priors: Priors, which: np.ndarray) -> bool:
     """Whether any two of these footprints overlap (two tracks on one object: not a reason to split)."""
-    sub = Priors(priors.center_xy[which], priors.yaw[which], priors.length_width[which], priors.is_car[which])
+    sub = Priors(
+        priors.center_xy[which],
+        priors.yaw[which],
+        priors.length_width[which],
+        priors.is_car[which],
+        priors.velocity_xy[which],
+    )
     d = sub.distances(sub.center_xy)  # [i, j]: centre i from footprint j
     np.fill_diagonal(d, np.inf)
     return bool((d < 0.2).any())
 
 
-def known_car(distance: np.ndarray, priors: Priors) -> ExpectedCar | None:
+def known_car(distance: np.ndarray, priors: Priors, t_s: float) -> ExpectedCar | None:
     """The car track whose predicted footprint holds (almost) all these points (within
     ``CAR_HOLDS_M``: the prediction is a revolution old), unless another established object (a
-    pedestrian behind the car) holds most of them."""
+    pedestrian behind the car) holds most of them; its centre predicted on to ``t_s``, the points' time
+    (a car scanned at the start of the revolution is 0.4 m behind its mid-revolution prediction at
+    8 m/s, and completing the piece toward that prediction pushed the track's speed up, revolution after
+    revolution)."""
     held = (distance <= CAR_HOLDS_M).mean(axis=0)
     if ((distance <= TOUCH_M).mean(axis=0)[~priors.is_car] >= 0.5).any():
         return None
@@ -120,4 +131,37 @@ def known_car(distance: np.ndarray, priors: Priors) -> ExpectedCar | None:
     if held[best] < 0.9:
         return None
     length, width = priors.length_width[best]
-    return ExpectedCar(float(priors.yaw[best]), float(length), float(width), priors.center_xy[best])
+    centre = priors.center_xy[best] + priors.velocity_xy[best] * (t_s - priors.t_s)
+    return ExpectedCar(float(priors.yaw[best]), float(length), float(width), centre)
+
+
+def deskew_seam(
+    members: list[np.ndarray],
+    xyz: np.ndarray,
+    times: np.ndarray,
+    revolution_s: float,
+    distance: np.ndarray | None,
+    priors: Priors,
+) -> None:
+    """Objects on the revolution's seam (the azimuth where one revolution ends and the next begins) are
+    seen in two parts a revolution apart: a car at 8 m/s has moved 0.8 m between them, and one box over
+    both is stretched and off, its mean time meaningless. The part seen earlier is moved on by the
+    velocity of the established track holding the cluster; ``xyz`` and ``times`` are changed in place, so
+    that the cluster's points describe the object at the later part's time. With no such track the
+    cluster is left as it is (keeping only its larger part instead made fragments: busy, 10 seeds, 12
+    more false positives). A cluster is on the seam when its points' times span more than half a
+    revolution."""
+    if distance is None or not len(priors):
+        return
+    for m in members:
+        t = times[m]
+        t_min, t_max = float(t.min()), float(t.max())
+        if t_max - t_min <= 0.5 * revolution_s:
+            continue
+        held = (distance[m] <= CAR_HOLDS_M).mean(axis=0)
+        owner = int(np.argmax(held))
+        if held[owner] < 0.5:
+            continue
+        target = float(t[t > 0.5 * (t_min + t_max)].mean())
+        xyz[m, :2] += priors.velocity_xy[owner] * (target - t)[:, None]
+        times[m] = target
