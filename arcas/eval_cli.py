@@ -8,9 +8,9 @@ import sys
 from collections.abc import Callable, Sequence
 
 from shared.errors import ConfigError
-from simulator.scene import Scene, load_scene
+from simulator.scene import load_scene
 
-Evaluate = Callable[[Scene, list[int], float], dict[str, object]]
+Evaluate = Callable[..., dict[str, object]]  # (scene, seeds, duration, **options)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -23,10 +23,17 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run_evaluation(
-    prog: str, description: str, argv: Sequence[str] | None, evaluate: Callable[[], Evaluate]
+    prog: str,
+    description: str,
+    argv: Sequence[str] | None,
+    evaluate: Callable[[], Evaluate],
+    flags: dict[str, str] | None = None,
 ) -> int:
-    """Parse the shared options, load the scene, run ``evaluate()`` (imported late) and print the result."""
+    """Parse the shared options, load the scene, run ``evaluate()`` (imported late) and print the result.
+    ``flags``: the evaluation's own on/off options (name -> help), passed to it as keyword arguments."""
     parser = argparse.ArgumentParser(prog=prog, description=description)
+    for name, text in (flags or {}).items():
+        parser.add_argument(f"--{name.replace('_', '-')}", dest=name, action="store_true", help=text)
     parser.add_argument("--scene", default="busy", help="shipped scene or YAML file")
     parser.add_argument("--seeds", default="1-3", help="seeds, e.g. 1-10")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per seed")
@@ -37,6 +44,7 @@ def run_evaluation(
     except ConfigError as exc:
         sys.stderr.write(f"{prog}: {exc}\n")
         return 2
-    result = evaluate()(scene, parse_seeds(args.seeds), args.duration)
+    options = {name: getattr(args, name) for name in flags or {}}
+    result = evaluate()(scene, parse_seeds(args.seeds), args.duration, **options)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0

@@ -5,13 +5,22 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from arcas.eval_cli import Evaluate, run_evaluation
+from simulator.scene import Scene
 
 
 def _evaluate() -> Evaluate:
+    from services.tracker.core import TrackerSettingsCore
     from services.tracker.evaluation import evaluate  # motmetrics is a dev dependency
 
-    return evaluate
+    def run(
+        scene: Scene, seeds: list[int], duration_s: float, paper_filter: bool = False
+    ) -> dict[str, object]:
+        settings = TrackerSettingsCore(heading_sd_rad={}) if paper_filter else None
+        return evaluate(scene, seeds, duration_s, settings=settings)
+
+    return run
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_evaluation("arcas eval-tracking", __doc__ or "", argv, _evaluate)
+    flags = {"paper_filter": "the paper's constant-velocity filter alone (no heading constraint for cars)"}
+    return run_evaluation("arcas eval-tracking", __doc__ or "", argv, _evaluate, flags)

@@ -311,3 +311,64 @@ def test_a_tentative_track_takes_detections_of_its_own_class_only() -> None:
         confirmed.update(dets(0.1 * k, [(10.0 + 0.5 * k, 0.0)], kind="car"))
     listed = confirmed.update(dets(0.3, [(11.5, 0.0)], kind="cyclist"))
     assert len(listed.tracks) == 1 and listed.tracks[0].hits == 4
+
+
+def test_the_heading_constraint_removes_the_velocity_across_the_heading() -> None:
+    """n · v = 0 with a tiny sd: the velocity across the heading goes, the one along it stays (P
+    isotropic), and P stays symmetric positive definite; outside the gate nothing changes."""
+    x = np.array([[0.0, 0.0, 0.0, 1.0, 1.0, 0.0]])
+    p = np.eye(6)[None]
+    heading = np.array([0.0])
+    xc, pc = kalman.constrain_heading(x, p, heading, np.array([1e-4]))
+    np.testing.assert_allclose(xc[0, 3:], (1.0, 0.0, 0.0), atol=1e-6)
+    assert pc[0, 4, 4] < 1e-6 and pc[0, 3, 3] == pytest.approx(1.0)
+    np.testing.assert_allclose(pc, pc.transpose(0, 2, 1))
+    assert np.all(np.linalg.eigvalsh(pc[0]) > 0)
+    xg, pg = kalman.constrain_heading(x, p, heading, np.array([0.1]), gate=0.5)  # ν²/s = 1/1.01
+    np.testing.assert_array_equal(xg, x)
+    np.testing.assert_array_equal(pg, p)
+
+
+def _car_on_a_curve(settings) -> float:
+    """Velocity RMSE of a car through a 90° curve of radius 10 m at 7 m/s (4.9 m/s² sideways), its boxes
+    0.05 m off and their yaw the car's heading."""
+    rng = np.random.default_rng(11)
+    tracker = Tracker(settings)
+    v, r, errors = 7.0, 10.0, []
+    turn_s = np.pi / 2 * r / v
+    for k in range(70):
+        t = 0.1 * k
+        th = np.clip((t - 2.0) * v / r, 0.0, np.pi / 2)
+        if t < 2.0:
+            pos, heading = (v * t, 0.0), 0.0
+        elif t < 2.0 + turn_s:
+            pos, heading = (2.0 * v + r * np.sin(th), r - r * np.cos(th)), th
+        else:
+            pos, heading = (2.0 * v + r, r + v * (t - 2.0 - turn_s)), np.pi / 2
+        centre = (pos[0] + rng.normal(0, 0.05), pos[1] + rng.normal(0, 0.05), 0.75)
+        detection = Detection(
+            box=Box(
+                center_m=centre, size_m=(4.5, 1.8, 1.5), yaw_rad=(heading + np.pi / 2) % np.pi - np.pi / 2
+            ),
+            num_points=300,
+            object_class="car",
+            class_confidence=0.9,
+            sensor_id="s",
+        )
+        listed = tracker.update(
+            DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
+        )
+        if 2.0 <= t <= 3.0 + turn_s:
+            (track,) = listed.tracks
+            truth = v * np.array([np.cos(heading), np.sin(heading)])
+            errors.append(np.linalg.norm(np.array(track.velocity_mps[:2]) - truth))
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def test_a_turning_car_keeps_its_velocity_along_its_heading() -> None:
+    """The paper's constant-velocity filter lags a turn; the car's box says where it is heading."""
+    from services.tracker.core import TrackerSettingsCore
+
+    paper_only = _car_on_a_curve(TrackerSettingsCore(heading_sd_rad={}))
+    constrained = _car_on_a_curve(None)
+    assert constrained < 0.5 * paper_only

@@ -69,6 +69,12 @@ class TrackerSettingsCore:
         default_factory=lambda: {"pedestrian": 3.0, "cyclist": 3.0, "car": 5.0, "unknown": 3.0}
     )
     noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
+    # classes whose velocity follows their box's heading (``kalman.constrain_heading``), with the box yaw's
+    # error: the L-shape fit's yaw is within a few degrees; {} is the paper's filter alone
+    heading_sd_rad: dict[str, float] = field(default_factory=lambda: {"car": 0.05})
+    heading_min_speed_mps: float = 1.5  # slower, the course is too uncertain to pick the box's axis by
+    heading_max_gap_rad: float = 0.45  # the box axis nearest the course must be this near it
+    heading_gate_chi2: float = 6.63  # 99 % of χ² with one degree of freedom: beyond, a bad box, not a turn
 
 
 @dataclass(frozen=True)
@@ -113,6 +119,7 @@ class Tracker:
         self._sigma = np.array([n.sigma_m for n in noise])
         self._class_index = {c: i for i, c in enumerate(CLASSES)}
         self._velocity_sd = np.array([s.initial_velocity_sd_mps[c] for c in CLASSES])
+        self._heading_sd = np.array([s.heading_sd_rad.get(c, np.nan) for c in CLASSES])
         k = max(1, s.confirm_hits)
         # one row per track
         self.ids = np.empty(0, np.int64)
@@ -206,8 +213,10 @@ class Tracker:
                     self.x[idx_t], self.p[idx_t], t_det[idx_d] - self.t[idx_t], lam[idx_t], mu[idx_t]
                 )
                 xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
+                matched = measured.take(idx_d)
+                xu, pu = self._constrain_heading(xu, pu, self.cls[idx_t], matched)
                 was_confirmed = self.confirmed[idx_t]
-                self._hit(idx_t, measured.take(idx_d), xu, pu, t_det[idx_d])
+                self._hit(idx_t, matched, xu, pu, t_det[idx_d])
             self.misses[free_t] += 1
             if len(idx_t):
                 self._stitch(idx_t[~was_confirmed & self.confirmed[idx_t]], free_t)
@@ -218,6 +227,32 @@ class Tracker:
             self._birth(measured.take(free_d), z[free_d], t_det[free_d])
         self._prune(t_ref)
         return t_ref
+
+    def _constrain_heading(
+        self, x: np.ndarray, p: np.ndarray, track_cls: np.ndarray, det: _Measured
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Matched tracks of a heading-constrained class, moving, with a detection of that class: their
+        velocity across the detected box's heading measured as zero."""
+        det_cls, yaw = det.cls, det.yaw
+        sd = self._heading_sd[track_cls]
+        speed = np.hypot(x[:, 3], x[:, 4])
+        course = np.arctan2(x[:, 4], x[:, 3])
+        # a box's yaw names its axes, not which one is the heading: the axis nearest the course
+        gap = (course - yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        s = self.settings
+        use = (
+            np.isfinite(sd)
+            & (det_cls == track_cls)
+            & (speed >= s.heading_min_speed_mps)
+            & (np.abs(gap) <= s.heading_max_gap_rad)
+        )
+        if not use.any():
+            return x, p
+        x, p = x.copy(), p.copy()
+        x[use], p[use] = kalman.constrain_heading(
+            x[use], p[use], (course - gap)[use], (speed * sd)[use], s.heading_gate_chi2
+        )
+        return x, p
 
     def _stitch(self, new: np.ndarray, lost: np.ndarray) -> None:
         """A track confirmed just now within ``stitch_m`` of a confirmed track that went unseen this

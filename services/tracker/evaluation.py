@@ -35,6 +35,7 @@ def evaluate(
     match_m: float = 1.0,
     settle_s: float = 3.5,
     settings: TrackerSettingsCore | None = None,
+    matches: list[dict[str, object]] | None = None,
 ) -> dict[str, object]:
     import motmetrics as mm
 
@@ -113,6 +114,16 @@ def evaluate(
                                     float(np.linalg.norm(np.asarray(hyp[hj].velocity_mps[:2]) - gt_vel[gi]))
                                 )
                                 first_confirmed.setdefault(gt_ids[gi], revolution)
+                                if matches is not None:
+                                    matches.append(
+                                        {
+                                            "seed": seed, "agent": trajectories[gt_ids[gi]].agent.id,
+                                            "kind": trajectories[gt_ids[gi]].agent.kind, "t": t,
+                                            "track_id": hyp[hj].track_id, "age_s": hyp[hj].age_s,
+                                            "pos_err_m": pos_err[-1], "vel_err_mps": vel_err[-1],
+                                            "speed_mps": float(np.linalg.norm(gt_vel[gi])),
+                                        }
+                                    )  # fmt: skip
                     revolution += 1
         gt_tracks += len(first_eligible)
         delays += [first_confirmed[k] - first_eligible[k] for k in first_confirmed]

@@ -11,6 +11,13 @@ dt / 0.1 s so the filter means the same at any update rate.
 The covariance update uses the Joseph form, P = (I − KH) P (I − KH)ᵀ + K R Kᵀ: algebraically equal to the
 paper's P = (I − KH) P, but it stays symmetric positive definite under rounding (the short form loses
 symmetry after thousands of steps, and a non-SPD P makes gating and the gain meaningless).
+
+One addition to the paper, for road vehicles (``constrain_heading``, per class in the tracker's settings,
+cars by default; an empty ``heading_sd_rad`` gives the paper's filter alone): a car moves along its body
+axis, which its box shows, so after each position update the velocity across the box's heading is
+measured as zero. A constant-velocity filter's velocity lags a turn, still pointing where the car was
+going (ped_vehicle, 10 seeds: velocity RMSE 0.31 m/s without it, 0.19 with it:
+``arcas eval-tracking --scene ped_vehicle --seeds 1-10 --json`` with and without ``--paper-filter``).
 """
 
 from __future__ import annotations
@@ -62,4 +69,24 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, sigma: np.ndarray) -> tu
     x = x + np.einsum("nij,nj->ni", k, z - x[:, :3])
     i_kh = I6 - k @ H
     p = i_kh @ p @ i_kh.transpose(0, 2, 1) + k @ r @ k.transpose(0, 2, 1)
+    return x, p
+
+
+def constrain_heading(
+    x: np.ndarray, p: np.ndarray, heading: np.ndarray, sd_mps: np.ndarray, gate: float = np.inf
+) -> tuple[np.ndarray, np.ndarray]:
+    """A road vehicle moves along its body axis: the pseudo-measurement n · v = 0 (n the unit normal to the
+    measured heading, sd ``sd_mps``), a linear update h = [0 0 0 nₓ n_y 0] with Joseph-form P. Rows whose
+    normalised innovation (χ², one degree of freedom) exceeds ``gate`` are left as they were: a heading
+    that disagrees that much with the track is a bad box, not a turn."""
+    n = np.column_stack([-np.sin(heading), np.cos(heading)])  # (N, 2)
+    h = np.zeros((len(x), 6))
+    h[:, 3:5] = n
+    ph = np.einsum("nij,nj->ni", p, h)  # P hᵀ
+    s = np.einsum("ni,ni->n", h, ph) + sd_mps**2
+    nu = -np.einsum("ni,ni->n", h, x)
+    k = np.where((nu**2 / s <= gate)[:, None], ph / s[:, None], 0.0)
+    x = x + k * nu[:, None]
+    i_kh = I6 - k[:, :, None] * h[:, None, :]
+    p = i_kh @ p @ i_kh.transpose(0, 2, 1) + (sd_mps**2)[:, None, None] * k[:, :, None] * k[:, None, :]
     return x, p
