@@ -557,6 +557,18 @@ def test_a_cars_roof_seen_apart_from_its_side_is_part_of_the_same_car(
     assert len(_objects_with(points, track)) == 2
 
 
+def test_a_cars_side_partly_hidden_by_another_road_user_is_completed_towards_its_track() -> None:
+    """3.75 m of a 4.5 m car's near side shows, its rear end behind a car crossing in front: grown away
+    from the sensor the box would be 0.75 m ahead of the car (and the track's speed with it)."""
+    from services.detector.priors import NO_PRIORS
+
+    side = _side_face(18.5, 22.25, 120, 11, y=4.1)
+    (alone,) = _objects_with(side, NO_PRIORS)
+    assert alone.box.center_m[0] == pytest.approx(20.75, abs=0.05)
+    (det,) = _objects_with(side, _prior([(20.0, 5.0)], [0.0], [(4.5, 1.8)], [True]))
+    assert det.box.center_m[:2] == pytest.approx((20.0, 5.0), abs=0.05)
+
+
 def test_a_strip_of_a_cars_roof_takes_its_tracks_axes() -> None:
     """A strip of roof between two shadows is bounded by the shadows' rays, slanted to the car: its own
     rectangle is skewed; the track's heading gives the car's axes."""
@@ -589,3 +601,39 @@ def test_arcas_detect_tells_a_fixed_sensor_from_a_moving_one(capsys: pytest.Capt
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert len(rows) == len(fixed) and rows[-1]["revolution"] == len(fixed) - 1
     assert main(["/nonexistent.pcap"]) == 2
+
+
+def test_a_coasting_track_is_still_a_prior_for_a_few_revolutions() -> None:
+    """A car hidden for a revolution or two (another car crossing in front) is still where its track
+    says: its footprint keeps completing its pieces; after three misses it is no longer used."""
+    from services.detector.priors import priors_from
+    from services.tracker.core import Tracker
+    from shared.schemas import Box, Detection, DetectionList
+
+    tracker = Tracker()
+    seen = [
+        Detection(
+            box=Box(center_m=(8.0 * 0.1 * k, 0.0, 0.75), size_m=(4.5, 1.8, 1.5), yaw_rad=0.0),
+            num_points=300,
+            object_class="car",
+            class_confidence=0.9,
+            sensor_id="s",
+        )
+        for k in range(10)
+    ]
+    listed = None
+    counts = []
+    for k in range(15):
+        listed = tracker.update(
+            DetectionList(
+                stamp_s=0.1 * k,
+                frame_id="site",
+                sensor_id="s",
+                scan_index=k,
+                detections=[seen[k]] if k < 10 else [],
+            )
+        )
+        counts.append((listed.tracks[0].state, len(priors_from(listed, listed.stamp_s + 0.05))))
+    assert counts[9] == ("confirmed", 1)
+    assert ("coasting", 1) in counts[10:]
+    assert counts[-1] == ("coasting", 0)

@@ -181,18 +181,22 @@ class Detector:
         ):  # inside a car's predicted footprint: not a car by its shape, or a piece
             for i, (m, g) in enumerate(zip(members, grounds, strict=True)):
                 box = boxes[i]
-                # (a car-shaped cluster half its car's length or more keeps its own fit: completing it from
-                # the track, too, fed the constant-velocity prediction's lag in a turn back into the
-                # detections)
+                # a car-shaped cluster nearly its car's length keeps its own fit (completing it from the
+                # track, too, fed the constant-velocity prediction's lag in a turn back into the
+                # detections); a shorter one is partly hidden, and grown away from the sensor its box
+                # goes the wrong way when what hides it is another road user (busy, seeds 11-20: ID
+                # switches 5 -> 1)
                 if box is None:
                     continue
                 tracked = known_car(prior_distance[m], priors, cloud.stamp_s + float(times[m].mean()))
                 if tracked is None:
                     continue
                 if box.object_class == "car":
-                    if not _piece_of(xyz[m, :2], tracked):
+                    seen = _seen_length(xyz[m, :2], tracked)
+                    if seen >= SHORTER_THAN * tracked.length:
                         continue
-                    tracked = dataclasses.replace(tracked, track_axes=True)
+                    if seen < PIECE_OF_LENGTH * tracked.length:
+                        tracked = dataclasses.replace(tracked, track_axes=True)
                 expected[i] = tracked
                 boxes[i] = fit_box(xyz[m], float(g), origin[:2], tracked)
         # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
@@ -251,12 +255,13 @@ class Detector:
         return fit_box(points, float(ground), origin[:2], known)
 
 
-PIECE_OF_LENGTH = 0.5  # a car-shaped cluster shorter than this share of its track's car is a piece of it
+SHORTER_THAN = 0.9  # a car-shaped cluster shorter than this share of its track's car is completed from it
+PIECE_OF_LENGTH = 0.5  # shorter still, a piece of it whose own axes are not worth the track's
 
 
-def _piece_of(xy: np.ndarray, car: ExpectedCar) -> bool:
+def _seen_length(xy: np.ndarray, car: ExpectedCar) -> float:
     along = xy @ np.array([np.cos(car.yaw), np.sin(car.yaw)])
-    return bool(np.ptp(along) < PIECE_OF_LENGTH * car.length)
+    return float(np.ptp(along))
 
 
 PIECE_MARGIN_M = 0.1

@@ -6,8 +6,8 @@ One revolution cannot tell some things apart that the track's history can:
   not reported as a cyclist 2 m off;
 - a pedestrian a few decimetres from a car joins the car's cluster; the two tracks' predicted footprints
   split the cluster between them again.
-Priors are confirmed tracks predicted to the revolution's time; only established ones (``min_hits``)
-are used, so a wrong detection cannot confirm itself.
+Priors are established tracks (``min_hits``, so that a wrong detection cannot confirm itself) predicted
+to the revolution's time.
 """
 
 from __future__ import annotations
@@ -48,11 +48,19 @@ class Priors:
 NO_PRIORS = Priors(np.empty((0, 2)), np.empty(0), np.empty((0, 2)), np.empty(0, bool), np.empty((0, 2)))
 
 
-def priors_from(tracks: TrackList | None, t: float, min_hits: int = 5, max_age_s: float = 0.5) -> Priors:
-    """The confirmed tracks of ``tracks`` (if not older than ``max_age_s`` at ``t``) predicted to ``t``."""
+def priors_from(
+    tracks: TrackList | None, t: float, min_hits: int = 5, max_age_s: float = 0.5, max_misses: int = 3
+) -> Priors:
+    """The established tracks of ``tracks`` (if not older than ``max_age_s`` at ``t``) predicted to ``t``:
+    confirmed ones, and coasting ones unseen for at most ``max_misses`` revolutions (a car hidden for a
+    moment by another crossing in front of it; its first pieces seen again are completed from it)."""
     if tracks is None or not tracks.tracks or not 0.0 <= t - tracks.stamp_s <= max_age_s:
         return NO_PRIORS
-    kept = [tr for tr in tracks.tracks if tr.state == "confirmed" and tr.hits >= min_hits]
+    kept = [
+        tr
+        for tr in tracks.tracks
+        if tr.state != "tentative" and tr.misses <= max_misses and tr.hits >= min_hits
+    ]
     if not kept:
         return NO_PRIORS
     dt = t - tracks.stamp_s
