@@ -372,3 +372,38 @@ def test_a_turning_car_keeps_its_velocity_along_its_heading() -> None:
     paper_only = _car_on_a_curve(TrackerSettingsCore(heading_sd_rad={}))
     constrained = _car_on_a_curve(None)
     assert constrained < 0.5 * paper_only
+
+
+def _emerging_car(settings) -> list[float]:
+    """A car at 8 m/s coming out from behind something: four revolutions of its front (a 1.6 m
+    'cyclist' whose centre creeps at 2 m/s as more of it shows), then the whole car. The track's speed
+    error over the first six revolutions of the whole car."""
+    tracker, v, errors = Tracker(settings), 8.0, []
+    for k in range(10):
+        t = 0.1 * k
+        if k < 4:
+            x, size, kind = -20.0 + v * 0.4 - 0.4 + 0.2 * (k - 4), (1.6, 0.5, 1.4), "cyclist"
+        else:
+            x, size, kind = -20.0 + v * t, (4.5, 1.8, 1.5), "car"
+        detection = Detection(
+            box=Box(center_m=(x, 0.0, 0.75), size_m=size, yaw_rad=0.0),
+            num_points=200,
+            object_class=kind,
+            class_confidence=0.9,
+            sensor_id="s",
+        )
+        listed = tracker.update(
+            DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
+        )
+        if k >= 5:
+            (track,) = listed.tracks
+            errors.append(abs(track.velocity_mps[0] - v))
+    return errors
+
+
+def test_a_young_track_fed_pieces_takes_its_velocity_afresh_when_the_whole_object_shows() -> None:
+    from services.tracker.core import TrackerSettingsCore
+
+    kept = _emerging_car(TrackerSettingsCore(regrow_m=np.inf))
+    afresh = _emerging_car(None)
+    assert max(afresh) < 1.0 < 2.0 < max(kept)

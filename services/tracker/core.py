@@ -57,7 +57,7 @@ class TrackerSettingsCore:
     )
     confirm_window_s: float = 0.35
     coast_after_s: float = 0.15
-    max_coast_s: float = 1.5
+    max_coast_s: float = 2.0  # a pedestrian behind a passing car is hidden for 1.5 s (busy, seed 7)
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
     reacquire_m: float = 0.8  # a confirmed track outside every gate still takes a free detection this near
     stitch_m: float = 1.5  # a newly confirmed track this near an unseen confirmed one continues it
@@ -69,6 +69,12 @@ class TrackerSettingsCore:
         default_factory=lambda: {"pedestrian": 3.0, "cyclist": 3.0, "car": 5.0, "unknown": 3.0}
     )
     noise: dict[str, NoiseSettings] = field(default_factory=lambda: dict(DEFAULT_NOISE))
+    # an object first seen in pieces (a car coming out from behind something: a face, then the whole car)
+    # has a young track whose velocity came from centres that moved as more of it showed. When its box's
+    # length changes by more than ``regrow_m`` in its first ``regrow_max_hits`` hits, that velocity is
+    # taken as unknown again (the class's initial spread); its id stays
+    regrow_m: float = 1.0
+    regrow_max_hits: int = 10
     # classes whose velocity follows their box's heading (``kalman.constrain_heading``), with the box yaw's
     # error: the L-shape fit's yaw is within a few degrees; {} is the paper's filter alone
     heading_sd_rad: dict[str, float] = field(default_factory=lambda: {"car": 0.05})
@@ -135,6 +141,7 @@ class Tracker:
         self.votes = np.empty((0, len(CLASSES)))  # decaying class votes
         self.cls = np.empty(0, np.int64)  # argmax of votes
         self.size = np.empty((0, 3))
+        self.seen_length = np.empty(0)  # the last detection's box length
         self.yaw = np.empty(0)
         self._next_id = 1
         self.now_s = 0.0
@@ -212,8 +219,9 @@ class Tracker:
                 xp, pp = kalman.predict(
                     self.x[idx_t], self.p[idx_t], t_det[idx_d] - self.t[idx_t], lam[idx_t], mu[idx_t]
                 )
-                xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
                 matched = measured.take(idx_d)
+                pp = self._forget_velocity_of_regrown(idx_t, matched, pp)
+                xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
                 xu, pu = self._constrain_heading(xu, pu, self.cls[idx_t], matched)
                 was_confirmed = self.confirmed[idx_t]
                 self._hit(idx_t, matched, xu, pu, t_det[idx_d])
@@ -227,6 +235,19 @@ class Tracker:
             self._birth(measured.take(free_d), z[free_d], t_det[free_d])
         self._prune(t_ref)
         return t_ref
+
+    def _forget_velocity_of_regrown(self, rows: np.ndarray, det: _Measured, p: np.ndarray) -> np.ndarray:
+        s = self.settings
+        regrown = (np.abs(det.size[:, 0] - self.seen_length[rows]) > s.regrow_m) & (
+            self.hits[rows] < s.regrow_max_hits
+        )
+        if not regrown.any():
+            return p
+        p = p.copy()
+        spread = self._velocity_sd[det.cls[regrown]] ** 2
+        for axis in range(3, 6):
+            p[regrown, axis, axis] = np.maximum(p[regrown, axis, axis], spread)
+        return p
 
     def _constrain_heading(
         self, x: np.ndarray, p: np.ndarray, track_cls: np.ndarray, det: _Measured
@@ -275,7 +296,7 @@ class Tracker:
         dt = self.t[taken] - self.t[keep]
         xp, pp = kalman.predict(self.x[keep], self.p[keep], dt, self._lam[cls], self._mu[cls])
         self.x[keep], self.p[keep] = kalman.update(xp, pp, self.x[taken, :3], self._sigma[cls])
-        for name in ("t", "last_hit_s", "recent_hits", "size", "yaw"):
+        for name in ("t", "last_hit_s", "recent_hits", "size", "seen_length", "yaw"):
             getattr(self, name)[keep] = getattr(self, name)[taken]
         self.hits[keep] += self.hits[taken]
         self.misses[keep] = 0
@@ -316,6 +337,7 @@ class Tracker:
         self.votes[rows] = votes
         self.cls[rows] = votes.argmax(axis=1)
         self.size[rows] = 0.8 * self.size[rows] + 0.2 * size
+        self.seen_length[rows] = size[:, 0]
         self.yaw[rows] = yaw
 
     def _birth(self, det: _Measured, z: np.ndarray, t: np.ndarray) -> None:
@@ -343,6 +365,7 @@ class Tracker:
         self.votes = np.concatenate([self.votes, votes])
         self.cls = np.concatenate([self.cls, cls])
         self.size = np.concatenate([self.size, size])
+        self.seen_length = np.concatenate([self.seen_length, size[:, 0]])
         self.yaw = np.concatenate([self.yaw, yaw])
 
     def _prune(self, now: float) -> None:
@@ -360,7 +383,7 @@ class Tracker:
         """Only the rows where ``keep`` is true stay."""
         for name in (
             "ids", "x", "p", "t", "born_s", "last_hit_s", "hits", "misses", "confirmed", "recent_hits",
-            "votes", "cls", "size", "yaw",
+            "votes", "cls", "size", "seen_length", "yaw",
         ):  # fmt: skip
             setattr(self, name, getattr(self, name)[keep])
 
