@@ -407,3 +407,12 @@ def test_a_young_track_fed_pieces_takes_its_velocity_afresh_when_the_whole_objec
     kept = _emerging_car(TrackerSettingsCore(regrow_m=np.inf))
     afresh = _emerging_car(None)
     assert max(afresh) < 1.0 < 2.0 < max(kept)
+
+
+def test_the_cofactor_inverse_is_numpys_inverse_and_determinant() -> None:
+    rng = np.random.default_rng(12)
+    m = rng.normal(size=(20, 3, 3))
+    s = m @ m.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    inverse, det = kalman.symmetric_inverse_3x3(s)
+    np.testing.assert_allclose(inverse, np.linalg.inv(s), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(det, np.linalg.det(s), rtol=1e-9)
