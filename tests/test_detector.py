@@ -637,3 +637,24 @@ def test_a_coasting_track_is_still_a_prior_for_a_few_revolutions() -> None:
     assert counts[9] == ("confirmed", 1)
     assert ("coasting", 1) in counts[10:]
     assert counts[-1] == ("coasting", 0)
+
+
+def test_a_cyclist_cut_in_two_by_a_pedestrian_in_front_is_joined_by_its_track() -> None:
+    """The middle 0.5 m of a cyclist hidden (its parts more than a clustering radius apart): two
+    pedestrian-sized pieces alone; inside one established cyclist's footprint, one cyclist. Two
+    pedestrians side by side, each with its own track, stay two."""
+    from services.detector.priors import NO_PRIORS
+
+    rng = np.random.default_rng(13)
+
+    def piece(x0: float, x1: float, n: int) -> np.ndarray:
+        return np.column_stack([rng.uniform(x0, x1, n), rng.normal(4.0, 0.05, n), rng.uniform(0.2, 1.7, n)])
+
+    cyclist = np.vstack([piece(19.1, 19.5, 40), piece(20.3, 20.9, 50)])
+    assert len(_objects_with(cyclist, NO_PRIORS)) == 2
+    track = _prior([(20.0, 4.0)], [0.0], [(1.8, 0.6)], [False])
+    (det,) = _objects_with(cyclist, track)
+    assert det.num_points == 90 and det.object_class == "cyclist"
+    walkers = np.vstack([piece(19.0, 19.4, 40), piece(20.6, 21.0, 40)])
+    two = _prior([(19.2, 4.0), (20.8, 4.0)], [0.0, 0.0], [(0.5, 0.5), (0.5, 0.5)], [False, False])
+    assert len(_objects_with(walkers, two)) == 2

@@ -20,7 +20,14 @@ from services.detector.boxes import ExpectedCar, FittedBox, fit_box
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
-from services.detector.priors import NO_PRIORS, Priors, deskew_seam, known_car, split_by_priors
+from services.detector.priors import (
+    NO_PRIORS,
+    Priors,
+    deskew_seam,
+    join_by_priors,
+    known_car,
+    split_by_priors,
+)
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
 
 GROUND_EVERY_FRAMES = 20
@@ -164,6 +171,7 @@ class Detector:
         prior_distance = priors.distances(xyz[:, :2]) if len(priors) and members else None
         if prior_distance is not None:
             members = split_by_priors(members, prior_distance, priors, s.min_points)
+            members = join_by_priors(members, prior_distance, priors)
         deskew_seam(members, xyz, times, revolution_s, prior_distance, priors)
         members.sort(key=len, reverse=True)
         # one ground lookup for all clusters (a lookup costs as much as a small cluster's box)

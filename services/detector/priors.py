@@ -173,3 +173,21 @@ def deskew_seam(
         target = float(t[t > 0.5 * (t_min + t_max)].mean())
         xyz[m, :2] += priors.velocity_xy[owner] * (target - t)[:, None]
         times[m] = target
+
+
+def join_by_priors(members: list[np.ndarray], distance: np.ndarray, priors: Priors) -> list[np.ndarray]:
+    """Clusters that all lie within one established cyclist's or pedestrian's predicted footprint (and
+    no other's) are pieces of it — a cyclist cut in two by a pedestrian crossing in front, whose shadow
+    the range image did not show — and are joined. Cars' pieces are joined by their completed box."""
+    if len(members) < 2:
+        return members
+    held = np.array([(distance[m] <= CAR_HOLDS_M).mean(axis=0) >= 0.9 for m in members])  # (C, N)
+    held[:, priors.is_car] = False
+    owner = np.where(held.sum(axis=1) == 1, held.argmax(axis=1), -1)
+    out, joined = [], set()
+    for k in np.unique(owner[owner >= 0]):
+        parts = np.nonzero(owner == k)[0]
+        if len(parts) >= 2:
+            out.append(np.concatenate([members[i] for i in parts]))
+            joined.update(parts.tolist())
+    return out + [m for i, m in enumerate(members) if i not in joined]
