@@ -416,3 +416,10 @@ def test_the_cofactor_inverse_is_numpys_inverse_and_determinant() -> None:
     inverse, det = kalman.symmetric_inverse_3x3(s)
     np.testing.assert_allclose(inverse, np.linalg.inv(s), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(det, np.linalg.det(s), rtol=1e-9)
+
+
+def test_the_services_settings_default_to_the_cores() -> None:
+    from services.tracker.core import TrackerSettingsCore
+    from services.tracker.settings import TrackerSettings
+
+    assert TrackerSettings().max_coast_s == TrackerSettingsCore().max_coast_s

@@ -3,6 +3,7 @@ from __future__ import annotations
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from services.tracker.core import TrackerSettingsCore
 from shared.service import ServiceSettings
 
 
@@ -12,4 +13,6 @@ class TrackerSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="ARCAS_TRACKER__")
 
     sensors: list[str] = Field(default=["*"], description='sensor ids whose detections are fused ("*" = all)')
-    max_coast_s: float = Field(default=1.5, gt=0, description="a track unseen this long is deleted")
+    max_coast_s: float = Field(
+        default=TrackerSettingsCore.max_coast_s, gt=0, description="a track unseen this long is deleted"
+    )
