@@ -119,6 +119,17 @@ def test_the_unvalidated_track_list_is_a_valid_message_and_survives_the_wire() -
         assert slow.model_dump_json() == track.model_dump_json()
         box = Box.model_construct(**track.box.model_dump())
         assert box == track.box and box.model_fields_set == track.box.model_fields_set
+    # what the service publishes, built from the arrays without the objects, is the same payload
+    from shared.schemas import encode_fields
+
+    stamp = tracker.now_s
+    assert encode_fields(TrackList, tracker.track_list_fields(stamp, ["s"])) == encode(
+        tracker.track_list(stamp, ["s"])
+    )
+    empty = Tracker()
+    assert encode_fields(TrackList, empty.track_list_fields(1.0, ["s"])) == encode(
+        empty.track_list(1.0, ["s"])
+    )
 
 
 def test_a_target_occluded_for_1_s_keeps_its_id() -> None:
@@ -223,6 +234,7 @@ def test_bench_tracker_times_the_update_and_its_track_list() -> None:
     result = run(targets=10, updates=20)
     assert result["tracks"] == 10 and result["updates"] == 20
     assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0 and result["apply_p50_ms"] > 0
+    assert result["published_p50_ms"] > 0 and result["update_and_encode_p50_ms"] > 0
 
 
 def test_each_detection_is_applied_at_its_own_firing_time() -> None:

@@ -4,7 +4,9 @@
 again in its two parts, ``apply_p50_ms`` (filter, association, lifecycle) and ``track_list_p50_ms``
 (building the published 50-track message), each on the same lists in the same run. Baseline, in the
 same run: the filter step (predict + update of all 50 tracks) batched, ``filter_p50_ms``, against the
-same step one track at a time, ``filter_per_track_p50_ms``."""
+same step one track at a time, ``filter_per_track_p50_ms``. What the service does per detection list,
+``published_p50_ms``: the update with its payload built from the track arrays
+(``track_list_fields``), against ``update_and_encode_p50_ms``, the update's message objects encoded."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import numpy as np
 
 from services.tracker import kalman
 from services.tracker.core import Tracker
-from shared.schemas import Box, Detection, DetectionList
+from shared.schemas import Box, Detection, DetectionList, TrackList, encode, encode_fields
 
 
 def _detections(t: float, positions: np.ndarray, rng: np.random.Generator) -> DetectionList:
@@ -51,6 +53,7 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         tracker.update(dl)
     # the same run twice from the same state: whole updates, then each update in its two parts
     twin = copy.deepcopy(tracker)
+    published, encoded = copy.deepcopy(tracker), copy.deepcopy(tracker)
     times, apply_times, message_times = [], [], []
     for dl in lists[10:]:
         started = time.perf_counter()
@@ -63,6 +66,14 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         started = time.perf_counter()
         twin.track_list(stamp, [dl.sensor_id])
         message_times.append((time.perf_counter() - started) * 1e3)
+    published_times, encoded_times = [], []
+    for dl in lists[10:]:  # alternating, so that both see the same machine
+        started = time.perf_counter()
+        encode_fields(TrackList, published.track_list_fields(published.apply(dl), [dl.sensor_id]))
+        published_times.append((time.perf_counter() - started) * 1e3)
+        started = time.perf_counter()
+        encode(encoded.update(dl))
+        encoded_times.append((time.perf_counter() - started) * 1e3)
     batched, per_track = _filter_step_times(twin)
     return {
         "tracks": len(tracker.tracks),
@@ -73,6 +84,9 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         "apply_p50_ms": round(float(np.percentile(apply_times, 50)), 3),
         "apply_p90_ms": round(float(np.percentile(apply_times, 90)), 3),
         "track_list_p50_ms": round(float(np.percentile(message_times, 50)), 3),
+        "published_p50_ms": round(float(np.percentile(published_times, 50)), 3),
+        "published_p90_ms": round(float(np.percentile(published_times, 90)), 3),
+        "update_and_encode_p50_ms": round(float(np.percentile(encoded_times, 50)), 3),
         "filter_p50_ms": round(float(np.percentile(batched, 50)), 3),
         "filter_per_track_p50_ms": round(float(np.percentile(per_track, 50)), 3),
     }

@@ -17,7 +17,9 @@ published message is built per track.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -25,6 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from services.tracker import kalman
 from services.tracker.association import associate
 from shared.schemas import Box, DetectionList, Track, TrackList, construct_all
+from shared.schemas.arrays import array_to_wire
 
 CLASSES = ("pedestrian", "cyclist", "car", "unknown")
 
@@ -410,8 +413,29 @@ class Tracker:
         declared type, from validated detections — validating 50 tracks cost 1 ms per update, more than
         the filter; ``tests/test_tracker.py`` checks the output validates. Every field is set, so the
         objects are filled directly (``construct_all``)."""
+        out = []
+        for track in self._published(stamp_s, array_to_wire=None):
+            track["box"] = construct_all(Box, track["box"])
+            out.append(construct_all(Track, track))
+        return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)
+
+    def track_list_fields(self, stamp_s: float, sensors: list[str]) -> dict[str, object]:
+        """``track_list(...).model_dump(mode="python")`` without the objects: what the service encodes
+        (a third of the time of building the message and dumping it; the same bytes, tested)."""
+        return {
+            "stamp_s": stamp_s,
+            "frame_id": "site",
+            "tracks": self._published(stamp_s, array_to_wire=array_to_wire),
+            "sensors": sensors,
+        }
+
+    def _published(
+        self, stamp_s: float, array_to_wire: Callable[[np.ndarray], object] | None
+    ) -> list[dict[str, Any]]:
+        """Each track's fields, in the schema's order, moved on to ``stamp_s``; the covariance as an
+        array, or through ``array_to_wire``."""
         if not len(self.ids):
-            return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=[], sensors=sensors)
+            return []
         xs, ps = kalman.predict(self.x, self.p, stamp_s - self.t, self._lam[self.cls], self._mu[self.cls])
         moving = np.hypot(xs[:, 3], xs[:, 4]) > 0.5
         yaws = np.where(moving, np.arctan2(xs[:, 4], xs[:, 3]), self.yaw).tolist()
@@ -426,22 +450,23 @@ class Tracker:
             self.hits.tolist(),
             self.misses.tolist(),
         )
+        covariances = list(ps) if array_to_wire is None else [array_to_wire(c) for c in ps]
         out = []
         for i, (x, size) in enumerate(zip(xs.tolist(), self.size.tolist(), strict=True)):
             position = (x[0], x[1], x[2])
-            box = {"center_m": position, "size_m": tuple(size), "yaw_rad": yaws[i]}
-            track = {
-                "track_id": ids[i],
-                "state": states[i],
-                "object_class": CLASSES[classes[i]],
-                "class_confidence": confidence[i],
-                "position_m": position,
-                "velocity_mps": (x[3], x[4], x[5]),
-                "covariance": ps[i],
-                "box": construct_all(Box, box),
-                "age_s": ages[i],
-                "hits": hits[i],
-                "misses": misses[i],
-            }
-            out.append(construct_all(Track, track))
-        return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)
+            out.append(
+                {
+                    "track_id": ids[i],
+                    "state": states[i],
+                    "object_class": CLASSES[classes[i]],
+                    "class_confidence": confidence[i],
+                    "position_m": position,
+                    "velocity_mps": (x[3], x[4], x[5]),
+                    "covariance": covariances[i],
+                    "box": {"center_m": position, "size_m": tuple(size), "yaw_rad": yaws[i]},
+                    "age_s": ages[i],
+                    "hits": hits[i],
+                    "misses": misses[i],
+                }
+            )
+        return out

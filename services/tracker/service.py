@@ -25,9 +25,10 @@ def setup(ctx: ServiceContext[TrackerSettings]) -> dict[str, Handler]:
 
     def on_detections(detections: DetectionList, sample: RawSample) -> None:
         started = time.perf_counter()
-        tracks = tracker.update(detections)
+        # the message's fields straight from the track arrays (the same bytes as encoding the objects)
+        fields = tracker.track_list_fields(tracker.apply(detections), [detections.sensor_id])
         timings_ms.add((time.perf_counter() - started) * 1e3)
-        publisher.put(tracks)
+        publisher.put_fields(fields)
         ctx.board.count("track_lists_published")
 
     def state() -> dict[str, object]:

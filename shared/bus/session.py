@@ -21,7 +21,7 @@ from shared.bus.inbox import Inbox, RawSample
 from shared.bus.settings import BusSettings, zenoh_config
 from shared.bus.status import StatusBoard
 from shared.errors import BusError, SchemaError
-from shared.schemas import Message, decode, encode, zenoh_encoding_string
+from shared.schemas import Message, decode, encode, encode_fields, zenoh_encoding_string
 from shared.topics import Topics
 
 log = logging.getLogger(__name__)
@@ -57,6 +57,13 @@ class TypedPublisher:
         if not isinstance(message, self.message_cls):
             raise TypeError(f"{self.key} carries {self.message_cls.__name__}, got {type(message).__name__}")
         payload = encode(message)
+        self._publisher.put(payload)
+        return len(payload)
+
+    def put_fields(self, fields: dict[str, Any]) -> int:
+        """Publish a message given as its ``model_dump(mode="python")``, built by the producer without
+        the objects (the tracker's 50-track list: 0.2 ms instead of 0.6)."""
+        payload = encode_fields(self.message_cls, fields)
         self._publisher.put(payload)
         return len(payload)
 

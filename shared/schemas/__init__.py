@@ -5,7 +5,7 @@ Import message classes from here; ``decode(payload)`` turns any ARCAS payload ba
 
 from shared.schemas.arrays import Array
 from shared.schemas.base import REGISTRY, Message, construct_all
-from shared.schemas.codec import decode, encode, zenoh_encoding_string
+from shared.schemas.codec import decode, encode, encode_fields, zenoh_encoding_string
 from shared.schemas.geometry import IDENTITY_QUAT, Pose, Quat, Vec3
 from shared.schemas.headset import (
     CalibrationCommand,
@@ -57,5 +57,6 @@ __all__ = [
     "construct_all",
     "decode",
     "encode",
+    "encode_fields",
     "zenoh_encoding_string",
 ]

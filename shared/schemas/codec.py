@@ -22,9 +22,13 @@ MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 
 
 def encode(message: Message) -> bytes:
-    fields = message.model_dump(mode="python")
-    fields[TYPE_KEY] = message.msg_type
-    fields[VERSION_KEY] = message.schema_version
+    return encode_fields(type(message), message.model_dump(mode="python"))
+
+
+def encode_fields(message_cls: type[Message], fields: dict[str, Any]) -> bytes:
+    """The payload of a ``message_cls`` whose ``model_dump(mode="python")`` is ``fields`` (built by the
+    producer from its own arrays, unvalidated: the producer's tests check it equals ``encode``'s)."""
+    fields = {**fields, TYPE_KEY: message_cls.msg_type, VERSION_KEY: message_cls.schema_version}
     packed: bytes = msgpack.packb(fields, use_bin_type=True)
     return packed
 
