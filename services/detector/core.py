@@ -184,16 +184,14 @@ class Detector:
             fit_box(xyz[m], float(g), origin[:2]) for m, g in zip(members, grounds, strict=True)
         ]
         expected: list[ExpectedCar | None] = [None] * len(members)
-        if (
-            prior_distance is not None
-        ):  # inside a car's predicted footprint: not a car by its shape, or a piece
+        # inside a car's predicted footprint: not a car by its shape, or a piece of one
+        if prior_distance is not None:
             for i, (m, g) in enumerate(zip(members, grounds, strict=True)):
                 box = boxes[i]
                 # a car-shaped cluster nearly its car's length keeps its own fit (completing it from the
                 # track, too, fed the constant-velocity prediction's lag in a turn back into the
                 # detections); a shorter one is partly hidden, and grown away from the sensor its box
-                # goes the wrong way when what hides it is another road user (busy, seeds 11-20: ID
-                # switches 5 -> 1)
+                # goes the wrong way when what hides it is another road user
                 if box is None:
                     continue
                 tracked = known_car(prior_distance[m], priors, cloud.stamp_s + float(times[m].mean()))

@@ -60,7 +60,7 @@ class TrackerSettingsCore:
     )
     confirm_window_s: float = 0.35
     coast_after_s: float = 0.15
-    max_coast_s: float = 2.0  # a pedestrian behind a passing car is hidden for 1.5 s (busy, seed 7)
+    max_coast_s: float = 2.0  # a pedestrian behind a passing car (busy, seed 7) is hidden longer than 1.5 s
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
     reacquire_m: float = 0.8  # a confirmed track outside every gate still takes a free detection this near
     stitch_m: float = 1.5  # a newly confirmed track this near an unseen confirmed one continues it
@@ -421,7 +421,8 @@ class Tracker:
 
     def track_list_fields(self, stamp_s: float, sensors: list[str]) -> dict[str, object]:
         """``track_list(...).model_dump(mode="python")`` without the objects: what the service encodes
-        (a third of the time of building the message and dumping it; the same bytes, tested)."""
+        (the same bytes, tested; ``arcas bench tracker``: ``published_p50_ms`` against
+        ``update_and_encode_p50_ms``)."""
         return {
             "stamp_s": stamp_s,
             "frame_id": "site",

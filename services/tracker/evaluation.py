@@ -7,7 +7,8 @@ velocity RMSE are over those matches; the confirmation delay is the number of re
 agent's first eligible revolution to the first one in which a confirmed track matches it (agents
 already tracked when scoring starts, after ``settle_s``, count as 0). Agents present but not eligible
 (hidden, beyond the range, or inside another agent: the scenes do not steer a car round a pedestrian)
-are "don't care": a track on one is neither a hit nor a false positive.
+are "don't care": a track on one is neither a hit nor a false positive. ``matches``, if given, gets one
+record per scored match (seed, agent, its kind, time, track, position and velocity error) for breakdowns.
 """
 
 from __future__ import annotations

@@ -62,8 +62,8 @@ def innovation(x: np.ndarray, p: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 
 def symmetric_inverse_3x3(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverses (N, 3, 3) and determinants (N,) of symmetric 3×3 matrices, by cofactors (a third of
-    ``np.linalg.inv`` and ``det``'s time for 50 of them; tested against both)."""
+    """Inverses (N, 3, 3) and determinants (N,) of symmetric 3×3 matrices, by cofactors: a dozen array
+    operations instead of ``np.linalg.inv`` and ``det``'s per-matrix LAPACK calls (tested against both)."""
     cof, det = symmetric_cofactors_3x3(s)
     a, b, c, d, e, f = cof
     return np.stack([a, b, c, b, d, e, c, e, f], axis=1).reshape(-1, 3, 3) / det[:, None, None], det

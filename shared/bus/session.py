@@ -62,7 +62,7 @@ class TypedPublisher:
 
     def put_fields(self, fields: dict[str, Any]) -> int:
         """Publish a message given as its ``model_dump(mode="python")``, built by the producer without
-        the objects (the tracker's 50-track list: 0.2 ms instead of 0.6)."""
+        the objects (the tracker's track list, from its arrays)."""
         payload = encode_fields(self.message_cls, fields)
         self._publisher.put(payload)
         return len(payload)
