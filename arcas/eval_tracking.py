@@ -15,12 +15,14 @@ def _evaluate() -> Evaluate:
     def run(
         scene: Scene, seeds: list[int], duration_s: float, paper_filter: bool = False
     ) -> dict[str, object]:
-        settings = TrackerSettingsCore(heading_sd_rad={}) if paper_filter else None
+        settings = TrackerSettingsCore(heading_sd_rad={}, manoeuvre_gain=1.0) if paper_filter else None
         return evaluate(scene, seeds, duration_s, settings=settings)
 
     return run
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    flags = {"paper_filter": "the paper's constant-velocity filter alone (no heading constraint for cars)"}
+    flags = {
+        "paper_filter": "the paper's constant-velocity filter alone (no heading constraint or manoeuvre gain)"
+    }
     return run_evaluation("arcas eval-tracking", __doc__ or "", argv, _evaluate, flags)

@@ -435,3 +435,47 @@ def test_the_services_settings_default_to_the_cores() -> None:
     from services.tracker.settings import TrackerSettings
 
     assert TrackerSettings().max_coast_s == TrackerSettingsCore().max_coast_s
+
+
+def _braking(settings, brake_mps2: float, v0: float = 8.0, kind: str = "car", size=(4.5, 1.8, 1.5)) -> float:
+    """Velocity RMSE of a car at 8 m/s that brakes at ``brake_mps2`` from t = 2 s until it stops (0: it
+    does not brake; the 4 s from t = 2 s), its boxes 0.05 m off."""
+    rng = np.random.default_rng(14)
+    tracker, errors = Tracker(settings), []
+    for k in range(60):
+        t = 0.1 * k
+        braking = min(max(0.0, t - 2.0), v0 / brake_mps2) if brake_mps2 else 0.0
+        x = (
+            v0 * min(t, 2.0)
+            + v0 * braking
+            - 0.5 * brake_mps2 * braking**2
+            + (0.0 if brake_mps2 else v0 * max(0.0, t - 2.0))
+        )
+        v = v0 - brake_mps2 * braking
+        detection = Detection(
+            box=Box(
+                center_m=(x + rng.normal(0, 0.05), rng.normal(0, 0.05), 0.75),
+                size_m=(4.5, 1.8, 1.5),
+                yaw_rad=0.0,
+            ),
+            num_points=300,
+            object_class="car",
+            class_confidence=0.9,
+            sensor_id="s",
+        )
+        listed = tracker.update(
+            DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
+        )
+        if 2.0 <= t <= 2.0 + (v0 / brake_mps2 if brake_mps2 else 4.0):
+            (track,) = listed.tracks
+            errors.append(np.hypot(track.velocity_mps[0] - v, track.velocity_mps[1]))
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def test_a_braking_car_is_followed_closer_once_its_innovations_keep_one_sign() -> None:
+    from services.tracker.core import TrackerSettingsCore
+
+    paper = TrackerSettingsCore(manoeuvre_gain=1.0)
+    assert _braking(None, 6.0) < 0.95 * _braking(paper, 6.0)  # braking hard
+    # a car going steadily is not taken for one manoeuvring
+    assert _braking(None, 0.0) == _braking(paper, 0.0)

@@ -78,6 +78,13 @@ class TrackerSettingsCore:
     # taken as unknown again (the class's initial spread); its id stays
     regrow_m: float = 1.0
     regrow_max_hits: int = 10
+    # a road user braking or turning leaves a run of innovations of one sign, each small beside σ (the
+    # constant-velocity velocity lags while the position stays close): their fading average, normalised
+    # (χ², 3 degrees of freedom), above ``manoeuvre_chi2`` multiplies the track's μ by
+    # ``manoeuvre_gain`` until it falls back; gain 1 is the paper's filter
+    manoeuvre_memory: float = 0.9
+    manoeuvre_chi2: float = 6.0
+    manoeuvre_gain: float = 3.0
     # classes whose velocity follows their box's heading (``kalman.constrain_heading``), with the box yaw's
     # error: the L-shape fit's yaw is within a few degrees; {} is the paper's filter alone
     heading_sd_rad: dict[str, float] = field(default_factory=lambda: {"car": 0.05})
@@ -145,6 +152,8 @@ class Tracker:
         self.cls = np.empty(0, np.int64)  # argmax of votes
         self.size = np.empty((0, 3))
         self.seen_length = np.empty(0)  # the last detection's box length
+        self.bias = np.empty((0, 3))  # fading average of the innovations
+        self.manoeuvring = np.empty(0, bool)
         self.yaw = np.empty(0)
         self._next_id = 1
         self.now_s = 0.0
@@ -199,7 +208,7 @@ class Tracker:
         self.now_s = max(self.now_s, t_ref)
         n = len(self.ids)
         if n and dets:
-            lam, mu, sigma = self._lam[self.cls], self._mu[self.cls], self._sigma[self.cls]
+            lam, mu, sigma = self._lam[self.cls], self._mu_now(), self._sigma[self.cls]
             x, p = kalman.predict(self.x, self.p, t_ref - self.t, lam, mu)
             s = kalman.innovation(x, p, sigma)
             # each detection is compared at its own time, up to half a revolution from t_ref: the gate
@@ -223,6 +232,9 @@ class Tracker:
                     self.x[idx_t], self.p[idx_t], t_det[idx_d] - self.t[idx_t], lam[idx_t], mu[idx_t]
                 )
                 matched = measured.take(idx_d)
+                self._watch_for_manoeuvres(
+                    idx_t, z[idx_d] - xp[:, :3], kalman.innovation(xp, pp, sigma[idx_t])
+                )
                 pp = self._forget_velocity_of_regrown(idx_t, matched, pp)
                 xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
                 xu, pu = self._constrain_heading(xu, pu, self.cls[idx_t], matched)
@@ -238,6 +250,18 @@ class Tracker:
             self._birth(measured.take(free_d), z[free_d], t_det[free_d])
         self._prune(t_ref)
         return t_ref
+
+    def _mu_now(self) -> np.ndarray:
+        return np.asarray(self._mu[self.cls] * np.where(self.manoeuvring, self.settings.manoeuvre_gain, 1.0))
+
+    def _watch_for_manoeuvres(self, rows: np.ndarray, innovation: np.ndarray, s: np.ndarray) -> None:
+        a = self.settings.manoeuvre_memory
+        bias = a * self.bias[rows] + (1 - a) * innovation
+        self.bias[rows] = bias
+        # the fading average of white innovations has covariance S (1 - a) / (1 + a)
+        s_inv = kalman.symmetric_inverse_3x3(s)[0]
+        chi2 = np.einsum("ni,nij,nj->n", bias, s_inv, bias) * (1 + a) / (1 - a)
+        self.manoeuvring[rows] = chi2 > self.settings.manoeuvre_chi2
 
     def _forget_velocity_of_regrown(self, rows: np.ndarray, det: _Measured, p: np.ndarray) -> np.ndarray:
         s = self.settings
@@ -297,7 +321,7 @@ class Tracker:
         # worth the old one's)
         cls = self.cls[keep]
         dt = self.t[taken] - self.t[keep]
-        xp, pp = kalman.predict(self.x[keep], self.p[keep], dt, self._lam[cls], self._mu[cls])
+        xp, pp = kalman.predict(self.x[keep], self.p[keep], dt, self._lam[cls], self._mu_now()[keep])
         self.x[keep], self.p[keep] = kalman.update(xp, pp, self.x[taken, :3], self._sigma[cls])
         for name in ("t", "last_hit_s", "recent_hits", "size", "seen_length", "yaw"):
             getattr(self, name)[keep] = getattr(self, name)[taken]
@@ -369,6 +393,8 @@ class Tracker:
         self.cls = np.concatenate([self.cls, cls])
         self.size = np.concatenate([self.size, size])
         self.seen_length = np.concatenate([self.seen_length, size[:, 0]])
+        self.bias = np.concatenate([self.bias, np.zeros((m, 3))])
+        self.manoeuvring = np.concatenate([self.manoeuvring, np.zeros(m, bool)])
         self.yaw = np.concatenate([self.yaw, yaw])
 
     def _prune(self, now: float) -> None:
@@ -386,7 +412,7 @@ class Tracker:
         """Only the rows where ``keep`` is true stay."""
         for name in (
             "ids", "x", "p", "t", "born_s", "last_hit_s", "hits", "misses", "confirmed", "recent_hits",
-            "votes", "cls", "size", "seen_length", "yaw",
+            "votes", "cls", "size", "seen_length", "yaw", "bias", "manoeuvring",
         ):  # fmt: skip
             setattr(self, name, getattr(self, name)[keep])
 
@@ -437,7 +463,7 @@ class Tracker:
         array, or through ``array_to_wire``."""
         if not len(self.ids):
             return []
-        xs, ps = kalman.predict(self.x, self.p, stamp_s - self.t, self._lam[self.cls], self._mu[self.cls])
+        xs, ps = kalman.predict(self.x, self.p, stamp_s - self.t, self._lam[self.cls], self._mu_now())
         moving = np.hypot(xs[:, 3], xs[:, 4]) > 0.5
         yaws = np.where(moving, np.arctan2(xs[:, 4], xs[:, 3]), self.yaw).tolist()
         total = self.votes.sum(axis=1)

@@ -12,10 +12,11 @@ The covariance update uses the Joseph form, P = (I − KH) P (I − KH)ᵀ + K R
 paper's P = (I − KH) P, but it stays symmetric positive definite under rounding (the short form loses
 symmetry after thousands of steps, and a non-SPD P makes gating and the gain meaningless).
 
-One addition to the paper, for road vehicles (``constrain_heading``, per class in the tracker's settings,
-cars by default; an empty ``heading_sd_rad`` gives the paper's filter alone): a car moves along its body
-axis, which its box shows, so after each position update the velocity across the box's heading is
-measured as zero. A constant-velocity filter's velocity lags a turn, still pointing where the car was
+One addition to the paper here, for road vehicles (``constrain_heading``, per class in the tracker's
+settings, cars by default; an empty ``heading_sd_rad`` gives the paper's filter alone): a car moves along
+its body axis, which its box shows, so after each position update the velocity across the box's heading
+is measured as zero. (The tracker adds one more: μ raised while a track's innovations keep one sign,
+``manoeuvre_gain``.) A constant-velocity filter's velocity lags a turn, still pointing where the car was
 going (ped_vehicle, 10 seeds: velocity RMSE 0.31 m/s without it, 0.19 with it:
 ``arcas eval-tracking --scene ped_vehicle --seeds 1-10 --json`` with and without ``--paper-filter``).
 """
