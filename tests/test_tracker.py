@@ -479,3 +479,12 @@ def test_a_braking_car_is_followed_closer_once_its_innovations_keep_one_sign() -
     assert _braking(None, 6.0) < 0.95 * _braking(paper, 6.0)  # braking hard
     # a car going steadily is not taken for one manoeuvring
     assert _braking(None, 0.0) == _braking(paper, 0.0)
+
+
+def test_the_normalised_square_is_the_quadratic_form_with_the_inverse() -> None:
+    rng = np.random.default_rng(15)
+    m = rng.normal(size=(20, 3, 3))
+    s = m @ m.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    v = rng.normal(size=(20, 3))
+    expected = np.einsum("ni,nij,nj->n", v, np.linalg.inv(s), v)
+    np.testing.assert_allclose(kalman.normalised_square(s, v), expected, rtol=1e-9)

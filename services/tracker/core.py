@@ -259,8 +259,7 @@ class Tracker:
         bias = a * self.bias[rows] + (1 - a) * innovation
         self.bias[rows] = bias
         # the fading average of white innovations has covariance S (1 - a) / (1 + a)
-        s_inv = kalman.symmetric_inverse_3x3(s)[0]
-        chi2 = np.einsum("ni,nij,nj->n", bias, s_inv, bias) * (1 + a) / (1 - a)
+        chi2 = kalman.normalised_square(s, bias) * (1 + a) / (1 - a)
         self.manoeuvring[rows] = chi2 > self.settings.manoeuvre_chi2
 
     def _forget_velocity_of_regrown(self, rows: np.ndarray, det: _Measured, p: np.ndarray) -> np.ndarray:

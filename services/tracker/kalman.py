@@ -78,6 +78,15 @@ def symmetric_cofactors_3x3(s: np.ndarray) -> tuple[tuple[np.ndarray, ...], np.n
     return cof, a * cof[0] + b * cof[1] + c * cof[2]
 
 
+def normalised_square(s: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N,) vᵀ S⁻¹ v for symmetric 3×3 S (N, 3, 3) and v (N, 3), from S's cofactors."""
+    (c00, c01, c02, c11, c12, c22), det = symmetric_cofactors_3x3(s)
+    a, b, c = v[:, 0], v[:, 1], v[:, 2]
+    return np.asarray(
+        (c00 * a * a + c11 * b * b + c22 * c * c + 2.0 * (c01 * a * b + c02 * a * c + c12 * b * c)) / det
+    )
+
+
 def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Measurement z (N, 3) of each track: K = P Hᵀ S⁻¹, x += K (z − H x), Joseph-form P."""
     r = (sigma**2)[:, None, None] * np.eye(3)
