@@ -31,6 +31,25 @@ def dets(
     )
 
 
+def one_box(
+    t: float,
+    k: int,
+    centre: tuple[float, float, float],
+    size=(4.5, 1.8, 1.5),
+    yaw: float = 0.0,
+    kind: str = "car",
+) -> DetectionList:
+    """Revolution ``k`` at ``t`` with one detection (a car unless told)."""
+    detection = Detection(
+        box=Box(center_m=centre, size_m=size, yaw_rad=yaw),
+        num_points=300,
+        object_class=kind,
+        class_confidence=0.9,
+        sensor_id="s",
+    )
+    return DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
+
+
 def test_a_constant_velocity_target_converges() -> None:
     rng = np.random.default_rng(1)
     x, p = np.zeros((1, 6)), np.diag([1.0] * 3 + [9.0] * 3)[None]
@@ -358,18 +377,7 @@ def _car_on_a_curve(settings) -> float:
         else:
             pos, heading = (2.0 * v + r, r + v * (t - 2.0 - turn_s)), np.pi / 2
         centre = (pos[0] + rng.normal(0, 0.05), pos[1] + rng.normal(0, 0.05), 0.75)
-        detection = Detection(
-            box=Box(
-                center_m=centre, size_m=(4.5, 1.8, 1.5), yaw_rad=(heading + np.pi / 2) % np.pi - np.pi / 2
-            ),
-            num_points=300,
-            object_class="car",
-            class_confidence=0.9,
-            sensor_id="s",
-        )
-        listed = tracker.update(
-            DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
-        )
+        listed = tracker.update(one_box(t, k, centre, yaw=(heading + np.pi / 2) % np.pi - np.pi / 2))
         if 2.0 <= t <= 3.0 + turn_s:
             (track,) = listed.tracks
             truth = v * np.array([np.cos(heading), np.sin(heading)])
@@ -397,16 +405,7 @@ def _emerging_car(settings) -> list[float]:
             x, size, kind = -20.0 + v * 0.4 - 0.4 + 0.2 * (k - 4), (1.6, 0.5, 1.4), "cyclist"
         else:
             x, size, kind = -20.0 + v * t, (4.5, 1.8, 1.5), "car"
-        detection = Detection(
-            box=Box(center_m=(x, 0.0, 0.75), size_m=size, yaw_rad=0.0),
-            num_points=200,
-            object_class=kind,
-            class_confidence=0.9,
-            sensor_id="s",
-        )
-        listed = tracker.update(
-            DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
-        )
+        listed = tracker.update(one_box(t, k, (x, 0.0, 0.75), size, kind=kind))
         if k >= 5:
             (track,) = listed.tracks
             errors.append(abs(track.velocity_mps[0] - v))
@@ -437,7 +436,7 @@ def test_the_services_settings_default_to_the_cores() -> None:
     assert TrackerSettings().max_coast_s == TrackerSettingsCore().max_coast_s
 
 
-def _braking(settings, brake_mps2: float, v0: float = 8.0, kind: str = "car", size=(4.5, 1.8, 1.5)) -> float:
+def _braking(settings, brake_mps2: float, v0: float = 8.0) -> float:
     """Velocity RMSE of a car at 8 m/s that brakes at ``brake_mps2`` from t = 2 s until it stops (0: it
     does not brake; the 4 s from t = 2 s), its boxes 0.05 m off."""
     rng = np.random.default_rng(14)
@@ -452,20 +451,7 @@ def _braking(settings, brake_mps2: float, v0: float = 8.0, kind: str = "car", si
             + (0.0 if brake_mps2 else v0 * max(0.0, t - 2.0))
         )
         v = v0 - brake_mps2 * braking
-        detection = Detection(
-            box=Box(
-                center_m=(x + rng.normal(0, 0.05), rng.normal(0, 0.05), 0.75),
-                size_m=(4.5, 1.8, 1.5),
-                yaw_rad=0.0,
-            ),
-            num_points=300,
-            object_class="car",
-            class_confidence=0.9,
-            sensor_id="s",
-        )
-        listed = tracker.update(
-            DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
-        )
+        listed = tracker.update(one_box(t, k, (x + rng.normal(0, 0.05), rng.normal(0, 0.05), 0.75)))
         if 2.0 <= t <= 2.0 + (v0 / brake_mps2 if brake_mps2 else 4.0):
             (track,) = listed.tracks
             errors.append(np.hypot(track.velocity_mps[0] - v, track.velocity_mps[1]))
