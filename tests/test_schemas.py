@@ -34,7 +34,7 @@ from shared.schemas import (
     decode,
     encode,
 )
-from shared.schemas.arrays import array_from_wire, array_to_wire
+from shared.schemas.arrays import array_from_wire, array_to_wire, stack_to_wire
 
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 nonneg = st.floats(min_value=0.0, max_value=1e6, allow_nan=False)
@@ -236,6 +236,22 @@ def test_big_endian_arrays_are_sent_little_endian() -> None:
     wire = array_to_wire(big)
     assert wire["dtype"] == "<f8"
     np.testing.assert_array_equal(array_from_wire(wire), big)
+
+
+@pytest.mark.parametrize(
+    "stack",
+    [
+        np.arange(3 * 36, dtype=np.float64).reshape(3, 6, 6),
+        np.arange(8, dtype=">i4").reshape(4, 2),
+        np.empty((0, 6, 6)),
+        np.empty((2, 0)),
+    ],
+)
+def test_a_stack_goes_on_the_wire_as_each_of_its_arrays_would(stack: np.ndarray) -> None:
+    wire = stack_to_wire(stack)
+    assert msgpack.packb(wire) == msgpack.packb([array_to_wire(a) for a in stack])
+    for entry, a in zip(wire, stack, strict=True):
+        np.testing.assert_array_equal(array_from_wire(entry), a)
 
 
 def _valid_fields() -> dict:

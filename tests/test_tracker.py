@@ -254,6 +254,7 @@ def test_bench_tracker_times_the_update_and_its_track_list() -> None:
     assert result["tracks"] == 10 and result["updates"] == 20
     assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0 and result["apply_p50_ms"] > 0
     assert result["published_p50_ms"] > 0 and result["update_and_encode_p50_ms"] > 0
+    assert result["filter_p50_ms"] > 0 and result["filter_numpy_p50_ms"] > 0
 
 
 def test_each_detection_is_applied_at_its_own_firing_time() -> None:
@@ -424,9 +425,74 @@ def test_the_cofactor_inverse_is_numpys_inverse_and_determinant() -> None:
     rng = np.random.default_rng(12)
     m = rng.normal(size=(20, 3, 3))
     s = m @ m.transpose(0, 2, 1) + 0.1 * np.eye(3)
-    inverse, det = kalman.symmetric_inverse_3x3(s)
-    np.testing.assert_allclose(inverse, np.linalg.inv(s), rtol=1e-9, atol=1e-12)
+    for one in s:
+        inverse = np.empty((3, 3))
+        det = kalman.symmetric_inverse_3x3(one, inverse)
+        np.testing.assert_allclose(inverse, np.linalg.inv(one), rtol=1e-9, atol=1e-12)
+        assert det == pytest.approx(np.linalg.det(one), rel=1e-9)
+
+
+def _random_states(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    m = rng.normal(size=(n, 6, 6))
+    return rng.normal(size=(n, 6)), m @ m.transpose(0, 2, 1) + 0.1 * np.eye(6)
+
+
+def test_the_compiled_filter_is_the_textbook_matrix_equations() -> None:
+    """predict, update and the heading constraint, track by track, against the paper's equations as
+    matrices (A P Aᵀ + Q, K = P Hᵀ (H P Hᵀ + R)⁻¹, Joseph form) with numpy's inverse."""
+    rng = np.random.default_rng(16)
+    x, p = _random_states(rng, 12)
+    dt, lam, mu, sigma = (
+        rng.uniform(-0.05, 0.3, 12),
+        rng.uniform(0, 0.1, 12),
+        rng.uniform(0, 1, 12),
+        rng.uniform(0.05, 0.3, 12),
+    )
+    z = x[:, :3] + rng.normal(size=(12, 3))
+    xp, pp = kalman.predict(x, p, dt, lam, mu)
+    xu, pu = kalman.update(xp, pp, z, sigma)
+    heading, sd = rng.uniform(-np.pi, np.pi, 12), rng.uniform(0.05, 0.5, 12)
+    xc, pc = kalman.constrain_heading(xu, pu, heading, sd)
+    h = kalman.H
+    for n in range(12):
+        a = kalman.transition(dt[n : n + 1])[0]
+        q = np.diag([lam[n] ** 2] * 3 + [mu[n] ** 2] * 3) * max(dt[n], 0.0) / kalman.NOMINAL_STEP_S
+        np.testing.assert_allclose(xp[n], a @ x[n], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(pp[n], a @ p[n] @ a.T + q, rtol=1e-12, atol=1e-12)
+        r = sigma[n] ** 2 * np.eye(3)
+        k = pp[n] @ h.T @ np.linalg.inv(h @ pp[n] @ h.T + r)
+        np.testing.assert_allclose(xu[n], xp[n] + k @ (z[n] - h @ xp[n]), rtol=1e-9, atol=1e-9)
+        i_kh = np.eye(6) - k @ h
+        np.testing.assert_allclose(pu[n], i_kh @ pp[n] @ i_kh.T + k @ r @ k.T, rtol=1e-9, atol=1e-9)
+        hh = np.array([0, 0, 0, -np.sin(heading[n]), np.cos(heading[n]), 0])
+        kh = pu[n] @ hh / (hh @ pu[n] @ hh + sd[n] ** 2)
+        np.testing.assert_allclose(xc[n], xu[n] + kh * (0.0 - hh @ xu[n]), rtol=1e-9, atol=1e-9)
+        i_kh = np.eye(6) - np.outer(kh, hh)
+        expected = i_kh @ pu[n] @ i_kh.T + sd[n] ** 2 * np.outer(kh, kh)
+        np.testing.assert_allclose(pc[n], expected, rtol=1e-9, atol=1e-9)
+
+
+def test_the_mahalanobis_distances_are_the_quadratic_forms_with_the_inverse() -> None:
+    from services.tracker.association import mahalanobis
+
+    rng = np.random.default_rng(17)
+    m = rng.normal(size=(7, 3, 3))
+    s = m @ m.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    predicted, velocity, z, dt = (
+        rng.normal(size=(7, 3)),
+        rng.normal(size=(7, 3)),
+        rng.normal(size=(5, 3)),
+        rng.uniform(-0.05, 0.05, 5),
+    )
+    d2, det = mahalanobis(predicted, s, z, velocity, dt)
+    for t in range(7):
+        for d in range(5):
+            e = z[d] - predicted[t] - velocity[t] * dt[d]
+            assert d2[t, d] == pytest.approx(e @ np.linalg.inv(s[t]) @ e, rel=1e-9)
     np.testing.assert_allclose(det, np.linalg.det(s), rtol=1e-9)
+    np.testing.assert_allclose(
+        mahalanobis(predicted, s, z)[0], mahalanobis(predicted, s, z, velocity, 0 * dt)[0]
+    )
 
 
 def test_the_services_settings_default_to_the_cores() -> None:

@@ -1,12 +1,14 @@
 """Tracker update time: 50 confirmed tracks and 50 detections per update, p50 / p90 on one core.
 
-``p50_ms`` is the whole ``Tracker.update`` (what the service calls per detection list); it is timed
-again in its two parts, ``apply_p50_ms`` (filter, association, lifecycle) and ``track_list_p50_ms``
-(building the published 50-track message), each on the same lists in the same run. Baseline, in the
-same run: the filter step (predict + update of all 50 tracks) batched, ``filter_p50_ms``, against the
-same step one track at a time, ``filter_per_track_p50_ms``. What the service does per detection list,
-``published_p50_ms``: the update with its payload built from the track arrays
-(``track_list_fields``), against ``update_and_encode_p50_ms``, the update's message objects encoded."""
+``p50_ms`` is the whole ``Tracker.update`` (the detection list applied and the 50-track message built);
+it is timed again in its two parts, ``apply_p50_ms`` (filter, association, lifecycle) and
+``track_list_p50_ms`` (the message), each on the same lists in the same run. What the service does per
+detection list, ``published_p50_ms``: the update with its payload built from the track arrays
+(``track_list_fields``) and encoded, against ``update_and_encode_p50_ms``, the update's message objects
+encoded. Baselines for the filter step (predict + update of all 50 tracks), in the same run on the same
+states: compiled and batched as the tracker does it, ``filter_p50_ms``; the same equations as batched
+numpy matrix products, ``filter_numpy_p50_ms`` (checked to give the same states); and the compiled step
+called one track at a time, ``filter_per_track_p50_ms``."""
 
 from __future__ import annotations
 
@@ -74,7 +76,7 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         started = time.perf_counter()
         encode(encoded.update(dl))
         encoded_times.append((time.perf_counter() - started) * 1e3)
-    batched, per_track = _filter_step_times(twin)
+    batched, numpy_batched, per_track = _filter_step_times(twin)
     return {
         "tracks": len(tracker.tracks),
         "detections": targets,
@@ -88,30 +90,63 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         "published_p90_ms": round(float(np.percentile(published_times, 90)), 3),
         "update_and_encode_p50_ms": round(float(np.percentile(encoded_times, 50)), 3),
         "filter_p50_ms": round(float(np.percentile(batched, 50)), 3),
+        "filter_numpy_p50_ms": round(float(np.percentile(numpy_batched, 50)), 3),
         "filter_per_track_p50_ms": round(float(np.percentile(per_track, 50)), 3),
     }
 
 
-def _filter_step_times(tracker: Tracker, rounds: int = 200) -> tuple[list[float], list[float]]:
-    """The Kalman predict + update of every track: batched as the tracker does it, and the textbook
-    way, one track at a time (the baseline), alternating on the same states."""
+def _numpy_filter_step(
+    x: np.ndarray,
+    p: np.ndarray,
+    dt: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    z: np.ndarray,
+    sigma: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The baseline: predict + update as batched numpy matrix products (A P Aᵀ + Q, K = P Hᵀ S⁻¹,
+    Joseph form)."""
+    a = kalman.transition(dt)
+    scale = np.maximum(dt, 0.0) / kalman.NOMINAL_STEP_S
+    q = np.zeros_like(p)
+    idx = np.arange(3)
+    q[:, idx, idx] = (lam**2 * scale)[:, None]
+    q[:, idx + 3, idx + 3] = (mu**2 * scale)[:, None]
+    x = np.einsum("nij,nj->ni", a, x)
+    p = a @ p @ a.transpose(0, 2, 1) + q
+    r = (sigma**2)[:, None, None] * np.eye(3)
+    k = p[:, :, :3] @ np.linalg.inv(p[:, :3, :3] + r)
+    x = x + np.einsum("nij,nj->ni", k, z - x[:, :3])
+    i_kh = np.eye(6) - k @ kalman.H
+    return x, i_kh @ p @ i_kh.transpose(0, 2, 1) + k @ r @ k.transpose(0, 2, 1)
+
+
+def _filter_step_times(tracker: Tracker, rounds: int = 200) -> tuple[list[float], list[float], list[float]]:
+    """The Kalman predict + update of every track: compiled and batched as the tracker does it, the same
+    as batched numpy, and the compiled step one track at a time, alternating on the same states."""
     x, p = tracker.x, tracker.p
     n = len(x)
     dt, lam, mu, sigma = np.full(n, 0.1), np.full(n, 0.02), np.full(n, 0.1), np.full(n, 0.12)
     z = x[:, :3] + 0.05
-    batched, per_track = [], []
+    compiled = kalman.update(*kalman.predict(x, p, dt, lam, mu), z, sigma)
+    for mine, baseline in zip(compiled, _numpy_filter_step(x, p, dt, lam, mu, z, sigma), strict=True):
+        np.testing.assert_allclose(mine, baseline, rtol=1e-9, atol=1e-12)  # the baseline does the same work
+    batched, numpy_batched, per_track = [], [], []
     for _ in range(rounds):
         started = time.perf_counter()
         xp, pp = kalman.predict(x, p, dt, lam, mu)
         kalman.update(xp, pp, z, sigma)
         batched.append((time.perf_counter() - started) * 1e3)
         started = time.perf_counter()
+        _numpy_filter_step(x, p, dt, lam, mu, z, sigma)
+        numpy_batched.append((time.perf_counter() - started) * 1e3)
+        started = time.perf_counter()
         for i in range(n):
             one = slice(i, i + 1)
             xp, pp = kalman.predict(x[one], p[one], dt[one], lam[one], mu[one])
             kalman.update(xp, pp, z[one], sigma[one])
         per_track.append((time.perf_counter() - started) * 1e3)
-    return batched, per_track
+    return batched, numpy_batched, per_track
 
 
 def main(argv: Sequence[str] | None = None) -> int:

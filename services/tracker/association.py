@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from services.tracker.kalman import symmetric_cofactors_3x3
+from services.tracker.kalman import contiguous_f64, symmetric_inverse_3x3
 
 GATE_CHI2_3DOF_99 = 11.345  # 99% of a correct 3D measurement falls inside
 
@@ -21,20 +22,9 @@ def mahalanobis(
     symmetric, and the determinants |S| (T,).
 
     With ``velocity`` (T, 3) and ``dt`` (D,), each detection is compared with each prediction moved on
-    to that detection's own time (dt after the predictions' time). The quadratic form is taken term by
-    term on (T, D) planes from S's cofactors (half the batched matmul's time, and no inverse)."""
-    cof, det = symmetric_cofactors_3x3(s)
-    d = [z[None, :, a] - predicted[:, None, a] for a in range(3)]
-    if velocity is not None and dt is not None:
-        d = [d[a] - velocity[:, None, a] * dt[None, :] for a in range(3)]
-    c00, c01, c02, c11, c12, c22 = (c[:, None] for c in cof)
-    quadratic = (
-        c00 * d[0] * d[0]
-        + c11 * d[1] * d[1]
-        + c22 * d[2] * d[2]
-        + 2.0 * (c01 * d[0] * d[1] + c02 * d[0] * d[2] + c12 * d[1] * d[2])
-    )
-    return np.asarray(quadratic / det[:, None]), det
+    to that detection's own time (dt after the predictions' time)."""
+    d2, _, det = _distances(predicted, s, z, velocity, dt, None, np.inf)
+    return d2, det
 
 
 def associate(
@@ -52,16 +42,67 @@ def associate(
     if n_tracks == 0 or n_dets == 0:
         none = np.empty(0, np.int64)
         return none, none, np.arange(n_tracks), np.arange(n_dets)
-    d2, det = mahalanobis(predicted, s, z, velocity, dt)
-    if allowed is not None:
-        d2 = np.where(allowed, d2, np.inf)
-    # the likelihood cost: d² + ln|S| prefers the confident track when two compete
-    cost = d2 + np.log(det)[:, None]
-    cost = np.where(d2 <= gate, cost, 1e9)
+    d2, cost, _ = _distances(predicted, s, z, velocity, dt, allowed, gate)
     rows, cols = linear_sum_assignment(cost)
     inside = d2[rows, cols] <= gate
     rows, cols = rows[inside], cols[inside]
     return rows, cols, _others(rows, n_tracks), _others(cols, n_dets)
+
+
+def _distances(
+    predicted: np.ndarray,
+    s: np.ndarray,
+    z: np.ndarray,
+    velocity: np.ndarray | None,
+    dt: np.ndarray | None,
+    allowed: np.ndarray | None,
+    gate: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """d² (∞ where not allowed), the assignment cost and |S|."""
+    if velocity is None or dt is None:
+        velocity, dt = np.zeros_like(predicted), np.zeros(len(z))
+    if allowed is None:
+        allowed = np.ones((len(predicted), len(z)), bool)
+    f64 = contiguous_f64
+    return _distance_kernel(
+        f64(predicted),
+        f64(s),
+        f64(z),
+        f64(velocity),
+        f64(dt),
+        np.ascontiguousarray(allowed, bool),
+        float(gate),
+    )
+
+
+@numba.njit(
+    "(f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[:, ::1], f8)", cache=True, nogil=True
+)
+def _distance_kernel(predicted, s, z, velocity, dt, allowed, gate):  # pragma: no cover - compiled
+    """One loop over the (track, detection) pairs, S⁻¹ from its cofactors. The cost is the likelihood's,
+    d² + ln|S| (it prefers the confident track when two compete), 10⁹ outside the gate."""
+    n_tracks, n_dets = predicted.shape[0], z.shape[0]
+    d2, cost, det = np.empty((n_tracks, n_dets)), np.empty((n_tracks, n_dets)), np.empty(n_tracks)
+    s_inv = np.empty((3, 3))
+    for t in range(n_tracks):
+        det[t] = symmetric_inverse_3x3(s[t], s_inv)
+        log_det = np.log(det[t])
+        for d in range(n_dets):
+            if not allowed[t, d]:
+                d2[t, d], cost[t, d] = np.inf, 1e9
+                continue
+            e0 = z[d, 0] - predicted[t, 0] - velocity[t, 0] * dt[d]
+            e1 = z[d, 1] - predicted[t, 1] - velocity[t, 1] * dt[d]
+            e2 = z[d, 2] - predicted[t, 2] - velocity[t, 2] * dt[d]
+            q = (
+                s_inv[0, 0] * e0 * e0
+                + s_inv[1, 1] * e1 * e1
+                + s_inv[2, 2] * e2 * e2
+                + 2.0 * (s_inv[0, 1] * e0 * e1 + s_inv[0, 2] * e0 * e2 + s_inv[1, 2] * e1 * e2)
+            )
+            d2[t, d] = q
+            cost[t, d] = q + log_det if q <= gate else 1e9
+    return d2, cost, det
 
 
 def _others(taken: np.ndarray, n: int) -> np.ndarray:

@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from services.tracker import kalman
 from services.tracker.association import associate
 from shared.schemas import Box, DetectionList, Track, TrackList, construct_all
-from shared.schemas.arrays import array_to_wire
+from shared.schemas.arrays import stack_to_wire
 
 CLASSES = ("pedestrian", "cyclist", "car", "unknown")
 
@@ -189,13 +189,11 @@ class Tracker:
         predicted to that detection's time."""
         dets = detections.detections
         # one pass over the detections: time offset, centre, size, yaw, vote weight
-        rows = np.array(
-            [
-                (d.time_offset_s, *d.box.center_m, *d.box.size_m, d.box.yaw_rad, d.class_confidence)
-                for d in dets
-            ],
-            np.float64,
-        ).reshape(-1, 9)
+        values: list[float] = []
+        for d in dets:
+            box = d.box
+            values.extend((d.time_offset_s, *box.center_m, *box.size_m, box.yaw_rad, d.class_confidence))
+        rows = np.fromiter(values, np.float64, len(values)).reshape(-1, 9)
         t_det = detections.stamp_s + rows[:, 0]
         z = rows[:, 1:4]
         measured = _Measured(
@@ -439,7 +437,7 @@ class Tracker:
         the filter; ``tests/test_tracker.py`` checks the output validates. Every field is set, so the
         objects are filled directly (``construct_all``)."""
         out = []
-        for track in self._published(stamp_s, array_to_wire=None):
+        for track in self._published(stamp_s, stack_to_wire=None):
             track["box"] = construct_all(Box, track["box"])
             out.append(construct_all(Track, track))
         return TrackList.model_construct(stamp_s=stamp_s, frame_id="site", tracks=out, sensors=sensors)
@@ -451,15 +449,15 @@ class Tracker:
         return {
             "stamp_s": stamp_s,
             "frame_id": "site",
-            "tracks": self._published(stamp_s, array_to_wire=array_to_wire),
+            "tracks": self._published(stamp_s, stack_to_wire=stack_to_wire),
             "sensors": sensors,
         }
 
     def _published(
-        self, stamp_s: float, array_to_wire: Callable[[np.ndarray], object] | None
+        self, stamp_s: float, stack_to_wire: Callable[[np.ndarray], list[Any]] | None
     ) -> list[dict[str, Any]]:
         """Each track's fields, in the schema's order, moved on to ``stamp_s``; the covariance as an
-        array, or through ``array_to_wire``."""
+        array, or as ``stack_to_wire`` gives it."""
         if not len(self.ids):
             return []
         xs, ps = kalman.predict(self.x, self.p, stamp_s - self.t, self._lam[self.cls], self._mu_now())
@@ -476,7 +474,7 @@ class Tracker:
             self.hits.tolist(),
             self.misses.tolist(),
         )
-        covariances = list(ps) if array_to_wire is None else [array_to_wire(c) for c in ps]
+        covariances = list(ps) if stack_to_wire is None else stack_to_wire(ps)
         out = []
         for i, (x, size) in enumerate(zip(xs.tolist(), self.size.tolist(), strict=True)):
             position = (x[0], x[1], x[2])

@@ -67,6 +67,22 @@ def array_to_wire(array: np.ndarray) -> dict[str, Any]:
     return {"dtype": dtype_to_wire(le), "shape": list(array.shape), "data": flat}
 
 
+def stack_to_wire(stack: np.ndarray) -> list[dict[str, Any]]:
+    """``[array_to_wire(a) for a in stack]``: each entry a view into one little-endian copy of the stack
+    (a track list's 50 covariances: one conversion, not 50; tested against ``array_to_wire``)."""
+    le = _little_endian(stack.dtype)
+    data = np.ascontiguousarray(stack, dtype=le)
+    dtype, shape = dtype_to_wire(le), list(stack.shape[1:])
+    step = data.itemsize * int(np.prod(shape, dtype=np.int64))
+    if not len(data) or not step:
+        return [{"dtype": dtype, "shape": list(shape), "data": b""} for _ in range(len(data))]
+    flat = memoryview(data.reshape(-1)).cast("B")  # type: ignore[arg-type]
+    return [
+        {"dtype": dtype, "shape": list(shape), "data": flat[i : i + step]}
+        for i in range(0, len(data) * step, step)
+    ]
+
+
 def array_from_wire(value: Any) -> np.ndarray:
     if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
         raise ValueError("an array must be a map with exactly the keys dtype, shape, data")
