@@ -15,7 +15,7 @@ def _evaluate() -> Evaluate:
     def run(
         scene: Scene, seeds: list[int], duration_s: float, paper_filter: bool = False
     ) -> dict[str, object]:
-        settings = TrackerSettingsCore(heading_sd_rad={}, manoeuvre_gain=1.0) if paper_filter else None
+        settings = TrackerSettingsCore().paper_filter() if paper_filter else None
         return evaluate(scene, seeds, duration_s, settings=settings)
 
     return run

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -499,7 +501,30 @@ def test_the_services_settings_default_to_the_cores() -> None:
     from services.tracker.core import TrackerSettingsCore
     from services.tracker.settings import TrackerSettings
 
-    assert TrackerSettings().max_coast_s == TrackerSettingsCore().max_coast_s
+    assert TrackerSettings().core() == TrackerSettingsCore()
+
+
+def test_the_papers_noise_and_the_lifecycle_are_service_settings(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from services.tracker.core import DEFAULT_NOISE, TrackerSettingsCore
+    from services.tracker.settings import TrackerSettings
+    from shared.errors import ConfigError
+    from shared.service.settings import load_settings
+
+    monkeypatch.setenv("ARCAS_TRACKER__NOISE__PEDESTRIAN__MU_MPS", "0.3")
+    argv = ["--noise.car.sigma_m", "0.25", "--confirm_hits", "4", "--paper_filter"]
+    core = load_settings(TrackerSettings, argv, "tracker").core()
+    assert core.noise["car"].sigma_m == 0.25 and core.noise["car"].mu_mps == DEFAULT_NOISE["car"].mu_mps
+    assert core.noise["pedestrian"].mu_mps == 0.3 and core.noise["cyclist"] == DEFAULT_NOISE["cyclist"]
+    assert core.confirm_hits == 4 and core.max_coast_s == TrackerSettingsCore().max_coast_s
+    assert core.heading_sd_rad == {} and core.manoeuvre_gain == 1.0  # the paper's filter alone
+    assert Tracker(core).settings.noise["car"].sigma_m == 0.25
+    with pytest.raises(ConfigError, match=r"noise\.car\.sigma_m"):
+        load_settings(TrackerSettings, ["--noise.car.sigma_m", "-0.1"], "tracker")
+    (tmp_path / "bus.yaml").write_text("noise:\n  bus:\n    sigma_m: 0.1\n")  # no such class
+    with pytest.raises(ConfigError, match=r"noise\.bus"):
+        load_settings(TrackerSettings, ["--config", str(tmp_path / "bus.yaml")], "tracker")
 
 
 def _braking(settings, brake_mps2: float, v0: float = 8.0) -> float:

@@ -18,7 +18,7 @@ published message is built per track.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -91,6 +91,10 @@ class TrackerSettingsCore:
     heading_min_speed_mps: float = 1.5  # slower, the course is too uncertain to pick the box's axis by
     heading_max_gap_rad: float = 0.45  # the box axis nearest the course must be this near it
     heading_gate_chi2: float = 6.63  # 99 % of χ² with one degree of freedom: beyond, a bad box, not a turn
+
+    def paper_filter(self) -> TrackerSettingsCore:
+        """These settings with the paper's constant-velocity filter alone (neither addition)."""
+        return replace(self, heading_sd_rad={}, manoeuvre_gain=1.0)
 
 
 @dataclass(frozen=True)

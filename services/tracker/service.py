@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
-from services.tracker.core import Tracker, TrackerSettingsCore
+from services.tracker.core import Tracker
 from services.tracker.settings import TrackerSettings
 from shared.bus import RawSample
 from shared.schemas import DetectionList, TrackList
@@ -17,7 +17,7 @@ NAME = "tracker"
 
 
 def setup(ctx: ServiceContext[TrackerSettings]) -> dict[str, Handler]:
-    tracker = Tracker(TrackerSettingsCore(max_coast_s=ctx.settings.max_coast_s))
+    tracker = Tracker(ctx.settings.core())
     publisher = ctx.bus.publisher(
         ctx.bus.topics.tracks(), TrackList, priority="interactive_high", express=True
     )

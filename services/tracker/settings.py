@@ -1,10 +1,42 @@
+"""The tracker service's settings: the paper's λ, μ, σ per class, the track lifecycle, and a switch to
+the paper's filter alone; they become the core's ``TrackerSettingsCore`` (``core()``), whose values are
+the defaults here."""
+
 from __future__ import annotations
 
-from pydantic import Field
+import dataclasses
+
+from pydantic import BaseModel, ConfigDict, Field
 from pydantic_settings import SettingsConfigDict
 
-from services.tracker.core import TrackerSettingsCore
+from services.tracker.core import DEFAULT_NOISE, NoiseSettings, TrackerSettingsCore
 from shared.service import ServiceSettings
+
+_CORE = TrackerSettingsCore()
+
+
+class ClassNoise(BaseModel):
+    """The paper's filter noise for one class of road user (per 0.1 s revolution)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    lam_m: float = Field(ge=0, description="λ: position uncertainty added per revolution (m)")
+    mu_mps: float = Field(ge=0, description="μ: velocity uncertainty added per revolution (m/s)")
+    sigma_m: float = Field(gt=0, description="σ: the detector's position accuracy (m)")
+
+
+def _noise(kind: str) -> ClassNoise:
+    return ClassNoise(**dataclasses.asdict(DEFAULT_NOISE[kind]))
+
+
+class FilterNoise(BaseModel):
+    # defaults as instances, not factories: a setting for one field of one class keeps the rest
+    model_config = ConfigDict(extra="forbid")
+
+    pedestrian: ClassNoise = _noise("pedestrian")
+    cyclist: ClassNoise = _noise("cyclist")
+    car: ClassNoise = _noise("car")
+    unknown: ClassNoise = _noise("unknown")
 
 
 class TrackerSettings(ServiceSettings):
@@ -13,6 +45,30 @@ class TrackerSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="ARCAS_TRACKER__")
 
     sensors: list[str] = Field(default=["*"], description='sensor ids whose detections are fused ("*" = all)')
-    max_coast_s: float = Field(
-        default=TrackerSettingsCore.max_coast_s, gt=0, description="a track unseen this long is deleted"
+    noise: FilterNoise = Field(default=FilterNoise(), description="the paper's λ, μ, σ per class")
+    confirm_hits: int = Field(
+        default=_CORE.confirm_hits, ge=1, description="hits within confirm_window_s that confirm a track"
     )
+    confirm_window_s: float = Field(default=_CORE.confirm_window_s, gt=0)
+    coast_after_s: float = Field(
+        default=_CORE.coast_after_s, gt=0, description="a confirmed track unseen this long is coasting"
+    )
+    max_coast_s: float = Field(
+        default=_CORE.max_coast_s, gt=0, description="a track unseen this long is deleted"
+    )
+    paper_filter: bool = Field(
+        default=False,
+        description="the paper's constant-velocity filter alone: no heading constraint, no manoeuvre gain",
+    )
+
+    def core(self) -> TrackerSettingsCore:
+        noise = {kind: NoiseSettings(**getattr(self.noise, kind).model_dump()) for kind in DEFAULT_NOISE}
+        core = dataclasses.replace(
+            _CORE,
+            noise=noise,
+            confirm_hits=self.confirm_hits,
+            confirm_window_s=self.confirm_window_s,
+            coast_after_s=self.coast_after_s,
+            max_coast_s=self.max_coast_s,
+        )
+        return core.paper_filter() if self.paper_filter else core
