@@ -415,6 +415,21 @@ def _emerging_car(settings) -> list[float]:
     return errors
 
 
+def test_a_rider_classed_pedestrian_and_cyclist_in_turn_is_one_track_confirmed_on_its_third_sighting() -> (
+    None
+):
+    tracker = Tracker()
+    for k in range(3):
+        kind = ("pedestrian", "cyclist")[k % 2]
+        listed = tracker.update(one_box(0.1 * k, k, (0.0, 20.0 - 0.38 * k, 0.8), (1.0, 0.5, 1.6), kind=kind))
+    assert [track.state for track in listed.tracks] == ["confirmed"]
+    # a car is still not taken by a young pedestrian track beside it
+    tracker = Tracker()
+    tracker.update(one_box(0.0, 0, (0.0, 5.0, 0.8), (0.5, 0.5, 1.7), kind="pedestrian"))
+    listed = tracker.update(one_box(0.1, 1, (0.2, 5.0, 0.75), kind="car"))
+    assert sorted(track.object_class for track in listed.tracks) == ["car", "pedestrian"]
+
+
 def test_a_young_track_fed_pieces_takes_its_velocity_afresh_when_the_whole_object_shows() -> None:
     from services.tracker.core import TrackerSettingsCore
 

@@ -30,6 +30,12 @@ from shared.schemas import Box, DetectionList, Track, TrackList, construct_all
 from shared.schemas.arrays import stack_to_wire
 
 CLASSES = ("pedestrian", "cyclist", "car", "unknown")
+# what an unconfirmed track may take, by class: a road user on foot or on two wheels (a scooter rider seen
+# end-on is classed a pedestrian one revolution and a cyclist the next: taking its own class only, each
+# half of its detections started a track of its own and neither was confirmed for 0.5 s), a car, or
+# anything ("unknown")
+_ANY_KIND = -1
+_KIND = np.array([{"pedestrian": 0, "cyclist": 0, "car": 1}.get(c, _ANY_KIND) for c in CLASSES])
 
 
 @dataclass(frozen=True)
@@ -67,7 +73,7 @@ class TrackerSettingsCore:
     tentative_timeout_s: float = 0.25
     # a new track's velocity is unknown: its prior spread is wider for cars (one at 8 m/s is 2.7 σ out on
     # a 3 m/s prior and took 0.6 s to get its velocity right; 8 m/s let young car tracks take detections
-    # of the cyclist beside them); until it is confirmed a track only takes detections of its own class
+    # of the cyclist beside them); until it is confirmed a track only takes detections of its kind (_KIND)
     initial_velocity_sd_mps: dict[str, float] = field(
         default_factory=lambda: {"pedestrian": 3.0, "cyclist": 3.0, "car": 5.0, "unknown": 3.0}
     )
@@ -216,12 +222,12 @@ class Tracker:
             # each detection is compared at its own time, up to half a revolution from t_ref: the gate
             # widens by the velocity's uncertainty over that (a new track's velocity is barely known)
             s = s + float(np.max(np.abs(t_det - t_ref))) ** 2 * p[:, 3:, 3:]
-            unknown = self._class_index["unknown"]
+            kind_t, kind_d = _KIND[self.cls], _KIND[measured.cls]
             allowed = (
                 self.confirmed[:, None]
-                | (self.cls[:, None] == measured.cls[None, :])
-                | (self.cls[:, None] == unknown)
-                | (measured.cls[None, :] == unknown)
+                | (kind_t[:, None] == kind_d[None, :])
+                | (kind_t[:, None] == _ANY_KIND)
+                | (kind_d[None, :] == _ANY_KIND)
             )
             idx_t, idx_d, free_t, free_d = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref, allowed=allowed)
             if len(free_t) and len(free_d):
