@@ -9,6 +9,9 @@ COPY services services
 COPY simulator simulator
 COPY config config
 RUN pip install --no-cache-dir .
+# The tracker's kernels are compiled when imported (numba): compile them into the installed package's
+# cache now, not at every container start. From /, so that the installed copy is the one imported.
+RUN cd / && python -c "import services.tracker.association"
 
 # Services are stopped with SIGTERM and exit 0 within 2 s.
 STOPSIGNAL SIGTERM

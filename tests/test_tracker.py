@@ -256,7 +256,9 @@ def test_bench_tracker_times_the_update_and_its_track_list() -> None:
     assert result["tracks"] == 10 and result["updates"] == 20
     assert result["p50_ms"] > 0 and result["track_list_p50_ms"] > 0 and result["apply_p50_ms"] > 0
     assert result["published_p50_ms"] > 0 and result["update_and_encode_p50_ms"] > 0
-    assert result["filter_p50_ms"] > 0 and result["filter_numpy_p50_ms"] > 0
+    assert (
+        result["filter_p50_ms"] > 0 and result["filter_numpy_p50_ms"] > 0 and result["cold_caches_p50_ms"] > 0
+    )
 
 
 def test_each_detection_is_applied_at_its_own_firing_time() -> None:

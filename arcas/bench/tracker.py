@@ -5,10 +5,12 @@ it is timed again in its two parts, ``apply_p50_ms`` (filter, association, lifec
 ``track_list_p50_ms`` (the message), each on the same lists in the same run. What the service does per
 detection list, ``published_p50_ms``: the update with its payload built from the track arrays
 (``track_list_fields``) and encoded, against ``update_and_encode_p50_ms``, the update's message objects
-encoded. Baselines for the filter step (predict + update of all 50 tracks), in the same run on the same
-states: compiled and batched as the tracker does it, ``filter_p50_ms``; the same equations as batched
-numpy matrix products, ``filter_numpy_p50_ms`` (checked to give the same states); and the compiled step
-called one track at a time, ``filter_per_track_p50_ms``."""
+encoded. ``cold_caches_p50_ms``: the update with the caches swept before each (as the service finds
+them after the other stages ran between two of its revolutions). Baselines for the filter step (predict
++ update of all 50 tracks), in the same run on the same states: compiled and batched as the tracker
+does it, ``filter_p50_ms``; the same equations as batched numpy matrix products,
+``filter_numpy_p50_ms`` (checked to give the same states); and the compiled step called one track at a
+time, ``filter_per_track_p50_ms``."""
 
 from __future__ import annotations
 
@@ -55,7 +57,7 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         tracker.update(dl)
     # the same run twice from the same state: whole updates, then each update in its two parts
     twin = copy.deepcopy(tracker)
-    published, encoded = copy.deepcopy(tracker), copy.deepcopy(tracker)
+    published, encoded, cold = (copy.deepcopy(tracker) for _ in range(3))
     times, apply_times, message_times = [], [], []
     for dl in lists[10:]:
         started = time.perf_counter()
@@ -76,6 +78,15 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         started = time.perf_counter()
         encode(encoded.update(dl))
         encoded_times.append((time.perf_counter() - started) * 1e3)
+    # the same updates with the caches swept first (8 MB read between updates): in the service, the
+    # other stages run on these cores between two of its revolutions
+    sweep = np.ones(1 << 20)
+    cold_times = []
+    for dl in lists[10:]:
+        sweep.sum()
+        started = time.perf_counter()
+        cold.update(dl)
+        cold_times.append((time.perf_counter() - started) * 1e3)
     batched, numpy_batched, per_track = _filter_step_times(twin)
     return {
         "tracks": len(tracker.tracks),
@@ -83,6 +94,7 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
         "updates": updates,
         "p50_ms": round(float(np.percentile(times, 50)), 3),
         "p90_ms": round(float(np.percentile(times, 90)), 3),
+        "cold_caches_p50_ms": round(float(np.percentile(cold_times, 50)), 3),
         "apply_p50_ms": round(float(np.percentile(apply_times, 50)), 3),
         "apply_p90_ms": round(float(np.percentile(apply_times, 90)), 3),
         "track_list_p50_ms": round(float(np.percentile(message_times, 50)), 3),
