@@ -11,8 +11,9 @@ went unseen within ``stitch_m``, it continues that one), confirmed, coasting whe
 ``coast_after_s``, deleted after ``max_coast_s`` (a young one sooner: ``coast_per_hit_s``).
 
 The track set is held as arrays, one row per track (state, covariance, times, hits, class votes, box),
-so that an update is a handful of batched numpy operations whatever the number of tracks; only the
-published message is built per track.
+so that an update is a handful of batched operations whatever the number of tracks (numpy, and one
+compiled loop over all tracks for each filter step and for the gate: ``kalman``, ``association``); only
+the published message is built per track.
 """
 
 from __future__ import annotations
