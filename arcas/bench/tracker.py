@@ -55,7 +55,8 @@ def run(targets: int = 50, updates: int = 400) -> dict[str, object]:
     lists = [_detections(k * 0.1, start + velocity * k * 0.1, rng) for k in range(updates + 10)]
     for dl in lists[:10]:  # confirm every track first
         tracker.update(dl)
-    # the same run twice from the same state: whole updates, then each update in its two parts
+    # copies of one state, each timed on the same lists: whole updates, each update in its two parts, the
+    # service's path, the objects encoded, and (below) the updates with cold caches
     twin = copy.deepcopy(tracker)
     published, encoded, cold = (copy.deepcopy(tracker) for _ in range(3))
     times, apply_times, message_times = [], [], []
