@@ -30,34 +30,98 @@ def device_time_near(timestamp_us: int, reference_s: float) -> float:
 
 
 class LiveClock:
-    """Stamps live packets: ``auto`` (device time, re-based if unsynchronised), ``device`` or ``receive``."""
+    """Stamps live packets: ``auto`` (device time, re-based if unsynchronised), ``device`` or ``receive``.
 
-    def __init__(self, mode: ClockMode = "auto", synced_within_s: float = 0.05, drift_s_per_s: float = 1e-3):
+    One packet never moves the clock. In ``auto`` the offset (receive − device, the least delayed
+    packet's) is only lowered by packets within ``jitter_s`` of it; a packet further off is refused
+    (``clock_jump``) unless it is one of ``confirm_packets`` in a row that agree with each other — a
+    revolution's worth of packets (and of time) with a new clock is a real jump (the sensor locked onto GPS, a
+    restart) and is believed. In every mode a stamp more than ``max_skew_s`` from the receive time
+    (in the future, or older) is refused (``clock_skew``): a forged time, or a packet that sat so long
+    in a buffer that whatever it shows is gone. ``stamp`` returns None for a refused packet and
+    leaves the reason in ``refused``.
+    """
+
+    def __init__(
+        self,
+        mode: ClockMode = "auto",
+        synced_within_s: float = 0.05,
+        drift_s_per_s: float = 1e-3,
+        *,
+        max_skew_s: float = 1.0,
+        jitter_s: float = 0.01,
+        confirm_packets: int = 75,
+        confirm_s: float = 0.1,
+    ):
         self.mode = mode
         self.synced_within_s = synced_within_s
         self.drift_s_per_s = drift_s_per_s
+        self.max_skew_s = max_skew_s
+        self.jitter_s = jitter_s
+        self.confirm_packets = confirm_packets
+        self.confirm_s = confirm_s
         self.offset_s: float | None = None  # receive - device, smallest seen
+        self.jumps = 0  # offsets believed after a run of agreeing packets
+        self.refused: str | None = None
         self._last_recv_s = 0.0
+        self._candidate_s = 0.0  # a run of packets that disagree with offset_s but agree with each other
+        self._candidate_run = 0
+        self._candidate_since_s = 0.0
 
     @property
     def synchronised(self) -> bool:
         return self.offset_s is not None and abs(self.offset_s) <= self.synced_within_s
 
-    def stamp(self, timestamp_us: int, recv_s: float) -> float:
+    def stamp(self, timestamp_us: int, recv_s: float) -> float | None:
+        self.refused = None
         if self.mode == "receive":
             return recv_s
-        device = device_time_near(timestamp_us, recv_s)
         if self.mode == "device":
-            return device
+            return self._checked(device_time_near(timestamp_us, recv_s), recv_s)
+        if self.offset_s is None:
+            self.offset_s = recv_s - device_time_near(timestamp_us, recv_s)
+        # The hour nearest to where the device's clock should be now: a device 30 min off the host
+        # stays in one hour instead of flipping between two.
+        device = device_time_near(timestamp_us, recv_s - self.offset_s)
         candidate = recv_s - device
-        if self.offset_s is None or candidate < self.offset_s:
-            self.offset_s = candidate
-        else:  # let the estimate follow a slowly drifting device clock
-            self.offset_s = min(
-                candidate, self.offset_s + self.drift_s_per_s * max(0.0, recv_s - self._last_recv_s)
-            )
+        deviation = candidate - self.offset_s
+        if -self.jitter_s <= deviation <= self.max_skew_s:
+            self._candidate_run = 0
+            if deviation < 0:
+                self.offset_s = candidate
+            else:  # let the estimate follow a slowly drifting device clock
+                self.offset_s = min(
+                    candidate, self.offset_s + self.drift_s_per_s * max(0.0, recv_s - self._last_recv_s)
+                )
+            self._last_recv_s = recv_s
+        elif self._believe_jump(candidate, recv_s):
+            device = device_time_near(timestamp_us, recv_s - self.offset_s)
+        else:  # far off: a forged or stale time (skew), or a small step ahead of the clock (jump)
+            self.refused = "clock_skew" if abs(deviation) > self.max_skew_s else "clock_jump"
+            return None
+        stamped = device if self.synchronised else device + self.offset_s
+        return self._checked(stamped, recv_s)
+
+    def _believe_jump(self, candidate: float, recv_s: float) -> bool:
+        if self._candidate_run and abs(candidate - self._candidate_s) <= self.jitter_s:
+            self._candidate_run += 1
+            self._candidate_s = min(self._candidate_s, candidate)
+        else:
+            self._candidate_s, self._candidate_run, self._candidate_since_s = candidate, 1, recv_s
+        # A run must also last: a burst squeezed between two real packets is not a new clock.
+        if self._candidate_run < self.confirm_packets or recv_s - self._candidate_since_s < self.confirm_s:
+            return False
+        self.offset_s = self._candidate_s
+        self._candidate_run = 0
         self._last_recv_s = recv_s
-        return device if self.synchronised else device + self.offset_s
+        self.jumps += 1
+        return True
+
+    def _checked(self, stamped: float, recv_s: float) -> float | None:
+        if abs(stamped - recv_s) > self.max_skew_s:
+            self.refused = "clock_skew"
+            return None
+        return stamped
 
 
 class ReplayClock:

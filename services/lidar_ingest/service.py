@@ -39,6 +39,9 @@ class SensorRunner(threading.Thread):
         self.latency_ms = Timings()
         self.stage_ms = {name: Timings() for name in ("assemble_decode", "build", "encode_put")}
         self.udp: UdpSource | None = None
+        self.clock = LiveClock(
+            sensor.clock, max_skew_s=sensor.max_clock_skew_s, confirm_packets=sensor.clock_confirm_packets
+        )
         self.pipeline = SensorPipeline(
             sensor.id,
             model_by_name(sensor.model),
@@ -99,7 +102,7 @@ class SensorRunner(threading.Thread):
                 self._publish(self.pipeline.finish(), None)
 
     def _run_udp(self, udp: UdpSource) -> None:
-        clock = LiveClock(self.sensor.clock)
+        clock = self.clock
         while not self.ctx.stop.is_set():
             datagram = udp.receive(lambda reason: self._reject(reason, "datagram refused"))
             if datagram is None:  # the sensor went quiet: do not sit on the packets already received
@@ -112,6 +115,10 @@ class SensorRunner(threading.Thread):
                 if len(payload) == DATA_PACKET_BYTES
                 else datagram.recv_s
             )
+            if stamp is None:  # a time the clock does not believe: refused, and the clock unmoved
+                assert clock.refused is not None
+                self._reject(clock.refused, f"packet time off the receive clock (offset {clock.offset_s} s)")
+                continue
             fed = time.perf_counter()
             out = self.pipeline.feed(payload, stamp)
             if out.scans:
@@ -146,6 +153,7 @@ class SensorRunner(threading.Thread):
             state["publish_latency_ms"] = self.latency_ms.summary()
         state["stage_ms"] = {name: t.summary() for name, t in self.stage_ms.items() if len(t)}
         if self.udp is not None:
+            state["clock"] = {"offset_s": self.clock.offset_s, "jumps": self.clock.jumps}
             state["rcvbuf_bytes"] = self.udp.stats.rcvbuf_bytes
             state["kernel_drops"] = self.udp.stats.kernel_drops if self.udp.drops_supported else None
         return state

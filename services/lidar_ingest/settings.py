@@ -38,6 +38,16 @@ class SensorSettings(BaseModel):
     )
     loop: bool = Field(default=False, description="replay the capture again when it ends")
     clock: ClockMode = Field(default="auto", description="packet time: auto, device or receive (live UDP)")
+    max_clock_skew_s: float = Field(
+        default=1.0,
+        gt=0.0,
+        description="a packet whose time is further than this from its receive time is refused (clock_skew)",
+    )
+    clock_confirm_packets: int = Field(
+        default=75,
+        ge=1,
+        description="packets in a row (about a revolution) that must agree before a clock jump is believed",
+    )
     pose: Pose = Field(default_factory=Pose, description="sensor frame -> site frame")
     cut_azimuth_deg: float = Field(
         default=0.0, ge=0.0, lt=360.0, description="rotor azimuth where revolutions start"

@@ -1,0 +1,94 @@
+"""One forged packet must not move the sensor clock (issue: a poisoned clock put people kilometres away)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.lidar_ingest.clock import HOUR_S, LiveClock
+
+PERIOD_S = 1 / 754.0  # VLP-16, strongest return
+
+
+def _device_us(t: float, device_offset_s: float) -> int:
+    return round(((t - device_offset_s) % HOUR_S) * 1e6)
+
+
+def _stream(clock: LiveClock, start: float, n: int, device_offset_s: float, delay_s: float = 3e-4) -> list:
+    return [
+        clock.stamp(_device_us(start + k * PERIOD_S, device_offset_s), start + k * PERIOD_S + delay_s)
+        for k in range(n)
+    ]
+
+
+@pytest.mark.parametrize("forged_shift_s", [1800.0, -1750.0, 5.0, 0.05, -0.5])
+def test_one_forged_packet_is_refused_and_leaves_the_clock_where_it_was(forged_shift_s: float) -> None:
+    clock = LiveClock()  # a free-running device, 17 minutes behind the host
+    t0 = 1_700_000_000.0
+    _stream(clock, t0, 300, 1020.0)
+    offset = clock.offset_s
+    t = t0 + 300 * PERIOD_S
+    forged = clock.stamp(_device_us(t + forged_shift_s, 1020.0), t + 3e-4)
+    if not -1.0 < forged_shift_s < 0:  # ahead of the clock, or further behind than any buffer delay: refused
+        assert forged is None and clock.refused in ("clock_jump", "clock_skew")
+    else:  # as old as a packet delayed in a buffer: stamped as old, and the clock not moved
+        assert forged == pytest.approx(t + forged_shift_s, abs=1e-3)
+    assert offset is not None and clock.offset_s == pytest.approx(offset, abs=1e-5)  # drift only
+    after = np.asarray(_stream(clock, t + PERIOD_S, 300, 1020.0), dtype=float)
+    truth = t + PERIOD_S + np.arange(300) * PERIOD_S
+    assert np.abs(after - truth).max() < 1e-3
+
+
+def test_a_burst_of_forged_packets_between_two_real_ones_is_not_a_clock_jump() -> None:
+    clock = LiveClock()
+    t0 = 1_700_000_000.0
+    _stream(clock, t0, 100, 0.3)
+    t = t0 + 100 * PERIOD_S
+    burst = [clock.stamp(_device_us(t + 1750.0, 0.3), t + k * 1e-6) for k in range(500)]
+    assert all(b is None for b in burst)
+    good = _stream(clock, t + PERIOD_S, 100, 0.3)
+    assert all(g is not None for g in good)
+    assert clock.jumps == 0
+
+
+def test_a_device_whose_clock_really_jumps_is_believed_after_a_revolution() -> None:
+    clock = LiveClock()
+    t0 = 1_700_000_000.0
+    _stream(clock, t0, 300, 600.0)
+    t = t0 + 300 * PERIOD_S
+    # The sensor locks onto GPS: its clock now reads the host's time.
+    after = _stream(clock, t, 300, 0.0)
+    refused = sum(a is None for a in after)
+    assert clock.jumps == 1
+    assert 75 <= refused <= 80  # a revolution's worth (75 packets and 0.1 s), then believed
+    stamps = np.asarray([a for a in after if a is not None])
+    truth = t + np.arange(300)[[a is not None for a in after]] * PERIOD_S
+    assert np.abs(stamps - truth).max() < 1e-3
+
+
+def test_a_device_half_an_hour_off_the_host_stays_in_one_hour() -> None:
+    # A device 30 min off: the nearest hour to the receive time flips between two hours; it must not.
+    for offset in (1799.95, -1799.95, 1800.0):
+        clock = LiveClock()
+        t0 = 1_700_000_000.0
+        stamps = np.asarray(_stream(clock, t0, 2000, offset), dtype=float)
+        truth = t0 + np.arange(2000) * PERIOD_S
+        assert np.abs(stamps - truth).max() < 1e-3
+        assert np.all(np.diff(stamps) > 0)
+
+
+def test_device_mode_refuses_a_time_far_from_the_receive_clock() -> None:
+    clock = LiveClock("device", max_skew_s=1.0)
+    t = 1_700_000_000.0
+    assert clock.stamp(_device_us(t, 0.0), t + 3e-4) == pytest.approx(t)
+    assert clock.stamp(_device_us(t + 30.0, 0.0), t + 3e-4) is None
+    assert clock.refused == "clock_skew"
+
+
+def test_a_packet_that_sat_in_a_buffer_longer_than_the_skew_is_refused() -> None:
+    clock = LiveClock(max_skew_s=1.0)
+    t0 = 1_700_000_000.0
+    _stream(clock, t0, 100, 5.0)
+    t = t0 + 100 * PERIOD_S
+    assert clock.stamp(_device_us(t, 5.0), t + 2.0) is None
+    assert clock.refused == "clock_skew"
