@@ -389,17 +389,18 @@ def test_tracks_are_predicted_to_the_send_time() -> None:
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.4)
         gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
-        stamp = time.time() - 0.5  # half a second old
+        stamp = time.time() - 0.3  # 0.3 s old: still young enough to predict from
         gateway.on_tracks(tracks_at(stamp, [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))]), time.time())
         await asyncio.sleep(0.2)
         frame = client.stats.last_hazards
-        assert frame is not None
+        assert frame is not None and not frame["stale"]
+        assert frame["data_age_s"] == pytest.approx(frame["t"] - stamp)
         x = frame["items"][0]["p"][0]
         assert x == pytest.approx(10.0 - 4.0 * (frame["t"] - stamp), abs=1e-6)
         assert frame["items"][0]["ttc_other_s"] == pytest.approx(x / 4.0, abs=0.1)
         await client.close()
 
-    run_gateway(test)
+    run_gateway(test, idle_after_s=10.0)
 
 
 def test_teammates_come_as_hazards_and_are_not_duplicated_by_lidar_tracks() -> None:
@@ -666,7 +667,9 @@ def test_hazard_bytes_built_with_numpy_are_what_msgpack_packs_for_the_list_form(
     for _ in range(18 - 6):
         seg.fixed(wire.float_block(np.ones((1, 1)), fixarray=False))
     counts = valid.sum(axis=1).tolist()
-    built = wire.frames([7 + h for h in range(headsets)], 1.5, 1.25, counts, seg.item_bytes(valid))
+    built = wire.frames(
+        [7 + h for h in range(headsets)], 1.5, 1.25, 0.25, False, counts, seg.item_bytes(valid)
+    )
     for h, frame in enumerate(built):
         assert int.from_bytes(frame[:4], "big") == len(frame) - 4
         body = frame[4:]
@@ -680,7 +683,15 @@ def test_hazard_bytes_built_with_numpy_are_what_msgpack_packs_for_the_list_form(
             for k in range(targets)
             if valid[h, k]
         ]  # fmt: skip
-        expected = {"type": "hazards", "seq": 7 + h, "t": 1.5, "track_stamp": 1.25, "items": expected_items}
+        expected = {
+            "type": "hazards",
+            "seq": 7 + h,
+            "t": 1.5,
+            "track_stamp": 1.25,
+            "data_age_s": 0.25,
+            "stale": False,
+            "items": expected_items,
+        }
         assert body == msgpack.packb(expected, use_bin_type=True)
 
 

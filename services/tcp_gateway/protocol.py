@@ -80,7 +80,9 @@ def decode_payload(payload: bytes) -> dict[str, Any]:
 
 
 class _Frame(BaseModel):
-    model_config = ConfigDict(extra="ignore", strict=False)  # unknown keys: newer clients may add some
+    # Unknown keys: newer clients may add some. NaN and infinity are never a valid number here (a NaN
+    # ping time would put NaN stamps on the bus).
+    model_config = ConfigDict(extra="ignore", strict=False, allow_inf_nan=False)
 
 
 class Hello(_Frame):

@@ -85,7 +85,13 @@ class GatewayConfig:
     teammate_dedup_m: float = 1.0
     teammate_stale_s: float = 1.0
     pose_stale_s: float = 1.0
-    idle_hazards_hz: float = 20.0  # without LiDAR tracks, teammates still come at this rate
+    idle_hazards_hz: float = 20.0  # without fresh LiDAR tracks, frames (teammates, stale) still come
+    idle_after_s: float = 0.15  # no track list for this long: the idle timer sends frames
+    # LiDAR data older than this is never predicted forward: its items are left out, the frame says stale
+    max_data_age_s: float = 0.4
+    max_connections: int = 1024
+    max_connections_per_address: int = 32
+    close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
 
 
 @dataclass
@@ -133,7 +139,10 @@ class Connection:
         self.seq = 0
         self.buffer = bytearray()
         self.auth_timer: asyncio.TimerHandle | None = None
+        self.abort_timer: asyncio.TimerHandle | None = None
         self.peer = str(transport.get_extra_info("peername"))
+        self.address = self.peer  # the peer's host: connections are capped per address
+        self.counted = False  # holds a place under the connection caps
 
 
 class _HeadsetProtocol(asyncio.Protocol):
@@ -189,7 +198,10 @@ class Gateway:
         ]
         self._label_table, self._label_lengths = wire.byte_table(labels)
         self.turn_rates = TurnRates()
-        self.last_tracks_s = 0.0
+        self.last_tracks_s = 0.0  # when the newest track list arrived (this clock)
+        self.last_tracks: TrackList | None = None
+        self.per_address: dict[str, int] = {}
+        self.open_connections = 0
         self.server: asyncio.AbstractServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
 
@@ -229,10 +241,29 @@ class Gateway:
     def _accept(self, transport: asyncio.WriteTransport) -> Connection:
         conn = Connection(transport, self.config)
         transport.set_write_buffer_limits(high=self.config.write_buffer_limit)
+        peer = transport.get_extra_info("peername")
+        conn.address = str(peer[0]) if isinstance(peer, tuple) and peer else conn.peer
+        held = self.per_address.get(conn.address, 0)
+        if self.open_connections >= self.config.max_connections:
+            return self._refuse(conn, "too_many_connections", f"{self.config.max_connections} open")
+        if held >= self.config.max_connections_per_address:
+            return self._refuse(
+                conn, "too_many_from_address", f"{conn.address} holds {held} connections already"
+            )
+        self.per_address[conn.address] = held + 1
+        self.open_connections += 1
+        conn.counted = True
         self.board.count("connections_accepted")
         conn.auth_timer = asyncio.get_running_loop().call_later(
             self.config.auth_timeout_s, self._auth_timeout, conn
         )
+        return conn
+
+    def _refuse(self, conn: Connection, reason: str, detail: str) -> Connection:
+        """Over a connection cap: counted, and cut at once (sent nothing, nothing kept)."""
+        self.board.reject(reason, detail)
+        conn.closed = True
+        conn.transport.abort()
         return conn
 
     def _auth_timeout(self, conn: Connection) -> None:
@@ -275,6 +306,19 @@ class Gateway:
         conn.closed = True
         if conn.auth_timer is not None:
             conn.auth_timer.cancel()
+        if conn.abort_timer is not None:
+            conn.abort_timer.cancel()
+        if conn.counted:
+            conn.counted = False
+            self.open_connections -= 1
+            left = self.per_address.get(conn.address, 1) - 1
+            if left > 0:
+                self.per_address[conn.address] = left
+            else:
+                self.per_address.pop(conn.address, None)
+        self._forget(conn)
+
+    def _forget(self, conn: Connection) -> None:
         if conn.state is not None and self.connections.get(conn.state.headset_id) is conn:
             del self.connections[conn.state.headset_id]
 
@@ -421,9 +465,19 @@ class Gateway:
         if conn.closed:
             return
         conn.closed = True
+        self._forget(conn)  # no more frames for it, and not counted again by the heartbeat check
         conn.transport.write(encode_frame({"type": "error", "code": code, "message": message}))
         conn.transport.close()  # after what is buffered, the error frame included
+        if conn.transport.get_write_buffer_size():  # a peer that stopped reading never drains it
+            conn.abort_timer = asyncio.get_running_loop().call_later(
+                self.config.close_grace_s, self._abort, conn
+            )
         self.board.count("connections_closed")
+
+    def _abort(self, conn: Connection) -> None:
+        if not conn.transport.is_closing() or conn.transport.get_write_buffer_size():
+            self.board.count("connections_aborted")
+        conn.transport.abort()
 
     async def _heartbeats(self) -> None:
         while True:
@@ -439,12 +493,16 @@ class Gateway:
                 self._send(conn, {"type": "heartbeat", "t": time.time()})
 
     async def _idle_hazards(self) -> None:
+        """While no track list comes: the last one again (until it is too old to predict, then a stale
+        frame with no LiDAR items) and the teammates, so a headset can tell "no LiDAR data" from "no
+        hazard"."""
         period = 1.0 / self.config.idle_hazards_hz
-        empty = TrackList(stamp_s=0.0, frame_id="site", tracks=[])
+        never = TrackList(stamp_s=0.0, frame_id="site", tracks=[])
         while True:
             await asyncio.sleep(period)
-            if time.time() - self.last_tracks_s > 2 * period and self.teammates:
-                self.broadcast(empty.model_copy(update={"stamp_s": time.time()}), time.time())
+            now = time.time()
+            if now - self.last_tracks_s > self.config.idle_after_s and self.connections:
+                self.broadcast(self.last_tracks or never, now, idle=True)
 
     # --- from the bus -------------------------------------------------------------------------------
 
@@ -498,14 +556,26 @@ class Gateway:
 
     def on_tracks(self, tracks: TrackList, arrived_s: float) -> None:
         self.last_tracks_s = time.time()
+        self.last_tracks = tracks
         self.broadcast(tracks, arrived_s)
 
     # --- hazards ------------------------------------------------------------------------------------
 
-    def broadcast(self, tracks: TrackList, arrived_s: float) -> None:
-        """One hazards frame per connected headset, every headset × target pair in one array pass."""
+    def broadcast(self, tracks: TrackList, arrived_s: float, idle: bool = False) -> None:
+        """One hazards frame per connected headset, every headset × target pair in one array pass.
+
+        ``idle``: sent by the idle timer, not for a new track list (no latency is recorded)."""
         send_t = time.time()
-        self.queue_ms.add((send_t - arrived_s) * 1e3)
+        if not idle:
+            self.queue_ms.add((send_t - arrived_s) * 1e3)
+        # Tracks are predicted to the send time, but never from data older than max_data_age_s: a late
+        # or mis-stamped revolution would put people metres from where they are.
+        data_age_s = send_t - tracks.stamp_s if tracks.stamp_s > 0 else None
+        stale = (
+            data_age_s is None or not -self.config.max_data_age_s <= data_age_s <= self.config.max_data_age_s
+        )
+        if stale and not idle and data_age_s is not None:
+            self.board.count("stale_track_lists")
         live: list[tuple[Connection, HeadsetState, tuple[Vec3, Vec3, Vec3]]] = []
         for conn in list(self.connections.values()):
             if conn.closed or conn.state is None:
@@ -516,7 +586,7 @@ class Gateway:
         if not live:
             return
         # A tentative track is one or two hits of maybe nothing, with no velocity yet: not a hazard.
-        targets = [tr for tr in tracks.tracks if tr.state != "tentative"]
+        targets = [] if stale else [tr for tr in tracks.tracks if tr.state != "tentative"]
         n = len(targets)
         site_p = np.array([tr.position_m for tr in targets], dtype=np.float64).reshape(n, 3)
         site_v = np.array([tr.velocity_mps for tr in targets], dtype=np.float64).reshape(n, 3)
@@ -618,9 +688,11 @@ class Gateway:
         seqs = [conn.seq for conn in conns]
         counts = valid.sum(axis=1).tolist()
         for conn, frame in zip(
-            conns, wire.frames(seqs, send_t, tracks.stamp_s, counts, seg.item_bytes(valid)), strict=True
+            conns,
+            wire.frames(seqs, send_t, tracks.stamp_s, data_age_s, stale, counts, seg.item_bytes(valid)),
+            strict=True,
         ):
-            self._deliver(conn, frame, arrived_s)
+            self._deliver(conn, frame, arrived_s, idle)
         self.broadcast_ms.add((time.time() - send_t) * 1e3)
 
     def _pack_target(self, target_id: int | str, source: str, object_class: str) -> bytes:
@@ -661,10 +733,11 @@ class Gateway:
             out.append((hid, to_me.apply(p), to_me.rotate(v)))
         return out
 
-    def _deliver(self, conn: Connection, frame: bytes, arrived_s: float) -> None:
+    def _deliver(self, conn: Connection, frame: bytes, arrived_s: float, idle: bool = False) -> None:
         if not conn.paused and not conn.control and conn.pending_hazards is None:
             conn.transport.write(frame)  # the fast path: straight to the socket
-            self.latency_ms.add((time.time() - arrived_s) * 1e3)
+            if not idle:
+                self.latency_ms.add((time.time() - arrived_s) * 1e3)
             self.board.count("hazard_frames_sent")
             return
         if conn.pending_hazards is not None:

@@ -22,6 +22,15 @@ class TcpGatewaySettings(ServiceSettings):
     max_frame_bytes: int = Field(default=64 * 1024, ge=256, description="largest frame a headset may send")
     silence_timeout_s: float = Field(default=3.0, gt=0, description="a headset silent this long is closed")
     auth_timeout_s: float = Field(default=3.0, gt=0, description="a connection without hello is closed after")
+    max_data_age_s: float = Field(
+        default=0.4,
+        gt=0,
+        description="LiDAR data older than this is not predicted forward: hazards frames say stale instead",
+    )
+    max_connections: int = Field(default=1024, ge=1, description="open headset connections, in total")
+    max_connections_per_address: int = Field(
+        default=32, ge=1, description="open headset connections from one IP address"
+    )
     arrow_ttc_s: float | None = Field(
         default=4.0,
         description="also point at out-of-view hazards beyond 3 m with a TTC under this (null: off)",

@@ -91,16 +91,37 @@ def item_header() -> np.ndarray:
     return np.frombuffer(_ITEM_HEADER, np.uint8)
 
 
-_FRAME_PREFIX = bytes([0x85]) + b"".join(msgpack.packb(v) for v in ("type", "hazards", "seq"))
+_FRAME_PREFIX = bytes([0x87]) + b"".join(msgpack.packb(v) for v in ("type", "hazards", "seq"))
 _LENGTH = struct.Struct(">I")
 
 
 def frames(
-    seqs: Sequence[int], send_t: float, stamp_s: float, counts: Sequence[int], items: Sequence[bytes]
+    seqs: Sequence[int],
+    send_t: float,
+    stamp_s: float,
+    data_age_s: float | None,
+    stale: bool,
+    counts: Sequence[int],
+    items: Sequence[bytes],
 ) -> list[bytes]:
-    """Length-prefixed ``hazards`` frames (a msgpack map: type, seq, t, track_stamp, items) around
-    each headset's items' bytes; what differs between headsets is the sequence number and the items."""
-    tail = b"".join(msgpack.packb(v) for v in ("t", float(send_t), "track_stamp", float(stamp_s), "items"))
+    """Length-prefixed ``hazards`` frames (a msgpack map: type, seq, t, track_stamp, data_age_s, stale,
+    items) around each headset's items' bytes; what differs between headsets is the sequence number and
+    the items."""
+    age = None if data_age_s is None else float(data_age_s)
+    tail = b"".join(
+        msgpack.packb(v)
+        for v in (
+            "t",
+            float(send_t),
+            "track_stamp",
+            float(stamp_s),
+            "data_age_s",
+            age,
+            "stale",
+            stale,
+            "items",
+        )
+    )
     out = []
     for seq, count, blob in zip(seqs, counts, items, strict=True):
         body = b"".join((_FRAME_PREFIX, msgpack.packb(seq), tail, array_header(count), blob))

@@ -57,7 +57,7 @@ def unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
 
 def message_class(fields: dict[str, Any]) -> type[Message]:
     name, version = fields.get(TYPE_KEY), fields.get(VERSION_KEY)
-    if not isinstance(name, str) or not isinstance(version, int):
+    if not isinstance(name, str) or type(version) is not int:  # True is an int to isinstance
         raise SchemaError("no_header", f"payload has no {TYPE_KEY!r}/{VERSION_KEY!r} header")
     try:
         return REGISTRY[(name, version)]
