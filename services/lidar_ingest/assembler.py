@@ -5,7 +5,10 @@ The packet that straddles the cut is decoded once and split: points before the c
 revolution, points after it start the next. A revolution also ends, marked incomplete, when packets
 stop for ``max_packet_gap_s``, when it has lasted ``max_revolution_s`` (so a stalled or jumping
 stream never produces a scan longer than one turn), or when time runs backwards. A packet whose phase
-steps back by less than half a turn is out of order and is refused (counted by the caller).
+steps back by less than half a turn is out of order and is refused (counted by the caller) — unless its
+time is well after the last packet's: then packets were lost (a burst longer than half a turn ends
+with the rotor behind where it stopped) and the stream resumes with a new revolution. Packets lost
+are counted from the time gap (``lost_packets``), apart from those truly out of order.
 
 Coverage is the fraction of 1° rotor bins swept by the revolution's firing blocks, so it does not
 depend on what the lasers hit; a revolution is complete when coverage is at least
@@ -65,6 +68,7 @@ class ScanAssembler:
         self.max_packet_gap_s = max_packet_gap_s
         self.complete_coverage = complete_coverage
         self.scans_emitted = 0
+        self.lost_packets = 0
         self._period_s: float | None = None
         self._longest_s = max_revolution_s
         self._block_period_s = model.block_period_s
@@ -80,14 +84,20 @@ class ScanAssembler:
         sweep = (phase_last - phase0) % AZIMUTH_UNITS  # first block to last block of this packet
         rev = self._rev
         step = phase0 - rev.last_phase0 if rev.last_phase0 >= 0 else 1
+        period = self._packet_period_s / (2 if dual else 1)
+        gap = first_firing_s - rev.times[-1] if rev.times else 0.0
+        resumed = False
         if -HALF_TURN <= step <= 0:
-            return [], False
+            if gap <= 1.5 * period:  # no later than the next packet would be: reordered or a duplicate
+                return [], False
+            resumed = True  # the rotor went on while packets were lost
+        if gap > 1.5 * period:
+            self.lost_packets += round(gap / period) - 1
         self._track_period(sweep, dual)
         done: list[Scan] = []
         if rev.payloads:
-            gap = first_firing_s - rev.times[-1]
             too_long = first_firing_s - rev.times[0] > self._longest_s
-            if gap < -1e-3 or gap > self.max_packet_gap_s or too_long:
+            if resumed or gap < -1e-3 or gap > self.max_packet_gap_s or too_long:
                 done += self._emit(cut_short=True)
             elif step < -HALF_TURN:  # the cut fell between the previous packet and this one
                 done += self._emit(cut_short=False)

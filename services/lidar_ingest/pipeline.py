@@ -83,6 +83,7 @@ class SensorPipeline:
             "revolutions": 0,
             "incomplete_revolutions": 0,
             "product_id_overridden": 0,
+            "lost_packets": 0,
         }
         self._warned_product = False
 
@@ -138,6 +139,7 @@ class SensorPipeline:
             )
             return out
         self.counts["data_packets"] += 1
+        self.counts["lost_packets"] = self.assembler.lost_packets
         for scan in scans:
             self.counts["revolutions"] += 1
             self.counts["incomplete_revolutions"] += not scan.complete
