@@ -37,7 +37,7 @@ def test_a_burst_of_loss_starts_a_new_revolution_and_keeps_every_good_packet(
 def test_a_reordered_packet_is_still_out_of_order_and_not_counted_as_loss() -> None:
     sensor = RotatingSensor(VLP16, rpm=600)
     packets = list(sensor.packets(wall_at(10.0), 1_000_000.0, int(sensor.packets_per_revolution * 3)))
-    swapped = packets[:100] + [packets[101], packets[100]] + packets[102:] + [packets[50]]
+    swapped = [*packets[:100], packets[101], packets[100], *packets[102:], packets[50]]
     rejected: list[str] = []
     pipeline = SensorPipeline("t", VLP16, lambda reason, detail: rejected.append(reason))
     for t, p in swapped:
