@@ -74,9 +74,9 @@ def setup(ctx: ServiceContext[CalibrationSettings]) -> dict[str, Handler]:
 
     ctx.every(ctx.settings.republish_every_s, lambda: publish(core.snapshot(time.time())))
     ctx.board.add_state_provider(state)
-    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=8)
-    poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=512)
-    commands = ctx.bus.subscribe(topics.headset_command("*"), ctx.inbox, depth=16)
+    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=8, accepts=TrackList)
+    poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=512, accepts=HeadsetPose)
+    commands = ctx.bus.subscribe(topics.headset_command("*"), ctx.inbox, depth=16, accepts=CalibrationCommand)
     return {
         tracks: typed(ctx, TrackList, "track_lists_received", on_tracks),
         poses: typed(ctx, HeadsetPose, "poses_received", on_pose),

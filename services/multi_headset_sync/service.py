@@ -59,9 +59,9 @@ def setup(ctx: ServiceContext[MultiHeadsetSyncSettings]) -> dict[str, Handler]:
         }
 
     ctx.board.add_state_provider(state)
-    poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=512)
-    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=32)
-    commands = ctx.bus.subscribe(topics.group_command("*", "*"), ctx.inbox, depth=32)
+    poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=512, accepts=HeadsetPose)
+    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=32, accepts=FrameTransform)
+    commands = ctx.bus.subscribe(topics.group_command("*", "*"), ctx.inbox, depth=32, accepts=GroupCommand)
     return {
         poses: typed(ctx, HeadsetPose, "poses_received", on_pose),
         transforms: typed(ctx, FrameTransform, "transforms_received", on_transform),

@@ -120,10 +120,12 @@ def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
         }
 
     ctx.board.add_state_provider(state)
-    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=4)
-    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64)
-    group_transforms = ctx.bus.subscribe(topics.group_transform("*", "*"), ctx.inbox, depth=64)
-    shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512)
+    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=4, accepts=TrackList)
+    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64, accepts=FrameTransform)
+    group_transforms = ctx.bus.subscribe(
+        topics.group_transform("*", "*"), ctx.inbox, depth=64, accepts=FrameTransform
+    )
+    shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512, accepts=SharedPose)
     return {
         tracks: typed(ctx, TrackList, "track_lists_received", on_tracks),
         transforms: typed(ctx, FrameTransform, "transforms_received", on_transform),

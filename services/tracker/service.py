@@ -40,7 +40,7 @@ def setup(ctx: ServiceContext[TrackerSettings]) -> dict[str, Handler]:
 
     handlers: dict[str, Handler] = {}
     for sensor in ctx.settings.sensors:
-        name = ctx.bus.subscribe(ctx.bus.topics.detections(sensor), ctx.inbox, depth=8)
+        name = ctx.bus.subscribe(ctx.bus.topics.detections(sensor), ctx.inbox, depth=8, accepts=DetectionList)
         handlers[name] = typed(ctx, DetectionList, "detections_received", on_detections)
     ctx.board.add_state_provider(state)
     return handlers

@@ -128,14 +128,29 @@ class Bus:
             )
         )
 
-    def subscribe(self, key: str, inbox: Inbox, *, name: str | None = None, depth: int = 16) -> str:
-        """Route samples on ``key`` into ``inbox`` under ``name`` (default: the key). Returns the name."""
+    def subscribe(
+        self,
+        key: str,
+        inbox: Inbox,
+        *,
+        name: str | None = None,
+        depth: int = 16,
+        accepts: type[Message] | None = None,
+    ) -> str:
+        """Route samples on ``key`` into ``inbox`` under ``name`` (default: the key). Returns the name.
+
+        With ``accepts`` (the message type the key carries) a sample over that type's byte limit is
+        refused before it is copied, and the queue holds at most ``depth`` such samples' bytes."""
         name = name or key
-        inbox.add_queue(name, depth)
+        max_sample = accepts.wire_limits.max_bytes if accepts is not None else None
+        inbox.add_queue(name, depth, None if max_sample is None else depth * max_sample, max_sample)
 
         def on_sample(sample: zenoh.Sample) -> None:
             # Runs on a Zenoh thread: copy out and hand off, nothing else.
-            inbox.push(RawSample(name, str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+            payload = sample.payload
+            if not inbox.accepts(name, len(payload)):
+                return
+            inbox.push(RawSample(name, str(sample.key_expr), payload.to_bytes(), time.time()))
 
         sub = self.session.declare_subscriber(key, on_sample)
         self._stack.callback(sub.undeclare)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -15,6 +16,20 @@ VERSION_KEY = "schema_version"
 REGISTRY: dict[tuple[str, int], type[Message]] = {}
 
 
+@dataclass(frozen=True)
+class WireLimits:
+    """What one payload of a message type may hold, checked before and while it is decoded.
+
+    Bytes alone do not bound memory: a megabyte of empty msgpack arrays is a million Python lists
+    (about 64 bytes each). So the maps and arrays of a payload are counted too, at every depth, and
+    every array, map and string is capped in length.
+    """
+
+    max_bytes: int = 64 * 1024
+    max_containers: int = 256  # maps and arrays, all levels together
+    max_len: int = 4096  # elements of one array or map, characters of one string
+
+
 class Message(BaseModel):
     """A message on the bus. Subclasses set ``msg_type`` and ``schema_version`` once.
 
@@ -26,6 +41,7 @@ class Message(BaseModel):
 
     msg_type: ClassVar[str] = ""
     schema_version: ClassVar[int] = 1
+    wire_limits: ClassVar[WireLimits] = WireLimits()
 
     stamp_s: float = Field(description="time the message describes, UNIX epoch seconds")
     frame_id: str = Field(description="coordinate frame: a sensor id, 'site', or a headset id")

@@ -13,12 +13,14 @@ import msgpack
 from pydantic import ValidationError
 
 from shared.errors import SchemaError, UnknownMessageType
-from shared.schemas.base import REGISTRY, TYPE_KEY, VERSION_KEY, Message
+from shared.schemas.base import REGISTRY, TYPE_KEY, VERSION_KEY, Message, WireLimits
 
 M = TypeVar("M", bound=Message)
 
 # Far above any real message (a dual-return VLP-32C revolution is ~1.4 MB) and far below memory.
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+# A payload of a type not known in advance (the CLI, recordings): the loosest of every type's limits.
+ANY_LIMITS = WireLimits(max_bytes=MAX_PAYLOAD_BYTES, max_containers=65_536, max_len=65_536)
 
 
 def encode(message: Message) -> bytes:
@@ -38,13 +40,48 @@ def zenoh_encoding_string(message_cls: type[Message]) -> str:
     return f"application/msgpack;{message_cls.msg_type}/v{message_cls.schema_version}"
 
 
-def unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
-    """msgpack map of a payload, header included. Raises ``SchemaError``."""
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise SchemaError("too_large", f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+class _Containers:
+    """Counts the maps and arrays msgpack builds and stops it past a limit (its hooks see each one)."""
+
+    def __init__(self, limit: int) -> None:
+        self.left = limit
+
+    def __call__(self, container: Any) -> Any:
+        self.left -= 1
+        if self.left < 0:
+            raise _TooManyContainers
+        return container
+
+
+class _TooManyContainers(Exception):
+    pass
+
+
+def unpack(payload: bytes | bytearray | memoryview, limits: WireLimits = ANY_LIMITS) -> dict[str, Any]:
+    """msgpack map of a payload, header included, within ``limits``. Raises ``SchemaError``."""
+    if len(payload) > limits.max_bytes:
+        raise SchemaError("too_large", f"payload of {len(payload)} bytes exceeds {limits.max_bytes}")
+    count = _Containers(limits.max_containers)
     try:
-        fields = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        fields = msgpack.unpackb(
+            payload,
+            raw=False,
+            strict_map_key=True,
+            list_hook=count,
+            object_hook=count,
+            max_array_len=limits.max_len,
+            max_map_len=limits.max_len,
+            max_str_len=limits.max_len,
+            max_bin_len=limits.max_bytes,
+            max_ext_len=0,
+        )
+    except _TooManyContainers:
+        raise SchemaError(
+            "too_many_objects", f"payload holds more than {limits.max_containers} maps and arrays"
+        ) from None
     except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError, TypeError) as exc:
+        if "exceeds max_" in str(exc):  # msgpack's own length caps (an array, map or string too long)
+            raise SchemaError("too_large", f"payload has a value too long ({exc})") from None
         raise SchemaError("not_msgpack", f"payload is not one msgpack value ({exc})") from None
     except Exception as exc:  # msgpack raises a few more exotic errors on hostile input
         raise SchemaError(
@@ -71,7 +108,7 @@ def message_class(fields: dict[str, Any]) -> type[Message]:
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M:
     """Decode any ARCAS payload; with ``expected`` the type must match. Raises ``SchemaError``."""
-    fields = unpack(payload)
+    fields = unpack(payload, expected.wire_limits if expected is not None else ANY_LIMITS)
     cls = message_class(fields)
     if expected is not None and cls is not expected:
         raise SchemaError("wrong_type", f"expected {expected.msg_type}, payload is {cls.msg_type}")

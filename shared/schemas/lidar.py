@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from shared.schemas.arrays import Array
-from shared.schemas.base import Message
+from shared.schemas.base import Message, WireLimits
 from shared.schemas.geometry import Pose
 
 VELODYNE_DATA_PACKET_BYTES = 1206
@@ -36,11 +36,20 @@ POINT_DTYPE = np.dtype(
 )
 
 
+# The largest revolution any supported sensor makes: an HDL-32E in dual-return mode (3,616 packets/s
+# of 384 points) over lidar_ingest's longest revolution, 0.25 s.
+MAX_CLOUD_POINTS = 3616 * 384 // 4
+MAX_BATCH_PACKETS = 1024
+
+
 class PacketBatch(Message):
     """Raw data packets as received, for recording and remote decoding. ``frame_id`` is the sensor id."""
 
     msg_type = "lidar.PacketBatch"
     schema_version = 1
+    wire_limits = WireLimits(
+        max_bytes=MAX_BATCH_PACKETS * (VELODYNE_DATA_PACKET_BYTES + 8) + 4096, max_containers=32
+    )
 
     sensor_id: str
     model: LidarModel
@@ -63,6 +72,7 @@ class PointCloud(Message):
 
     msg_type = "lidar.PointCloud"
     schema_version = 1
+    wire_limits = WireLimits(max_bytes=MAX_CLOUD_POINTS * POINT_DTYPE.itemsize + 4096, max_containers=32)
 
     sensor_id: str
     model: LidarModel

@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.schemas.arrays import Array
-from shared.schemas.base import Message
+from shared.schemas.base import Message, WireLimits
 from shared.schemas.geometry import Vec3
 
 ObjectClass = Literal["pedestrian", "cyclist", "car", "unknown"]
@@ -43,6 +43,8 @@ class DetectionList(Message):
 
     msg_type = "perception.DetectionList"
     schema_version = 1
+    # 2,000 detections (4 maps and arrays each, about 200 bytes), far above the detector's max_targets
+    wire_limits = WireLimits(max_bytes=1024 * 1024, max_containers=8_192)
 
     sensor_id: str
     scan_index: int = Field(ge=0)
@@ -76,6 +78,7 @@ class TrackList(Message):
 
     msg_type = "perception.TrackList"
     schema_version = 1
+    wire_limits = WireLimits(max_bytes=2 * 1024 * 1024, max_containers=16_384)  # 2,000 tracks (8 each)
 
     tracks: list[Track]
     sensors: list[str] = Field(

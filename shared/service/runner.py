@@ -104,7 +104,9 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
     with open_bus(settings.bus, stop) as bus:
         ctx = ServiceContext(name, settings, bus, board, inbox, stop)
         handlers = setup(ctx)
-        board.add_state_provider(lambda: {"inbox_dropped": inbox.dropped()})
+        board.add_state_provider(
+            lambda: {"inbox_dropped": inbox.dropped(), "inbox_oversize": inbox.oversize()}
+        )
         bus.serve_status(board)
         bus.declare_alive(name, settings.instance)
         log.info(
