@@ -58,6 +58,11 @@ class CalibrationConfig:
     verify_gate_m: float = 0.2  # after a jump: the median distance to the one matching track
     verify_for_s: float = 1.0
     verify_within_s: float = 4.0  # the held transform is given up after this
+    # A track list this far in time from the newest headset pose is ignored: a walk is matched in time,
+    # and a mis-stamped revolution (a poisoned sensor clock) must not be matched against it.
+    max_track_age_s: float = 1.0
+    max_headsets: int = 64  # headsets followed at once; a pose from one more is refused
+    forget_after_s: float = 600.0  # a headset silent this long leaves the table (its transform stays stored)
     refine_every_s: float = 3.0
     refine_pairs: int = 600
     full_refines: int = 3  # refinements after a calibration that redo the whole solve
@@ -129,6 +134,7 @@ class CalibrationCore:
         self.headsets: dict[str, HeadsetCalibration] = {}
         self.track_history: dict[int, deque[tuple[float, np.ndarray]]] = {}
         self.counters: dict[str, int] = {}
+        self.newest_pose_s: float | None = None
 
     def _count(self, name: str) -> None:
         self.counters[name] = self.counters.get(name, 0) + 1
@@ -139,6 +145,11 @@ class CalibrationCore:
         out: list[FrameTransform] = []
         st = self.headsets.get(pose.headset_id)
         position = np.asarray(pose.position_m, dtype=np.float64)
+        if st is None and len(self.headsets) >= self.config.max_headsets:
+            self._forget_silent(pose.stamp_s)
+            if len(self.headsets) >= self.config.max_headsets:
+                self._count("headsets_refused")
+                return out
         if st is None:
             st = self.headsets[pose.headset_id] = HeadsetCalibration(pose.headset_id, pose.slam_session_id)
             if not self._restore(st) and self.config.auto_start:
@@ -168,6 +179,7 @@ class CalibrationCore:
         if st.last_pose is not None and pose.stamp_s < st.last_pose[0]:
             self._count("poses_out_of_order")
             return out
+        self.newest_pose_s = max(pose.stamp_s, self.newest_pose_s or pose.stamp_s)
         st.last_pose = (pose.stamp_s, position)
         if pose.tracking_state != "lost":
             st.poses.append((pose.stamp_s, position))
@@ -177,6 +189,9 @@ class CalibrationCore:
 
     def on_tracks(self, tracks: TrackList) -> list[FrameTransform]:
         now = tracks.stamp_s
+        if self.newest_pose_s is not None and abs(now - self.newest_pose_s) > self.config.max_track_age_s:
+            self._count("stale_tracks")
+            return []
         current: dict[int, np.ndarray] = {}
         for track in tracks.tracks:
             if track.state == "tentative":
@@ -225,7 +240,17 @@ class CalibrationCore:
 
     def snapshot(self, now: float) -> list[FrameTransform]:
         """The current state of every headset (republished periodically for late subscribers)."""
+        if self.newest_pose_s is not None:  # silence is measured on the poses' clock, not this one
+            self._forget_silent(self.newest_pose_s)
         return [self.message(st, now) for st in self.headsets.values()]
+
+    def _forget_silent(self, now: float) -> None:
+        for hid in [h for h, st in self.headsets.items() if self._silent(st, now)]:
+            del self.headsets[hid]
+            self._count("headsets_forgotten")
+
+    def _silent(self, st: HeadsetCalibration, now: float) -> bool:
+        return st.last_pose is not None and now - st.last_pose[0] > self.config.forget_after_s
 
     # --- lifecycle ----------------------------------------------------------------------------------
 

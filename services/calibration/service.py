@@ -26,6 +26,8 @@ def core_from(settings: CalibrationSettings) -> CalibrationCore:
         max_rmse_m=settings.max_rmse_m,
         drift_threshold_m=settings.drift_threshold_m,
         limits=AlignmentLimits(min_path_m=settings.min_path_m),
+        max_headsets=settings.max_headsets,
+        max_track_age_s=settings.max_track_age_s,
     )
     store = TransformStore(settings.state_dir) if settings.state_dir is not None else None
     return CalibrationCore(config, store)

@@ -30,6 +30,12 @@ class CalibrationSettings(ServiceSettings):
     state_dir: Path | None = Field(
         default=None, description="where transforms are kept per (headset, SLAM session) across restarts"
     )
+    max_track_age_s: float = Field(
+        default=1.0,
+        gt=0,
+        description="track lists further than this from the newest headset pose are ignored",
+    )
+    max_headsets: int = Field(default=64, ge=1, description="headsets followed at once")
     republish_every_s: float = Field(
         default=1.0, gt=0, description="how often every headset's state is republished"
     )

@@ -52,5 +52,6 @@ class TransformStore:
             return None
 
     def forget(self, headset_id: str) -> None:
-        for path in self.directory.glob(f"{headset_id}__*.json"):
+        # A key chunk: no '*', '/' or '[' that would make the pattern reach other headsets' files or others.
+        for path in self.directory.glob(f"{check_chunk(headset_id, 'headset id')}__*.json"):
             path.unlink(missing_ok=True)

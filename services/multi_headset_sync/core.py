@@ -45,6 +45,8 @@ class SyncConfig:
     anchor_tolerance_deg: float = 45.0
     velocity_window_s: float = 0.3
     history_s: float = 40.0
+    max_groups: int = 64  # groups made by commands beyond this are refused (a forged flood of ids)
+    max_members: int = 32
     jump_m: float = 1.0
     jump_within_s: float = 0.5
     mode: ModeChoice = "auto"
@@ -108,9 +110,17 @@ class MultiHeadsetCore:
     # --- inputs -------------------------------------------------------------------------------------
 
     def on_command(self, command: GroupCommand) -> Output:
-        group = self.groups.setdefault(command.group_id, Group(command.group_id))
+        group = self.groups.get(command.group_id)
+        if group is None:
+            if command.action != "join" or len(self.groups) >= self.config.max_groups:
+                self._count("commands_refused")
+                return []
+            group = self.groups[command.group_id] = Group(command.group_id)
         hid = command.headset_id
         if command.action == "join":
+            if hid not in group.members and len(group.members) >= self.config.max_members:
+                self._count("commands_refused")
+                return []
             group.members.setdefault(hid, Member(hid))
             if command.primary or group.primary is None:
                 group.primary = hid

@@ -92,6 +92,7 @@ class GatewayConfig:
     max_connections: int = 1024
     max_connections_per_address: int = 32
     close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
+    max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects
 
 
 @dataclass
@@ -509,6 +510,9 @@ class Gateway:
     def on_transform(self, transform: FrameTransform) -> None:
         state = self.headsets.get(transform.headset_id)
         if state is None:
+            if len(self.headsets) >= self.config.max_known_headsets:
+                self.board.reject("too_many_headsets", f"transform for unknown {transform.headset_id}")
+                return
             state = self.headsets[transform.headset_id] = HeadsetState(transform.headset_id)
         if transform.status in ("calibrated", "drifting"):
             state.site_to_headset = RigidTransform.from_quaternion(

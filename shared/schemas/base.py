@@ -3,17 +3,30 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from shared.errors import ArcasError
+from shared.topics import check_chunk
 
 # Header keys on the wire; no message field may use them.
 TYPE_KEY = "msg_type"
 VERSION_KEY = "schema_version"
 
 REGISTRY: dict[tuple[str, int], type[Message]] = {}
+
+
+def _id_chunk(value: str) -> str:
+    try:
+        return check_chunk(value, "id")
+    except ArcasError as exc:  # to pydantic, a ValueError: the message is refused as invalid_fields
+        raise ValueError(str(exc)) from None
+
+
+# A sensor, headset, group or SLAM session id: one key-expression chunk (letters, digits, '_', '-',
+# '.'), so it is safe in a key and in a file name wherever it is used ('*', '/', '..' paths never are).
+Id = Annotated[str, AfterValidator(_id_chunk)]
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.schemas.base import Message
+from shared.schemas.base import Id, Message
 from shared.schemas.geometry import IDENTITY_QUAT, Quat, Vec3
 
 TrackingState = Literal["tracking", "limited", "lost"]
@@ -28,11 +28,11 @@ class HeadsetPose(Message):
     msg_type = "headset.HeadsetPose"
     schema_version = 1
 
-    headset_id: str
+    headset_id: Id
     position_m: Vec3
     orientation_xyzw: Quat
     tracking_state: TrackingState = "tracking"
-    slam_session_id: str = Field(description="changes when the headset's SLAM map is reset")
+    slam_session_id: Id = Field(description="changes when the headset's SLAM map is reset")
     device_stamp_s: float
 
 
@@ -57,10 +57,10 @@ class FrameTransform(Message):
     msg_type = "headset.FrameTransform"
     schema_version = 1
 
-    headset_id: str
+    headset_id: Id
     source_frame: str
-    group_id: str | None = None
-    slam_session_id: str | None = None
+    group_id: Id | None = None
+    slam_session_id: Id | None = None
     status: CalibrationStatus
     progress: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of the calibration walk done")
     rotation_xyzw: Quat = IDENTITY_QUAT
@@ -75,8 +75,8 @@ class SharedPose(Message):
     msg_type = "headset.SharedPose"
     schema_version = 1
 
-    group_id: str
-    headset_id: str
+    group_id: Id
+    headset_id: Id
     position_m: Vec3
     orientation_xyzw: Quat
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
@@ -95,7 +95,7 @@ class CalibrationCommand(Message):
     msg_type = "headset.CalibrationCommand"
     schema_version = 1
 
-    headset_id: str
+    headset_id: Id
     action: CalibrationAction
 
 
@@ -110,7 +110,7 @@ class GroupCommand(Message):
     msg_type = "headset.GroupCommand"
     schema_version = 1
 
-    group_id: str
-    headset_id: str
+    group_id: Id
+    headset_id: Id
     action: GroupAction
     primary: bool = False

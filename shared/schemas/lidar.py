@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from shared.schemas.arrays import Array
-from shared.schemas.base import Message, WireLimits
+from shared.schemas.base import Id, Message, WireLimits
 from shared.schemas.geometry import Pose
 
 VELODYNE_DATA_PACKET_BYTES = 1206
@@ -51,7 +51,7 @@ class PacketBatch(Message):
         max_bytes=MAX_BATCH_PACKETS * (VELODYNE_DATA_PACKET_BYTES + 8) + 4096, max_containers=32
     )
 
-    sensor_id: str
+    sensor_id: Id
     model: LidarModel
     payloads: Array(np.uint8, (None, VELODYNE_DATA_PACKET_BYTES)) = Field(  # type: ignore[valid-type]
         description="N data-packet payloads of 1206 bytes each, in arrival order"
@@ -74,7 +74,7 @@ class PointCloud(Message):
     schema_version = 1
     wire_limits = WireLimits(max_bytes=MAX_CLOUD_POINTS * POINT_DTYPE.itemsize + 4096, max_containers=32)
 
-    sensor_id: str
+    sensor_id: Id
     model: LidarModel
     return_mode: ReturnMode
     scan_index: int = Field(ge=0, description="revolution counter of this sensor since the source started")

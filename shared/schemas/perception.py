@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.schemas.arrays import Array
-from shared.schemas.base import Message, WireLimits
+from shared.schemas.base import Id, Message, WireLimits
 from shared.schemas.geometry import Vec3
 
 ObjectClass = Literal["pedestrian", "cyclist", "car", "unknown"]
@@ -32,7 +32,7 @@ class Detection(BaseModel):
     num_points: int = Field(ge=0)
     object_class: ObjectClass = "unknown"
     class_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
-    sensor_id: str
+    sensor_id: Id
     time_offset_s: float = Field(
         default=0.0, description="mean firing time of its points after the list's stamp_s"
     )
@@ -46,7 +46,7 @@ class DetectionList(Message):
     # 2,000 detections (4 maps and arrays each, about 200 bytes), far above the detector's max_targets
     wire_limits = WireLimits(max_bytes=1024 * 1024, max_containers=8_192)
 
-    sensor_id: str
+    sensor_id: Id
     scan_index: int = Field(ge=0)
     detections: list[Detection]
     dropped: int = Field(default=0, ge=0, description="objects left out because max_targets was reached")

@@ -152,3 +152,12 @@ def test_a_peer_that_stops_reading_is_released_after_it_is_closed() -> None:
     board = run_gateway(test, silence_timeout_s=0.6, heartbeat_every_s=0.2, close_grace_s=0.5)
     assert board.rejected("heartbeat_timeout") == 1
     assert board.counter("connections_aborted") == 1
+
+
+def test_transforms_for_a_flood_of_unknown_headsets_are_not_all_kept() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        for k in range(20):
+            gateway.on_transform(calibrated(f"fake{k}", RigidTransform.identity()))
+        assert len(gateway.headsets) == 5
+
+    assert run_gateway(test, max_known_headsets=5).rejected("too_many_headsets") == 15
