@@ -16,7 +16,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from arcas.live_view import watch
@@ -25,6 +25,7 @@ from arcas.paths import default_router_config
 from arcas.supervisor import Child, Supervisor
 from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
+from shared.errors import ArcasError
 from shared.topics import DEFAULT_SITE
 
 log = logging.getLogger("arcas.up")
@@ -34,6 +35,7 @@ DEFAULT_LIDAR = "sim://ped_scooter"
 
 
 GATEWAY_PORT = 7800
+WATCHDOG_S = 3.0
 
 
 def default_state_dir(site: str) -> Path:
@@ -90,6 +92,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=default_router_config(),
         metavar="FILE.json5",
         help="Zenoh JSON5 config of the embedded router (default: config/zenoh-router.json5)",
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE.json5",
+        help="Zenoh JSON5 config for every service's session and the launcher's own (TLS, credentials)",
+    )
+    parser.add_argument(
+        "--watchdog",
+        type=float,
+        default=WATCHDOG_S,
+        metavar="SECONDS",
+        help="restart a service whose loops stopped making progress this long (0: off; default %(default)s)",
     )
     parser.add_argument(
         "--no-router",
@@ -183,6 +198,8 @@ def child_commands(
         "lidar_ingest": ingest_env,
         "tcp_gateway": {**gateway_env, "ARCAS_TCP_GATEWAY__PORT": str(args.gateway_port)},
         "calibration": {"ARCAS_CALIBRATION__STATE_DIR": str(state_dir / "calibration")},
+        # A restarted detector reloads the background it learned instead of learning it again.
+        "detector": {"ARCAS_DETECTOR__MODEL_DIR": str(state_dir / "detector")},
     }
     if not args.no_router:
         router = [
@@ -216,6 +233,10 @@ def child_commands(
         ]
         if args.service_config is not None:
             argv += ["--config", str(args.service_config)]
+        if args.zenoh_config is not None:
+            argv += ["--bus.config_file", str(args.zenoh_config)]
+        if args.watchdog > 0:
+            argv += ["--watchdog_s", str(args.watchdog)]
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))
@@ -244,6 +265,23 @@ def wait_for_port(endpoint: str, timeout_s: float) -> bool:
     return False
 
 
+def show_the_bus(
+    settings: BusSettings,
+    expected: list[str],
+    headset_log: Path,
+    live: bool,
+    stop: threading.Event,
+    say: Callable[[str], None],
+    started: float,
+) -> None:
+    """The live view, on its own thread: what the bus says about the services, while it can."""
+    try:
+        with open_bus(settings) as bus:
+            watch(bus, settings.site, expected, headset_log, live, stop, say, started)
+    except ArcasError as exc:
+        say(f"the view cannot use the bus ({exc}); services are still supervised")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level="INFO", format="%(message)s", stream=sys.stdout)
@@ -253,7 +291,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[{time.monotonic() - started:6.1f}s] {text}", flush=True)
 
     def on_event(event: str, child: Child) -> None:
-        if event == "died":
+        if event == "unresponsive":
+            say(f"{child.name} stopped making progress for {args.watchdog:.1f}s (watchdog); killing it")
+        elif event == "died":
             say(f"{child.name} exited with {child.exit_codes[-1]}; restarting in {child.backoff_s:.1f}s")
         elif event == "started" and child.restarts:
             say(f"{child.name} restarted (restart #{child.restarts})")
@@ -270,7 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     service_log = (state_dir / "arcas-up.log").open("ab") if live else None
     if live:
         say(f"services log to {state_dir / 'arcas-up.log'}")
-    supervisor = Supervisor(on_event=on_event, log=service_log)
+    supervisor = Supervisor(on_event=on_event, log=service_log, watchdog_s=args.watchdog or None)
     commands = child_commands(args, state_dir)
     for name, command, env in commands:
         supervisor.add(name, command, env)
@@ -285,9 +325,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             if child.process is None:
                 supervisor.start(child)
         expected_names = [name for name, _, _ in commands if name != "simulator"]  # not on the bus
-        bus_settings = BusSettings(site=args.site, connect=[args.listen])
-        with open_bus(bus_settings) as bus:
-            watch(bus, args.site, expected_names, headset_log, live, stop, say, started, tick=supervisor.poll)
+        bus_settings = BusSettings(site=args.site, connect=[args.listen], config_file=args.zenoh_config)
+        view = threading.Thread(
+            target=show_the_bus,
+            args=(bus_settings, expected_names, headset_log, live, stop, say, started),
+            name="live-view",
+            daemon=True,
+        )
+        view.start()
+        # Supervision needs no bus: a view that cannot connect (a router down, credentials refused)
+        # leaves every child watched and restarted, and Ctrl-C still stops them.
+        while not stop.wait(0.25):
+            supervisor.poll()
+        view.join(3.0)
     finally:
         say("stopping")
         supervisor.stop_all()

@@ -18,6 +18,7 @@ from arcas.paths import default_router_config
 from shared.bus import BusSettings, StatusBoard, open_bus
 from shared.errors import ArcasError
 from shared.service.runner import configure_logging
+from shared.service.watchdog import Watchdog
 from shared.topics import DEFAULT_SITE
 
 log = logging.getLogger("arcas.router")
@@ -74,8 +75,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             bus.serve_status(board)
             bus.declare_alive("router", args.instance)
             log.info("router up (listen=%s, config=%s)", args.listen or "from config", args.config)
+            watchdog = Watchdog(timeout_s=3.0)
+            board.watch_with(watchdog.stalled)
             while not stop.wait(0.2):
-                pass
+                watchdog.tick()
+            watchdog.close()
     except (ArcasError, ValueError) as exc:
         sys.stderr.write(f"arcas router: {exc}\n")
         return 1

@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from shared.bus import DEFAULT_ROUTER_ENDPOINT, BusSettings, open_bus
@@ -30,6 +31,10 @@ def collect(settings: BusSettings, timeout_s: float = 2.0) -> dict[str, Any]:
                 "service": service,
                 "instance": instance,
                 "alive": (service, instance) in alive,
+                # A process that holds its token but does not answer (frozen, its status thread stuck)
+                # is not healthy; one that answers says so itself (its watchdog).
+                "healthy": bool(status.get("healthy", False)),
+                "stalled": status.get("stalled", []) if status else ["no status reply"],
                 "uptime_s": status.get("uptime_s"),
                 "counters": status.get("counters", {}),
                 "rejected": status.get("rejected", {}),
@@ -48,7 +53,7 @@ def render_table(report: dict[str, Any]) -> str:
         uptime = "-" if r["uptime_s"] is None else f"{r['uptime_s']:.0f}s"
         counters = " ".join(f"{k}={v}" for k, v in sorted(r["counters"].items())) or "-"
         rejected = sum(r["rejected"].values())
-        flag = "alive" if r["alive"] else "GONE"
+        flag = ("alive" if r["healthy"] else "STUCK") if r["alive"] else "GONE"
         lines.append(
             f"  {r['service']:<20} {r['instance']:<14} {flag:<6} up {uptime:>7}  "
             f"rejected {rejected:<5} {counters}"
@@ -65,6 +70,12 @@ def add_site_options(parser: argparse.ArgumentParser) -> None:
         help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT}; repeatable)",
     )
     parser.add_argument("--site", default=DEFAULT_SITE)
+    parser.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE.json5",
+        help="Zenoh JSON5 config of the session (TLS, credentials), as the services' bus.config_file",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,15 +90,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    settings = BusSettings(
-        site=args.site,
-        connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
-        connect_timeout_ms=int(args.timeout * 1000),
-        exit_on_connect_failure=True,
-    )
     try:
+        settings = BusSettings(
+            site=args.site,
+            connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
+            config_file=args.zenoh_config,
+            connect_timeout_ms=int(args.timeout * 1000),
+            exit_on_connect_failure=True,
+        )
         report = collect(settings, args.timeout)
-    except ArcasError as exc:
+    except (ArcasError, ValueError) as exc:  # ValueError: settings pydantic refused (a missing file)
         sys.stderr.write(f"arcas status: {exc}\n")
         return 1
     print(json.dumps(report) if args.json else render_table(report))

@@ -67,6 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = BusSettings(
         site=args.site,
         connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
+        config_file=args.zenoh_config,
         connect_timeout_ms=int(args.connect_timeout * 1000),
         exit_on_connect_failure=True,  # a clear error, not a silent wait for a router that is not there
     )

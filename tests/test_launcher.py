@@ -29,6 +29,8 @@ def test_backoff_doubles_up_to_a_cap_and_resets_after_a_stable_run() -> None:
     assert delays[0] == BACKOFF_INITIAL_S and delays[1] == 2 * BACKOFF_INITIAL_S
     assert max(delays) == BACKOFF_MAX_S and delays == sorted(delays)
     assert next_backoff(BACKOFF_MAX_S, ran_for_s=STABLE_AFTER_S + 1) == BACKOFF_INITIAL_S
+    # Killed from outside (a signal) is no crash loop: back at once, however often.
+    assert next_backoff(BACKOFF_MAX_S, ran_for_s=0.1, signalled=True) == BACKOFF_INITIAL_S
 
 
 def _alive(settings: BusSettings) -> set[str]:

@@ -14,6 +14,7 @@ from shared.schemas import DetectionList, PointCloud, TrackList
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
 from shared.service.timings import Timings
+from shared.topics import id_from_key
 
 NAME = "detector"
 
@@ -31,11 +32,25 @@ def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
     timings_ms = Timings()
     publishers: dict[str, TypedPublisher] = {}
     latest_tracks: list[TrackList] = []  # the newest track list, fed back as priors
+    saved: set[str] = set()  # sensors whose learned background is on disk (a restart reloads it)
 
     def on_tracks(tracks: TrackList, sample: RawSample) -> None:
         latest_tracks[:] = [tracks]
 
+    def admitted(cloud: PointCloud, sample: RawSample) -> bool:
+        if cloud.sensor_id != id_from_key(sample.key, "lidar"):
+            ctx.board.reject("sensor_id_mismatch", f"{sample.key} carries sensor {cloud.sensor_id!r}")
+            return False
+        if cloud.sensor_id not in detector.sensors and len(detector.sensors) >= ctx.settings.max_sensors:
+            ctx.board.reject(
+                "too_many_sensors", f"{cloud.sensor_id}: {ctx.settings.max_sensors} kept already"
+            )
+            return False
+        return True
+
     def on_cloud(cloud: PointCloud, sample: RawSample) -> None:
+        if not admitted(cloud, sample):
+            return
         started = time.perf_counter()
         priors = revolution_priors(latest_tracks[0], cloud) if latest_tracks else NO_PRIORS
         detections = detector.detect(cloud, priors)
@@ -46,6 +61,9 @@ def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
                 ctx.bus.topics.detections(cloud.sensor_id), DetectionList, priority="data_high", express=True
             )
         pub.put(detections)
+        if cloud.sensor_id not in saved and detector.sensors[cloud.sensor_id].background.learned:
+            saved.add(cloud.sensor_id)
+            detector.save()  # as soon as it is learned: a restarted detector need not learn it again
         ctx.board.count("detections", len(detections.detections))
         ctx.board.count("dropped_targets", detections.dropped)
 

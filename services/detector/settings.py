@@ -27,6 +27,11 @@ class DetectorSettings(ServiceSettings):
     model_dir: Path | None = Field(
         default=None, description="where the learned background is saved and reloaded"
     )
+    max_sensors: int = Field(
+        default=16,
+        ge=1,
+        description="most sensors one instance keeps a background for; clouds of more are refused",
+    )
     save_every_s: float = Field(default=60.0, gt=0, description="how often a learned background is saved")
     use_tracks: bool = Field(
         default=True,

@@ -86,6 +86,7 @@ class SensorRunner(threading.Thread):
 
     def run(self) -> None:
         while not self.ctx.stop.is_set():
+            self.ctx.watchdog.beat(self.name)
             try:
                 if self.udp is not None:
                     self._run_udp(self.udp)
@@ -93,6 +94,7 @@ class SensorRunner(threading.Thread):
                     self._run_replay()
                     if not self.sensor.loop:
                         self.ctx.board.set_state(**{f"{self.sensor.id}.source": "capture finished"})
+                        self.ctx.watchdog.done(self.name)
                         return
             except Exception as exc:  # a source failure must not end the service: report and retry
                 self.ctx.board.error(f"{self.sensor.id}: {type(exc).__name__}: {exc}")
@@ -104,6 +106,7 @@ class SensorRunner(threading.Thread):
     def _run_udp(self, udp: UdpSource) -> None:
         clock = self.clock
         while not self.ctx.stop.is_set():
+            self.ctx.watchdog.beat(self.name)  # at least every 0.1 s: the socket's timeout
             datagram = udp.receive(lambda reason: self._reject(reason, "datagram refused"))
             if datagram is None:  # the sensor went quiet: do not sit on the packets already received
                 self._publish(Output(batch=self.pipeline.take_batch()), None)
@@ -136,6 +139,7 @@ class SensorRunner(threading.Thread):
         ):
             if self.ctx.stop.is_set():
                 return
+            self.ctx.watchdog.beat(self.name)
             self.ctx.board.count("datagrams_received")
             self._publish(self.pipeline.feed(payload, stamp), time.time())
 

@@ -71,6 +71,11 @@ def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
     started = threading.Event()
     failure: list[BaseException] = []
 
+    async def beat() -> None:  # the headset server's loop is watched like the service's own
+        while True:
+            ctx.watchdog.beat("headset_server")
+            await asyncio.sleep(ctx.settings.watchdog_s / 4)
+
     def run() -> None:
         asyncio.set_event_loop(loop)
         try:
@@ -81,7 +86,10 @@ def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
             return
         finally:
             started.set()
+        beating = loop.create_task(beat())
         loop.run_forever()
+        beating.cancel()
+        loop.run_until_complete(asyncio.gather(beating, return_exceptions=True))
         loop.close()
 
     thread = threading.Thread(target=run, name="headset-server", daemon=True)

@@ -32,6 +32,7 @@ class StatusBoard:
         self._rejected: dict[str, int] = {}
         self._state: dict[str, Any] = {}
         self._state_providers: list[Callable[[], dict[str, Any]]] = []
+        self._stalled: Callable[[], list[str]] = list  # the watchdog's, once the service has one
         self._last_error: str | None = None
         self._last_error_s: float | None = None
 
@@ -69,6 +70,10 @@ class StatusBoard:
         with self._lock:
             self._state_providers.append(provider)
 
+    def watch_with(self, stalled: Callable[[], list[str]]) -> None:
+        """Report health from ``stalled()``: the names of the loops that stopped making progress."""
+        self._stalled = stalled
+
     def counter(self, name: str) -> int:
         with self._lock:
             return self._counters.get(name, 0)
@@ -88,6 +93,7 @@ class StatusBoard:
                 state.update(provider())
             except Exception as exc:  # a broken provider must not break the status query
                 state.setdefault("provider_errors", []).append(repr(exc))
+        stalled = self._stalled()
         return ServiceStatus(
             service=self.service,
             instance=self.instance,
@@ -98,6 +104,8 @@ class StatusBoard:
             uptime_s=time.monotonic() - self._started_mono,
             counters=counters,
             rejected=rejected,
+            healthy=not stalled,
+            stalled=stalled,
             last_error=last_error,
             last_error_s=last_error_s,
             state=state,

@@ -19,6 +19,8 @@ class ServiceStatus(BaseModel):
     uptime_s: float = Field(ge=0.0)
     counters: dict[str, int] = Field(default_factory=dict)
     rejected: dict[str, int] = Field(default_factory=dict, description="rejected inputs by reason")
+    healthy: bool = Field(default=True, description="every loop of the service made progress lately")
+    stalled: list[str] = Field(default_factory=list, description="the loops that did not (watchdog)")
     last_error: str | None = None
     last_error_s: float | None = None
     state: dict[str, Any] = Field(

@@ -20,6 +20,7 @@ from typing import Any, Generic, TypeVar
 from shared.bus import Bus, Inbox, RawSample, StatusBoard, open_bus
 from shared.errors import ArcasError, ConfigError
 from shared.service.settings import ServiceSettings, load_settings
+from shared.service.watchdog import Watchdog
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,7 @@ class ServiceContext(Generic[S]):
     board: StatusBoard
     inbox: Inbox
     stop: threading.Event
+    watchdog: Watchdog
     tickers: list[tuple[float, Callable[[], None]]] = field(default_factory=list)
     shutdown_hooks: list[Callable[[], None]] = field(default_factory=list)
 
@@ -76,6 +78,7 @@ def _install_signal_handlers(stop: threading.Event) -> None:
 def _run_loop(ctx: ServiceContext[Any], handlers: dict[str, Handler]) -> None:
     next_tick = [time.monotonic() + period for period, _ in ctx.tickers]
     while not ctx.stop.is_set():
+        ctx.watchdog.tick()
         sample = ctx.inbox.get(INBOX_POLL_S)
         if sample is not None:
             try:
@@ -101,8 +104,10 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
     stop = stop or threading.Event()
     board = StatusBoard(name, settings.instance)
     inbox = Inbox()
+    watchdog = Watchdog(settings.watchdog_s)
+    board.watch_with(watchdog.stalled)
     with open_bus(settings.bus, stop) as bus:
-        ctx = ServiceContext(name, settings, bus, board, inbox, stop)
+        ctx = ServiceContext(name, settings, bus, board, inbox, stop, watchdog)
         handlers = setup(ctx)
         board.add_state_provider(
             lambda: {"inbox_dropped": inbox.dropped(), "inbox_oversize": inbox.oversize()}
@@ -128,6 +133,7 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
                     hook()
                 except Exception:
                     log.exception("shutdown step failed")
+            watchdog.close()
 
 
 def main_for(name: str, settings_cls: type[S], setup: Setup[S], argv: Sequence[str] | None = None) -> int:

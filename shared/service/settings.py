@@ -51,6 +51,9 @@ class ServiceSettings(BaseSettings):
     bus: BusSettings = Field(default_factory=BusSettings)
     instance: str = Field(default_factory=default_instance, description="instance id in alive/status keys")
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    watchdog_s: float = Field(
+        default=3.0, gt=0, description="a loop of the service silent this long makes it unhealthy"
+    )
 
     @classmethod
     def settings_customise_sources(
