@@ -98,7 +98,7 @@ class LiveView:
                 if "headset" not in record:
                     continue  # the simulator's own records (a trial starting)
                 entry = self.headsets.setdefault(record["headset"], {})
-                for key in ("calibration", "hazards"):
+                for key in ("calibration", "hazards", "stale"):
                     if key in record:
                         entry[key] = record[key]
                         entry[f"{key}_t"] = record.get("t", 0.0)
@@ -127,7 +127,10 @@ class LiveView:
             out.append(text)
             hazards = self.headsets.get(headset, {})
             if time.time() - hazards.get("hazards_t", 0.0) < 3.0:
-                out.append(f"  hazards  {describe_hazards(hazards.get('hazards', []))}")
+                shown = (
+                    "no LiDAR data" if hazards.get("stale") else describe_hazards(hazards.get("hazards", []))
+                )
+                out.append(f"  hazards  {shown}")
         return out
 
 

@@ -139,7 +139,7 @@ class SimulatedHeadsets:
                     }
                     for item in message["items"]
                 ]
-                self._log({"t": now, "headset": agent, "hazards": items})
+                self._log({"t": now, "headset": agent, "hazards": items, "stale": bool(message.get("stale"))})
 
             return handle
 

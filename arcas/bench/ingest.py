@@ -181,10 +181,13 @@ def run(rate: float, duration_s: float) -> dict[str, object]:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas bench ingest", description=__doc__)
     parser.add_argument("--rate", type=float, default=1508.0, help="packets/s (1508 = VLP-16 dual return)")
+    parser.add_argument(
+        "--dual", action="store_true", help="a VLP-16 in dual-return mode at its real rate (--rate 1508)"
+    )
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of sending")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.rate, args.duration)
+    result = run(1508.0 if args.dual else args.rate, args.duration)
     if args.json:
         print(json.dumps(result))
     else:
@@ -192,6 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         assert isinstance(lat, dict)
         print(
             f"sent {result['sent']} received {result['received']} lost {result['lost']}; "
-            f"last packet of a revolution -> its cloud here: p50 {lat['p50']} ms, p90 {lat['p90']} ms"
+            f"last packet of a revolution -> its cloud here: p50 {lat['p50']} ms, p90 {lat['p90']} ms; "
+            f"kernel drops {result['kernel_drops']}"
         )
     return 0 if result["lost"] == 0 else 1

@@ -214,7 +214,11 @@ class HeadsetClient:
 
 
 def describe(message: dict[str, Any]) -> str:
-    """One line of what the wearer would see: boxes in view, arrows, the nearest TTC."""
+    """One line of what the wearer would see: boxes in view, arrows, the nearest TTC — or that the LiDAR
+    data is missing (a stale frame), which a wearer must be told rather than shown an empty street."""
+    if message.get("stale"):
+        age = message.get("data_age_s")
+        return "no LiDAR data" + (f" (newest is {age:.1f} s old)" if age is not None else "")
     boxes = [i for i in message["items"] if i["cue"] == "box"]
     arrows = [i for i in message["items"] if i["cue"] == "arrow"]
     ttcs = [i["ttc_s"] for i in message["items"] if i["ttc_s"] is not None]

@@ -92,3 +92,57 @@ def test_a_packet_that_sat_in_a_buffer_longer_than_the_skew_is_refused() -> None
     t = t0 + 100 * PERIOD_S
     assert clock.stamp(_device_us(t, 5.0), t + 2.0) is None
     assert clock.refused == "clock_skew"
+
+
+def test_a_forged_packet_sent_to_a_running_lidar_ingest_does_not_move_its_clouds_in_time(
+    processes, router_endpoint: str
+) -> None:
+    import json
+    import socket
+    import time
+
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.schemas import PointCloud, decode
+    from shared.topics import Topics
+    from shared.velodyne import MODELS
+    from shared.velodyne.encode import RotatingSensor
+    from tests.conftest import wait_until
+    from tests.test_assembly import wall_at
+    from tests.test_ingest_service import _alive, _udp_port
+
+    settings = BusSettings(site="clock", connect=[router_endpoint])
+    port = _udp_port()
+    sensors = json.dumps([{"id": "front", "source": f"udp://127.0.0.1:{port}"}])
+    proc = processes.python(
+        *("-m", "services.lidar_ingest", "--bus.site", "clock", "--bus.connect", router_endpoint),
+        *("--instance", "c1", "--log_level", "WARNING"),
+        env={"ARCAS_LIDAR_INGEST__SENSORS": sensors},
+    )
+    assert wait_until(lambda: _alive(settings, "lidar_ingest"), 20.0), proc.poll()
+    topics = Topics("clock")
+    inbox = Inbox()
+    with open_bus(settings) as bus:
+        bus.subscribe(topics.lidar_cloud("front"), inbox, depth=100)
+        time.sleep(0.3)
+        start = time.time() + 2.0  # the packets are made first, then sent at their times
+        sensor = RotatingSensor(MODELS["VLP-16"], rpm=600)
+        packets = list(sensor.packets(wall_at(10.0), start, int(754 * 2.0)))
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i, (t_device, payload) in enumerate(packets):
+            while time.time() < t_device:
+                time.sleep(0.0002)
+            sender.sendto(payload, ("127.0.0.1", port))
+            if i == 400:  # one forged copy, half an hour ahead
+                forged = bytearray(payload)
+                us = int.from_bytes(payload[1200:1204], "little")
+                forged[1200:1204] = ((us + 1_750_000_000) % 3_600_000_000).to_bytes(4, "little")
+                sender.sendto(bytes(forged), ("127.0.0.1", port))
+        sender.close()
+        clouds: list[tuple[float, PointCloud]] = []
+        while (sample := inbox.get(1.0)) is not None:
+            clouds.append((sample.received_s, decode(sample.payload, PointCloud)))
+        status = bus.get_json(topics.status("lidar_ingest", "c1"), 2.0)[0][1]
+    assert len(clouds) >= 18
+    ages = [round(arrived - cloud.stamp_s, 3) for arrived, cloud in clouds]
+    assert all(abs(a) < 5.0 for a in ages), ages  # none 1750 s off (this machine may be slow)
+    assert sum(status["rejected"].get(r, 0) for r in ("clock_jump", "clock_skew")) == 1
