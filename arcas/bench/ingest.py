@@ -55,10 +55,9 @@ def _send(port: int, rate: float, duration_s: float, start_s: float, out_path: s
     walls = rng.uniform(5.0, 40.0, size=(64, 12, 32))
     # most firings see one surface (both returns the same echo); 5% see a second one behind it
     behind = walls + np.where(rng.random(walls.shape) < 0.05, rng.uniform(1.0, 5.0, walls.shape), 0.0)
-    packets = list(
-        sensor.packets(
-            lambda i, az: behind[i % 64], start_s, count, strongest_range_m=lambda i, az: walls[i % 64]
-        )
+    # Made as they are sent: made all first, a long run's packets would be due (and old) at once.
+    packets = sensor.packets(
+        lambda i, az: behind[i % 64], start_s, count, strongest_range_m=lambda i, az: walls[i % 64]
     )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
@@ -70,7 +69,7 @@ def _send(port: int, rate: float, duration_s: float, start_s: float, out_path: s
     while i < count:
         now = time.time()
         while i < count and start_s + i * period <= now:
-            t_device, payload = packets[i]
+            t_device, payload = next(packets)
             sock.sendto(payload, ("127.0.0.1", port))
             az = sensor.block_azimuths_deg(i) * 100
             sweep = (az[-1] - az[0]) % 36000

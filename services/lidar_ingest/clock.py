@@ -67,6 +67,7 @@ class LiveClock:
         self._candidate_s = 0.0  # a run of packets that disagree with offset_s but agree with each other
         self._candidate_run = 0
         self._candidate_since_s = 0.0
+        self._accepted = 0
 
     @property
     def synchronised(self) -> bool:
@@ -85,7 +86,11 @@ class LiveClock:
         device = device_time_near(timestamp_us, recv_s - self.offset_s)
         candidate = recv_s - device
         deviation = candidate - self.offset_s
+        if deviation < -self.jitter_s and self._accepted < self.confirm_packets:
+            deviation = 0.0  # starting up: the first packets may have waited in a buffer, follow the least
+            self.offset_s = candidate  # delayed (a start poisoned by a forged time heals by the jump rule)
         if -self.jitter_s <= deviation <= self.max_skew_s:
+            self._accepted += 1
             self._candidate_run = 0
             if deviation < 0:
                 self.offset_s = candidate

@@ -207,6 +207,10 @@ class TurnRates:
         self.min_age_s = min_age_s
         self._last: dict[object, tuple[float, float, float]] = {}  # id -> (stamp, heading, rate)
 
+    def current(self, ids: list[object]) -> np.ndarray:
+        """The rates last computed for ``ids``, changing nothing (a track list sent again)."""
+        return np.array([self._last[tid][2] if tid in self._last else 0.0 for tid in ids])
+
     def update(
         self, ids: list[object], stamp_s: float, velocities: np.ndarray, ages_s: np.ndarray | None = None
     ) -> np.ndarray:

@@ -644,7 +644,12 @@ class Gateway:
         turn = np.zeros((h_count, m_count))
         if n:
             ages = np.array([tr.age_s for tr in targets])
-            turn[:, :n] = self.turn_rates.update(list(ids), tracks.stamp_s, site_v, ages)[None, :]
+            rates = (
+                self.turn_rates.current(list(ids))
+                if idle
+                else self.turn_rates.update(list(ids), tracks.stamp_s, site_v, ages)
+            )
+            turn[:, :n] = rates[None, :]
         cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
 
         unity = np.array([state.convention == "unity" for _, state, _ in live])[:, None, None]

@@ -161,3 +161,21 @@ def test_transforms_for_a_flood_of_unknown_headsets_are_not_all_kept() -> None:
         assert len(gateway.headsets) == 5
 
     assert run_gateway(test, max_known_headsets=5).rejected("too_many_headsets") == 15
+
+
+def test_a_track_list_sent_again_by_the_idle_timer_leaves_the_turn_rates_alone() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = await _calibrated_client(gateway, port)
+        now = time.time()
+        old = tracks_at(now - 0.2, [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))])
+        new = tracks_at(now - 0.1, [(5, (9.6, 0.0, 0.9), (-4.0, -0.4, 0.0))])  # turning
+        gateway.on_tracks(old, time.time())
+        gateway.on_tracks(new, time.time())
+        before = dict(gateway.turn_rates._last)
+        assert before[5][2] != 0.0
+        await asyncio.sleep(0.3)  # the idle timer sends the last list again, twice or more
+        assert client.stats.hazard_frames >= 4
+        assert gateway.turn_rates._last == before
+        await client.close()
+
+    run_gateway(test)
