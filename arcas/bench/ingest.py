@@ -105,19 +105,23 @@ def run(rate: float, duration_s: float) -> dict[str, object]:
     )
     topics = Topics(SITE)
     lock = threading.Lock()
-    batches: list[bytes] = []
-    clouds: list[tuple[float, bytes]] = []
+    # Counted and stamped as they arrive: kept whole, a 10-minute run's payloads were gigabytes and
+    # the receiver, not the service, became what was measured.
+    received = [0]
+    clouds: list[tuple[float, float]] = []  # (arrived, end stamp)
     try:
         with open_bus(BusSettings(site=SITE, connect=[router_endpoint])) as bus:
 
             def on_packets(sample: zenoh.Sample) -> None:
+                count = len(decode(sample.payload.to_bytes(), PacketBatch).payloads)
                 with lock:
-                    batches.append(sample.payload.to_bytes())
+                    received[0] += count
 
             def on_cloud(sample: zenoh.Sample) -> None:
                 arrived = time.time()
+                end = decode(sample.payload.to_bytes(), PointCloud).end_stamp_s
                 with lock:
-                    clouds.append((arrived, sample.payload.to_bytes()))
+                    clouds.append((arrived, end))
 
             subs = [
                 bus.session.declare_subscriber(topics.lidar_packets(SENSOR), on_packets),
@@ -148,13 +152,11 @@ def run(rate: float, duration_s: float) -> dict[str, object]:
             os.killpg(service.pid, signal.SIGKILL)
         router.close()
 
-    received = sum(len(decode(b, PacketBatch).payloads) for b in batches)
     straddles = np.asarray(sent_info["straddles"])  # (device time, wall time sent)
     latencies = []
-    for arrived, payload in clouds:
-        cloud = decode(payload, PointCloud)
-        k = int(np.argmin(np.abs(straddles[:, 0] - cloud.end_stamp_s))) if len(straddles) else -1
-        if k >= 0 and abs(straddles[k, 0] - cloud.end_stamp_s) < 0.01:
+    for arrived, end_stamp in clouds:
+        k = int(np.argmin(np.abs(straddles[:, 0] - end_stamp))) if len(straddles) else -1
+        if k >= 0 and abs(straddles[k, 0] - end_stamp) < 0.01:
             latencies.append((arrived - straddles[k, 1]) * 1e3)
     state = status[0][1]["state"]["sensors"][SENSOR] if status else {}
     lat = np.asarray(latencies)
@@ -162,8 +164,8 @@ def run(rate: float, duration_s: float) -> dict[str, object]:
         "rate": rate,
         "duration_s": duration_s,
         "sent": sent_info["sent"],
-        "received": received,
-        "lost": sent_info["sent"] - received,
+        "received": received[0],
+        "lost": sent_info["sent"] - received[0],
         "clouds": len(clouds),
         "clouds_timed": len(latencies),
         "publish_latency_ms": {
