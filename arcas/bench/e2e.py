@@ -303,11 +303,21 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--two-boxes" in argv:  # the stages on two edge boxes (network namespaces): its own options
+        from arcas.bench import two_boxes
+
+        return two_boxes.main([a for a in argv if a != "--two-boxes"])
     parser = argparse.ArgumentParser(prog="arcas bench e2e", description=__doc__)
     parser.add_argument("--rate", type=float, default=10.0, help="revolutions per second (10 or 20)")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds measured, after a 6 s warm-up")
     parser.add_argument(
         "--streams", type=int, default=1, help="VLP-16 streams at once into one ingest, detector and tracker"
+    )
+    parser.add_argument(
+        "--two-boxes",
+        action="store_true",
+        help="the stages on two edge boxes joined by a lossy link (root; see arcas.bench.two_boxes)",
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
