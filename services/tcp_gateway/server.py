@@ -93,6 +93,10 @@ class GatewayConfig:
     max_connections_per_address: int = 32
     close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
     max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects
+    # An address that failed authentication this often within auth_window_s is refused until the
+    # oldest failure leaves the window: a token cannot be guessed at thousands per second.
+    max_auth_failures: int = 10
+    auth_window_s: float = 60.0
 
 
 @dataclass
@@ -202,6 +206,7 @@ class Gateway:
         self.last_tracks_s = 0.0  # when the newest track list arrived (this clock)
         self.last_tracks: TrackList | None = None
         self.per_address: dict[str, int] = {}
+        self.auth_failures: dict[str, deque[float]] = {}  # by address, bounded (see _auth_failed)
         self.open_connections = 0
         self.server: asyncio.AbstractServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -245,6 +250,8 @@ class Gateway:
         peer = transport.get_extra_info("peername")
         conn.address = str(peer[0]) if isinstance(peer, tuple) and peer else conn.peer
         held = self.per_address.get(conn.address, 0)
+        if self._throttled(conn.address):
+            return self._refuse(conn, "auth_throttled", f"{conn.address}: too many failed hellos")
         if self.open_connections >= self.config.max_connections:
             return self._refuse(conn, "too_many_connections", f"{self.config.max_connections} open")
         if held >= self.config.max_connections_per_address:
@@ -259,6 +266,21 @@ class Gateway:
             self.config.auth_timeout_s, self._auth_timeout, conn
         )
         return conn
+
+    def _throttled(self, address: str) -> bool:
+        failures = self.auth_failures.get(address)
+        if not failures:
+            return False
+        while failures and time.monotonic() - failures[0] > self.config.auth_window_s:
+            failures.popleft()
+        return len(failures) >= self.config.max_auth_failures
+
+    def _auth_failed(self, address: str) -> None:
+        if address not in self.auth_failures and len(self.auth_failures) >= 4096:
+            self.auth_failures.pop(next(iter(self.auth_failures)))  # the oldest address: memory stays bounded
+        self.auth_failures.setdefault(address, deque(maxlen=self.config.max_auth_failures)).append(
+            time.monotonic()
+        )
 
     def _refuse(self, conn: Connection, reason: str, detail: str) -> Connection:
         """Over a connection cap: counted, and cut at once (sent nothing, nothing kept)."""
@@ -327,11 +349,9 @@ class Gateway:
         if message["type"] != "hello":
             raise ProtocolError("hello_expected", f"the first frame must be a hello, got {message['type']!r}")
         hello: Hello = parse_model(message, Hello)
-        expected = self.config.tokens.get(hello.headset_id)
-        if not self.config.open_access and (
-            expected is None or not hmac.compare_digest(expected, hello.token)
-        ):
-            raise ProtocolError("auth_failed", f"headset {hello.headset_id!r} is not allowed with that token")
+        if not self.config.open_access and not self._token_ok(hello.headset_id, hello.token):
+            self._auth_failed(conn.address)
+            raise ProtocolError("auth_failed", "that headset id and token are not allowed")
         common = set(hello.versions) & set(PROTOCOL_VERSIONS)
         if not common:
             raise ProtocolError("unsupported_version", f"server speaks {list(PROTOCOL_VERSIONS)}")
@@ -362,6 +382,14 @@ class Gateway:
         if hello.group is not None:
             state.group = hello.group
             self.bus.group(self._group_command(state, "join", hello.group, hello.primary))
+
+    def _token_ok(self, headset_id: str, token: str) -> bool:
+        """Constant time, and the same answer and work for an unknown id as for a wrong token (an
+        attacker learns nothing of which ids exist). Bytes, not str: compare_digest refuses non-ASCII str."""
+        expected = self.config.tokens.get(headset_id)
+        given = token.encode("utf-8", "surrogatepass")
+        match = hmac.compare_digest((expected if expected is not None else "\0" * 32).encode(), given)
+        return expected is not None and match
 
     def _fresh_state(self, hello: Hello, previous: HeadsetState | None) -> HeadsetState:
         state = HeadsetState(hello.headset_id)

@@ -55,6 +55,7 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         auth_timeout_s=settings.auth_timeout_s,
         max_data_age_s=settings.max_data_age_s,
         max_connections=settings.max_connections,
+        max_auth_failures=settings.max_auth_failures,
         max_connections_per_address=settings.max_connections_per_address,
         silence_timeout_s=settings.silence_timeout_s,
         tokens=dict(settings.tokens),

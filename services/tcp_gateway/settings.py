@@ -27,6 +27,9 @@ class TcpGatewaySettings(ServiceSettings):
         gt=0,
         description="LiDAR data older than this is not predicted forward: hazards frames say stale instead",
     )
+    max_auth_failures: int = Field(
+        default=10, ge=1, description="failed hellos from one address within a minute before it is refused"
+    )
     max_connections: int = Field(default=1024, ge=1, description="open headset connections, in total")
     max_connections_per_address: int = Field(
         default=32, ge=1, description="open headset connections from one IP address"

@@ -179,3 +179,33 @@ def test_a_track_list_sent_again_by_the_idle_timer_leaves_the_turn_rates_alone()
         await client.close()
 
     run_gateway(test)
+
+
+@pytest.mark.parametrize(("headset", "token"), [("hs1", "sécret"), ("hs1", "wrong"), ("nobody", "secret")])
+def test_a_bad_token_gets_the_same_answer_whatever_the_id_and_is_counted(headset: str, token: str) -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello(headset, token))
+        error = await read_until(reader, "error")
+        assert error == {
+            "type": "error",
+            "code": "auth_failed",
+            "message": "that headset id and token are not allowed",
+        }
+
+    assert run_gateway(test).rejected("auth_failed") == 1
+
+
+def test_token_guessing_from_one_address_is_throttled() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        for k in range(4):
+            reader, writer = await raw_connection(port)
+            writer.write(hello("hs1", f"guess{k}"))
+            assert (await read_until(reader, "error"))["code"] == "auth_failed"
+        reader, writer = await raw_connection(port)  # the fifth try: cut before it can guess
+        writer.write(hello("hs1", "secret"))
+        assert await asyncio.wait_for(reader.read(), 2.0) == b""
+        assert "hs1" not in gateway.connections
+
+    board = run_gateway(test, max_auth_failures=4)
+    assert board.rejected("auth_failed") == 4 and board.rejected("auth_throttled") == 1
