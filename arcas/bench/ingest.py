@@ -49,8 +49,10 @@ def _sensor(rate: float) -> RotatingSensor:
 def _send(port: int, rate: float, duration_s: float, start_s: float, out_path: str) -> None:
     """Sender process: pace packets, record when each revolution-completing packet left."""
     sensor = _sensor(rate)
-    period = 1.0 / rate
-    count = int(rate * duration_s)
+    # Paced by the sensor's own packet period (1507 packets/s in dual mode), not 1/rate: the device
+    # clock then keeps the send time, over a 10-minute run as over a minute.
+    period = sensor.packet_period_s
+    count = int(duration_s / period)
     rng = np.random.default_rng(0)
     walls = rng.uniform(5.0, 40.0, size=(64, 12, 32))
     # most firings see one surface (both returns the same echo); 5% see a second one behind it

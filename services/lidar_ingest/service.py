@@ -39,6 +39,7 @@ class SensorRunner(threading.Thread):
         self.latency_ms = Timings()
         self.stage_ms = {name: Timings() for name in ("assemble_decode", "build", "encode_put")}
         self.udp: UdpSource | None = None
+        self._lost_counted = 0
         self.clock = LiveClock(
             sensor.clock, max_skew_s=sensor.max_clock_skew_s, confirm_packets=sensor.clock_confirm_packets
         )
@@ -103,6 +104,15 @@ class SensorRunner(threading.Thread):
             finally:
                 self._publish(self.pipeline.finish(), None)
 
+    def _feed(self, payload: bytes, stamp: float) -> Output:
+        out = self.pipeline.feed(payload, stamp)
+        lost = self.pipeline.counts["lost_packets"]
+        if lost != self._lost_counted:  # the sensor's packets the assembler found missing, in counters
+            if lost > self._lost_counted:
+                self.ctx.board.count("lost_packets", lost - self._lost_counted)
+            self._lost_counted = lost
+        return out
+
     def _run_udp(self, udp: UdpSource) -> None:
         clock = self.clock
         while not self.ctx.stop.is_set():
@@ -123,7 +133,7 @@ class SensorRunner(threading.Thread):
                 self._reject(clock.refused, f"packet time off the receive clock (offset {clock.offset_s} s)")
                 continue
             fed = time.perf_counter()
-            out = self.pipeline.feed(payload, stamp)
+            out = self._feed(payload, stamp)
             if out.scans:
                 self.stage_ms["assemble_decode"].add((time.perf_counter() - fed) * 1e3)
             self._publish(out, datagram.recv_s)
@@ -141,7 +151,7 @@ class SensorRunner(threading.Thread):
                 return
             self.ctx.watchdog.beat(self.name)
             self.ctx.board.count("datagrams_received")
-            self._publish(self.pipeline.feed(payload, stamp), time.time())
+            self._publish(self._feed(payload, stamp), time.time())
 
     def close(self) -> None:
         if self.udp is not None:

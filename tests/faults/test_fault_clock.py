@@ -94,7 +94,7 @@ def test_a_packet_that_sat_in_a_buffer_longer_than_the_skew_is_refused() -> None
     assert clock.refused == "clock_skew"
 
 
-def test_a_forged_packet_sent_to_a_running_lidar_ingest_does_not_move_its_clouds_in_time(
+def test_a_running_lidar_ingest_refuses_a_forged_time_and_counts_a_burst_of_loss(
     processes, router_endpoint: str
 ) -> None:
     import json
@@ -129,6 +129,8 @@ def test_a_forged_packet_sent_to_a_running_lidar_ingest_does_not_move_its_clouds
         packets = list(sensor.packets(wall_at(10.0), start, int(754 * 2.0)))
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for i, (t_device, payload) in enumerate(packets):
+            if 800 <= i < 850:  # a burst of loss: two thirds of a turn
+                continue
             while time.time() < t_device:
                 time.sleep(0.0002)
             sender.sendto(payload, ("127.0.0.1", port))
@@ -146,3 +148,4 @@ def test_a_forged_packet_sent_to_a_running_lidar_ingest_does_not_move_its_clouds
     ages = [round(arrived - cloud.stamp_s, 3) for arrived, cloud in clouds]
     assert all(abs(a) < 5.0 for a in ages), ages  # none 1750 s off (this machine may be slow)
     assert sum(status["rejected"].get(r, 0) for r in ("clock_jump", "clock_skew")) == 1
+    assert status["counters"]["lost_packets"] == 50 and "out_of_order" not in status["rejected"]
