@@ -7,6 +7,7 @@ of packets lost). Reported:
 
 - e2e p50/p90 across the link: from a revolution's last packet (the start of the next revolution, in
   the detections' stamps) to the headset reading the hazards frame of that revolution's tracks;
+- as the baseline, in the same run: one-byte TCP round trips over the same link (two one-way delays);
 - then the link is cut for ``--cut`` seconds and healed: how long until the headset's frames say
   ``stale``, how long after the heal until they carry fresh LiDAR data, whether any service died, and
   the data age after the heal against before the cut (nothing left queued: no backlog replayed).
@@ -82,6 +83,46 @@ def _probe(out: Path, duration_s: float) -> None:
     lines.close()
 
 
+_ECHO_SERVER = """
+import socket
+server = socket.create_server(("{host}", 5000))
+conn, _ = server.accept()
+while data := conn.recv(64):
+    conn.sendall(data)
+"""
+_ECHO_CLIENT = """
+import json, socket, time
+conn = socket.create_connection(("{host}", 5000), timeout=10)
+conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+rtts = []
+for _ in range(300):
+    t = time.perf_counter()
+    conn.sendall(b"x")
+    conn.recv(64)
+    rtts.append((time.perf_counter() - t) * 1e3)
+print(json.dumps(rtts))
+"""
+
+
+def link_round_trips(boxes: TwoBoxes) -> list[float]:
+    """The baseline: 300 one-byte TCP round trips A -> B -> A over the same link, in ms."""
+    server = subprocess.Popen(
+        boxes.command("b", [sys.executable, "-c", _ECHO_SERVER.format(host=ADDRESS["b"])])
+    )
+    try:
+        time.sleep(0.5)
+        done = subprocess.run(
+            boxes.command("a", [sys.executable, "-c", _ECHO_CLIENT.format(host=ADDRESS["b"])]),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        return list(json.loads(done.stdout)) if done.returncode == 0 else []
+    finally:
+        server.kill()
+        server.wait()
+
+
 def _pct(values: Sequence[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)), 3) if len(values) else None
 
@@ -132,6 +173,7 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
             )
 
         try:
+            rtts = link_round_trips(boxes)
             for box in ("a", "b"):
                 subprocess.run(
                     boxes.command(box, ["sysctl", "-qw", "net.ipv4.tcp_rto_max_ms=1000"]), capture_output=True
@@ -200,6 +242,8 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
     result = analyse(rows, measure, cut_at, heal_at)
     return {
         **result,
+        "link_rtt_p50_ms": _pct(rtts, 50),
+        "link_rtt_p90_ms": _pct(rtts, 90),
         "duration_s": duration_s,
         "cut_s": cut_s,
         "link": {"delay_ms": boxes.delay_ms, "jitter_ms": boxes.jitter_ms, "loss": boxes.loss},

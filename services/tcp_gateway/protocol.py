@@ -12,7 +12,7 @@ import struct
 from typing import Any, Literal
 
 import msgpack
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
 from shared.topics import check_chunk
 
@@ -89,7 +89,7 @@ class Hello(_Frame):
     type: Literal["hello"]
     headset_id: str
     token: str = ""
-    versions: list[int] = Field(min_length=1)
+    versions: list[StrictInt] = Field(min_length=1)  # true is no version 1
     device: str = "unknown"
     convention: Convention = "unity"
     fov_deg: float = Field(default=106.0, gt=0.0, le=360.0)

@@ -209,3 +209,14 @@ def test_token_guessing_from_one_address_is_throttled() -> None:
 
     board = run_gateway(test, max_auth_failures=4)
     assert board.rejected("auth_failed") == 4 and board.rejected("auth_throttled") == 1
+
+
+def test_a_hello_whose_version_is_a_boolean_is_refused() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(
+            encode_frame({"type": "hello", "headset_id": "hs1", "token": "secret", "versions": [True]})
+        )
+        assert (await read_until(reader, "error"))["code"] == "bad_field"
+
+    assert run_gateway(test).rejected("bad_field") == 1
