@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import psutil
+
 from arcas.live_view import watch
 from arcas.loopback import free_port
 from arcas.paths import default_router_config
@@ -265,6 +267,44 @@ def wait_for_port(endpoint: str, timeout_s: float) -> bool:
     return False
 
 
+def _owner(proto: str, port: int) -> str:
+    """Who holds a local port, when the OS tells (all of it to root); empty when it does not say."""
+    try:
+        for conn in psutil.net_connections(kind=proto):
+            if conn.laddr and conn.laddr.port == port and conn.pid is not None:
+                return f" by {psutil.Process(conn.pid).name()} (pid {conn.pid})"
+    except (psutil.Error, OSError):
+        pass
+    return ""
+
+
+def taken_ports(args: argparse.Namespace) -> list[str]:
+    """The ports ``arcas up`` would listen on that something else holds, each said in a line: on a
+    shared host a taken router port would otherwise join another site's bus without a word."""
+    wanted: list[tuple[str, str, str, int, str]] = []  # (what, proto, host, port, how to move it)
+    router = _tcp_host_port(args.listen)
+    if not args.no_router and router is not None:
+        wanted.append(("the router", "tcp", router[0], router[1], "--listen"))
+    if "tcp_gateway" in args.services:
+        wanted.append(("the headset gateway", "tcp", "0.0.0.0", args.gateway_port, "--gateway-port"))
+    kind, _, rest = args.lidar.partition("://")
+    host, _, port = rest.rpartition(":")
+    if kind == "udp" and port.isdigit() and "lidar_ingest" in args.services:
+        wanted.append(("the LiDAR input", "udp", host or "0.0.0.0", int(port), "--lidar"))
+    problems = []
+    for what, proto, host, port, option in wanted:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM if proto == "tcp" else socket.SOCK_DGRAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a port in TIME_WAIT is free
+            try:
+                s.bind((host, port))
+            except OSError as exc:
+                problems.append(
+                    f"{proto} port {port} for {what} is taken{_owner(proto, port)} ({exc.strerror}); "
+                    f"stop it or move with {option}"
+                )
+    return problems
+
+
 def show_the_bus(
     settings: BusSettings,
     expected: list[str],
@@ -284,6 +324,11 @@ def show_the_bus(
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    problems = taken_ports(args)
+    if problems:
+        for problem in problems:
+            sys.stderr.write(f"arcas up: {problem}\n")
+        return 1
     logging.basicConfig(level="INFO", format="%(message)s", stream=sys.stdout)
     started = time.monotonic()
 

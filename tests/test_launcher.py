@@ -221,3 +221,40 @@ def test_the_live_panel_reads_the_headset_log_and_skips_what_is_not_a_headset(tm
     assert "headset    pedestrian: calibrated (rmse 0.050 m, ego track 3)" in lines
     assert "  hazards  cyclist #4 4.7 m TTC 2.0 s arrow left (high risk)" in lines
     assert not any("?" in line for line in lines)
+
+
+def test_up_refuses_to_start_on_a_taken_port_and_says_who_holds_it(tmp_path: Path) -> None:
+    import socket
+    import subprocess
+
+    from arcas.loopback import free_port
+    from tests.conftest import REPO
+
+    holder = socket.create_server(("127.0.0.1", 0))
+    port = holder.getsockname()[1]
+    try:
+        done = subprocess.run(
+            [
+                *(
+                    sys.executable,
+                    "-m",
+                    "arcas",
+                    "up",
+                    "--listen",
+                    f"tcp/127.0.0.1:{port}",
+                    "--view",
+                    "lines",
+                ),
+                *("--gateway-port", str(free_port()), "--state-dir", str(tmp_path)),
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        holder.close()
+    assert done.returncode == 1
+    assert f"tcp port {port} for the router is taken" in done.stderr and "--listen" in done.stderr
+    if os.geteuid() == 0:  # the OS names the holder to root
+        assert f"pid {os.getpid()}" in done.stderr
