@@ -1,15 +1,4 @@
-"""``arcas``: one command for every ARCAS process and tool.
-
-arcas up                     router + all services, with liveliness and restarts
-arcas router                 an embedded Zenoh router
-arcas status [--json]        who is alive on a site, with counters
-arcas view                   the live panel of arcas up, from any machine on the router
-arcas headset [options]      a reference headset client of the tcp_gateway
-arcas eval-calibration       calibration and group-sync errors on seeded walks
-arcas detect CAPTURE         the detector over a Velodyne pcap, a line per revolution
-arcas <service> [settings]   one service (lidar_ingest, detector, tracker, calibration,
-                             multi_headset_sync, tcp_gateway); `arcas <service> --help` lists settings
-"""
+"""``arcas``: one command for every ARCAS process and tool; ``arcas --help`` is made from ``COMMANDS``."""
 
 from __future__ import annotations
 
@@ -18,29 +7,43 @@ import sys
 from collections.abc import Callable, Sequence
 
 from services import SERVICE_NAMES
+from shared import __version__
 
-COMMANDS: dict[str, str] = {
-    "up": "arcas.launcher",
-    "router": "arcas.router",
-    "status": "arcas.status",
-    "view": "arcas.view",
-    "decode": "arcas.decode",
-    "detect": "arcas.detect_capture",
-    "bench": "arcas.bench",
-    "sim": "arcas.sim",
-    "eval_calibration": "arcas.eval_calibration",
-    "eval_detection": "arcas.eval_detection",
-    "eval_tracking": "arcas.eval_tracking",
-    "eval_ttc": "arcas.eval_ttc",
-    "headset": "arcas.headset",
+# name -> (module with main(argv), one line for the help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("arcas.launcher", "router + all services as processes, watched and restarted, with a live panel"),
+    "router": ("arcas.router", "an embedded Zenoh router"),
+    "status": ("arcas.status", "who is alive and healthy on a site, with counters"),
+    "view": ("arcas.view", "the live panel of arcas up, from any machine on the router"),
+    "headset": ("arcas.headset", "a reference headset client of the tcp_gateway"),
+    "sim": ("arcas.sim", "a scene as real Velodyne packets (pcap, UDP, the bus) with ground truth"),
+    "decode": ("arcas.decode", "a Velodyne capture decoded into revolutions"),
+    "detect": ("arcas.detect_capture", "the detector over a Velodyne capture, a line per revolution"),
+    "bench": ("arcas.bench", "benchmarks against a baseline measured in the same run"),
+    "eval_detection": ("arcas.eval_detection", "detection quality on simulated scenes"),
+    "eval_tracking": ("arcas.eval_tracking", "tracking quality (CLEAR MOT) on simulated scenes"),
+    "eval_calibration": ("arcas.eval_calibration", "calibration and group-sync errors on seeded walks"),
+    "eval_ttc": ("arcas.eval_ttc", "the paper's Table I in simulation"),
 }
+
+
+def usage() -> str:
+    width = max(len(n) for n in [*COMMANDS, "<service>"]) + 2
+    lines = [f"arcas {__version__}: the ARCAS processes and tools", "", "usage: arcas COMMAND [options]", ""]
+    lines += [f"  {name.replace('_', '-'):<{width}}{text}" for name, (_, text) in COMMANDS.items()]
+    lines += [
+        f"  {'<service>':<{width}}one service: {', '.join(SERVICE_NAMES)}",
+        "",
+        "arcas COMMAND --help lists a command's options; arcas --version prints the version.",
+    ]
+    return "\n".join(lines)
 
 
 def resolve(name: str) -> Callable[[Sequence[str]], int] | None:
     """The ``main(argv)`` of a command or service name (``lidar-ingest`` and ``lidar_ingest`` alike)."""
     name = name.replace("-", "_")
     if name in COMMANDS:
-        module = COMMANDS[name]
+        module = COMMANDS[name][0]
     elif name in SERVICE_NAMES:
         module = f"services.{name}.service"
     else:
@@ -52,10 +55,13 @@ def resolve(name: str) -> Callable[[Sequence[str]], int] | None:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
+        print(usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"arcas {__version__}")
+        return 0
     command = resolve(argv[0])
     if command is None:
-        sys.stderr.write(f"arcas: unknown command {argv[0]!r}\n{__doc__}\n")
+        sys.stderr.write(f"arcas: unknown command {argv[0]!r}\n{usage()}\n")
         return 2
     return command(argv[1:])

@@ -258,3 +258,15 @@ def test_up_refuses_to_start_on_a_taken_port_and_says_who_holds_it(tmp_path: Pat
     assert f"tcp port {port} for the router is taken" in done.stderr and "--listen" in done.stderr
     if os.geteuid() == 0:  # the OS names the holder to root
         assert f"pid {os.getpid()}" in done.stderr
+
+
+def test_the_top_level_help_names_every_command_and_service(capsys: pytest.CaptureFixture[str]) -> None:
+    from arcas import cli
+
+    assert cli.main(["--help"]) == 0
+    shown = capsys.readouterr().out
+    for name in cli.COMMANDS:
+        assert f"  {name.replace('_', '-')} " in shown
+        assert cli.resolve(name) is not None  # and each resolves to a main
+    assert all(service in shown for service in SERVICE_NAMES)
+    assert cli.main(["--version"]) == 0 and capsys.readouterr().out.startswith("arcas ")
