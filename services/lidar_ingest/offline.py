@@ -30,9 +30,11 @@ def decode_capture(
     min_range_m: float = 0.3,
     max_range_m: float | None = None,
     rejections: Counter[str] | None = None,
+    report: dict[str, object] | None = None,
 ) -> Iterator[Scan]:
-    """Every revolution of a capture, stamped in capture time (the first packet at its file time)."""
-    for scan, _ in _scans(path, model, cut_azimuth_deg, min_range_m, max_range_m, rejections):
+    """Every revolution of a capture, stamped in capture time (the first packet at its file time).
+    ``report``, when given, gets the ``model`` decoded with and the ``warnings`` said, at the end."""
+    for scan, _ in _scans(path, model, cut_azimuth_deg, min_range_m, max_range_m, rejections, report):
         yield scan
 
 
@@ -50,6 +52,7 @@ def _scans(
     min_range_m: float,
     max_range_m: float | None,
     rejections: Counter[str] | None,
+    report: dict[str, object] | None = None,
 ) -> Iterator[tuple[Scan, LaserModel]]:
     rejections = Counter() if rejections is None else rejections
     pipeline = SensorPipeline(
@@ -70,3 +73,6 @@ def _scans(
         assert pipeline.model is not None
         yield scan, pipeline.model
     rejections.update({k: v for k, v in pipeline.counts.items() if k == "position_packets" and v})
+    if report is not None:
+        report["model"] = pipeline.model.name if pipeline.model else None
+        report["warnings"] = list(pipeline.warnings)

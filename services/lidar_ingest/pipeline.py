@@ -23,7 +23,14 @@ from services.lidar_ingest.decoder import (
     packet_header,
 )
 from shared.schemas import POINT_DTYPE, PacketBatch, PointCloud, Pose
-from shared.velodyne import DATA_PACKET_BYTES, MODELS, POSITION_PACKET_BYTES, LaserModel, model_for_product
+from shared.velodyne import (
+    DATA_PACKET_BYTES,
+    MODELS,
+    POSITION_PACKET_BYTES,
+    LaserModel,
+    ReturnModeByte,
+    model_for_product,
+)
 
 log = logging.getLogger(__name__)
 
@@ -38,11 +45,33 @@ class Output:
 
 _NOTHING = Output()
 
+DETECT_FROM_PACKETS = 8  # data packets looked at before an "auto" sensor's model is decided
+
+
+def model_from_timing(payloads: list[bytes]) -> LaserModel | None:
+    """The model whose packet period (in this return mode) the packets' device clock shows, or None.
+
+    A VLP-16 packet spans 1,327 µs in single-return mode, a VLP-32C 664 µs, an HDL-32E 553 µs (dual
+    return: half): far enough apart that the median step of a few packets tells them apart whatever
+    the product byte says (some VLP-16 firmware says 0x21, the HDL-32E's).
+    """
+    if len(payloads) < 2:
+        return None
+    stamps = np.array([int.from_bytes(p[1200:1204], "little") for p in payloads], dtype=np.int64)
+    step_s = float(np.median(np.diff(stamps) % 3_600_000_000)) * 1e-6  # µs past the hour, wrapped
+    dual = payloads[-1][1204] == ReturnModeByte.DUAL
+    for model in MODELS.values():
+        period = model.packet_period_s / (2 if dual else 1)
+        if abs(step_s - period) < 0.1 * period:
+            return model
+    return None
+
 
 class SensorPipeline:
     """Validates, assembles and batches the packets of one sensor.
 
-    ``model`` None means "detect from the product byte"; a configured model decodes packets whose
+    ``model`` None means "detect": from the first packets' timing (``model_from_timing``), else their
+    product byte, with a warning when the two disagree; a configured model decodes packets whose
     product byte disagrees (some firmware reports a wrong id) unless ``strict_product_id``.
     """
 
@@ -86,6 +115,8 @@ class SensorPipeline:
             "lost_packets": 0,
         }
         self._warned_product = False
+        self.warnings: list[str] = []  # said once each, also logged at WARNING
+        self._first: list[tuple[bytes, float]] = []  # an "auto" sensor's packets until its model is known
 
     def feed(self, payload: bytes, stamp_s: float) -> Output:
         """One datagram whose first firing happened at ``stamp_s``."""
@@ -98,13 +129,49 @@ class SensorPipeline:
             self._reject(PacketRejection.WRONG_SIZE, f"{len(payload)}-byte datagram, data packets are 1206")
             return out
         if self.model is None:
-            detected = model_for_product(payload[-1])
-            if detected is None:
-                self._reject(PacketRejection.UNKNOWN_PRODUCT, f"product byte 0x{payload[-1]:02x}")
+            self._first.append((payload, stamp_s))
+            if len(self._first) < DETECT_FROM_PACKETS:
                 return out
-            self.model = detected
-            self.assembler = ScanAssembler(detected, **self._assembler_args)  # type: ignore[arg-type]
-            log.info("%s: detected %s from the product byte", self.sensor_id, detected.name)
+            return self._detect()
+        return self._feed_data(payload, stamp_s)
+
+    def _detect(self) -> Output:
+        """Decide an "auto" sensor's model from its first packets, then feed them."""
+        first, self._first = self._first, []
+        payloads = [p for p, _ in first]
+        said = model_for_product(payloads[-1][-1])
+        timed = model_from_timing(payloads)
+        detected = timed or said
+        if detected is None:
+            for payload, _ in first:
+                self._reject(PacketRejection.UNKNOWN_PRODUCT, f"product byte 0x{payload[-1]:02x}")
+            return _NOTHING
+        if timed is not None and said is not timed:
+            self._warn(
+                f"{self.sensor_id}: packets say product 0x{payloads[-1][-1]:02x} "
+                f"({said.name if said else 'unknown'}) but their timing is a {timed.name}'s: "
+                f"decoding as {timed.name}"
+            )
+            self._configured = True  # the product byte is known to be wrong: decode, count, go on
+            self._warned_product = True  # said here, once
+        self.model = detected
+        self.assembler = ScanAssembler(detected, **self._assembler_args)  # type: ignore[arg-type]
+        log.info("%s: detected %s", self.sensor_id, detected.name)
+        outs = [self._feed_data(payload, stamp) for payload, stamp in first]
+        outs.append(Output(batch=self.take_batch()))
+        scans = [scan for o in outs for scan in o.scans]
+        batches = [o.batch for o in outs if o.batch is not None]
+        batch = ([p for b in batches for p in b[0]], [t for b in batches for t in b[1]]) if batches else None
+        return Output(scans=scans, batch=batch) if scans or batch else _NOTHING
+
+    def _warn(self, text: str) -> None:
+        if text not in self.warnings:
+            self.warnings.append(text)
+            log.warning("%s", text)
+
+    def _feed_data(self, payload: bytes, stamp_s: float) -> Output:
+        out = _NOTHING
+        assert self.model is not None
         header = packet_header(payload, self.model)
         status = header.status
         if status in (PACKET_OTHER_PRODUCT, PACKET_UNKNOWN_PRODUCT):
@@ -164,7 +231,8 @@ class SensorPipeline:
 
     def finish(self) -> Output:
         """End of stream: the last partial revolution and batch."""
-        out = Output(batch=self.take_batch())
+        early = self._detect() if self._first else _NOTHING  # fewer packets than it takes to decide
+        out = Output(scans=list(early.scans), batch=early.batch or self.take_batch())
         if self.assembler is not None:
             out.scans = self.assembler.flush()
             for scan in out.scans:
