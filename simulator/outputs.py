@@ -24,10 +24,12 @@ class PcapWriter:
         self._dst = socket.inet_aton("255.255.255.255")
         self.packets = 0
 
-    def write(self, payload: bytes, stamp_s: float) -> None:
+    def write(self, payload: bytes, stamp_s: float, source_ip: str | None = None) -> None:
+        """``source_ip``: another sensor than this writer's (a capture of two sensors)."""
         udp = dpkt.udp.UDP(sport=DATA_PORT, dport=DATA_PORT, data=payload)
         udp.ulen = len(udp)
-        ip = dpkt.ip.IP(src=self._src, dst=self._dst, p=dpkt.ip.IP_PROTO_UDP, ttl=64, data=udp)
+        src = socket.inet_aton(source_ip) if source_ip else self._src
+        ip = dpkt.ip.IP(src=src, dst=self._dst, p=dpkt.ip.IP_PROTO_UDP, ttl=64, data=udp)
         ip.len = len(ip)
         frame = dpkt.ethernet.Ethernet(
             src=b"\x60\x76\x88\x00\x00\x01", dst=b"\xff" * 6, type=dpkt.ethernet.ETH_TYPE_IP, data=ip

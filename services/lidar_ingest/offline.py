@@ -23,6 +23,16 @@ def data_packets(path: Path, rejections: Counter[str] | None = None) -> list[byt
     ]
 
 
+def capture_sources(path: Path) -> list[tuple[str | None, int | None, int]]:
+    """The sensors in a capture: (source address, destination port, data packets), busiest first."""
+    counts: Counter[tuple[str | None, int | None]] = Counter(
+        (d.source_ip, d.dst_port)
+        for d in read_capture(path, lambda reason: None)
+        if len(d.payload) == DATA_PACKET_BYTES
+    )
+    return [(ip, port, n) for (ip, port), n in counts.most_common()]
+
+
 def decode_capture(
     path: Path,
     model: str = "auto",
@@ -31,10 +41,11 @@ def decode_capture(
     max_range_m: float | None = None,
     rejections: Counter[str] | None = None,
     report: dict[str, object] | None = None,
+    source: tuple[str | None, int | None] = (None, None),
 ) -> Iterator[Scan]:
-    """Every revolution of a capture, stamped in capture time (the first packet at its file time).
-    ``report``, when given, gets the ``model`` decoded with and the ``warnings`` said, at the end."""
-    for scan, _ in _scans(path, model, cut_azimuth_deg, min_range_m, max_range_m, rejections, report):
+    """Every revolution of a capture (of one ``source``: address, port), stamped in capture time (the
+    first packet at its file time). ``report`` gets the ``model`` decoded with and the ``warnings``."""
+    for scan, _ in _scans(path, model, cut_azimuth_deg, min_range_m, max_range_m, rejections, report, source):
         yield scan
 
 
@@ -53,6 +64,7 @@ def _scans(
     max_range_m: float | None,
     rejections: Counter[str] | None,
     report: dict[str, object] | None = None,
+    source: tuple[str | None, int | None] = (None, None),
 ) -> Iterator[tuple[Scan, LaserModel]]:
     rejections = Counter() if rejections is None else rejections
     pipeline = SensorPipeline(
@@ -64,7 +76,12 @@ def _scans(
         max_range_m=max_range_m,
     )
     for payload, stamp in replay(
-        path, lambda reason: rejections.update([reason]), speed=0, capture_time=True
+        path,
+        lambda reason: rejections.update([reason]),
+        speed=0,
+        capture_time=True,
+        source_ip=source[0],
+        dst_port=source[1],
     ):
         for scan in pipeline.feed(payload, stamp).scans:
             assert pipeline.model is not None  # known once a data packet has been read

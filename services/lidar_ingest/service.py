@@ -146,6 +146,8 @@ class SensorRunner(threading.Thread):
             lambda reason: self._reject(reason, str(path)),
             speed=self.sensor.speed,
             sleep=self.ctx.stop.wait,
+            source_ip=self.sensor.sensor_ip,
+            one_source=True,
         ):
             if self.ctx.stop.is_set():
                 return

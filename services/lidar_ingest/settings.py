@@ -29,7 +29,11 @@ class SensorSettings(BaseModel):
     source: str = Field(
         default="udp://0.0.0.0:2368", description="udp://HOST:PORT or pcap://PATH (pcap/pcapng)"
     )
-    sensor_ip: str | None = Field(default=None, description="accept UDP datagrams from this address only")
+    sensor_ip: str | None = Field(
+        default=None,
+        description="take datagrams from this address only (UDP, or a capture of several sensors; "
+        "a capture otherwise gives the first data packet's sensor)",
+    )
     rcvbuf_bytes: int = Field(
         default=8 * 1024 * 1024, gt=0, description="requested SO_RCVBUF of the UDP socket"
     )

@@ -203,8 +203,14 @@ def replay(
     capture_time: bool = False,
     now: Callable[[], float] = time.time,
     sleep: Callable[[float], bool] | None = None,
+    source_ip: str | None = None,
+    dst_port: int | None = None,
+    one_source: bool = False,
 ) -> Iterator[tuple[bytes, float]]:
-    """(payload, stamp) of every datagram of a capture, paced by the packets' own device clocks.
+    """(payload, stamp) of every datagram of a capture, paced by the packets' own device clocks;
+    with ``source_ip`` / ``dst_port``, of that sensor's datagrams only (a capture may hold several).
+    ``one_source`` without a ``source_ip``: the sensor of the first data packet, the others' datagrams
+    refused as ``foreign_source`` (two sensors mixed into one revolution make nonsense of both).
 
     Data packets are stamped from their device time (unwrapped across hours), shifted so the first
     one lands on now (or, with ``capture_time``, on its file time); other datagrams carry the last data
@@ -218,6 +224,14 @@ def replay(
     clock: ReplayClock | None = None
     last_stamp = started
     for datagram in read_capture(path, on_reject):
+        if one_source and source_ip is None and len(datagram.payload) == DATA_PACKET_BYTES:
+            source_ip = datagram.source_ip
+        if (source_ip is not None and datagram.source_ip != source_ip) or (
+            dst_port is not None and datagram.dst_port != dst_port
+        ):
+            if one_source:
+                on_reject("foreign_source")
+            continue
         payload = datagram.payload
         if len(payload) == DATA_PACKET_BYTES:
             if clock is None:
