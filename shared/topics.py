@@ -28,15 +28,19 @@ ROOT = "arcas"
 DEFAULT_SITE = "demo"
 ANY = "*"
 
-# A chunk is one key-expression segment: no '/', no wildcard or reserved characters.
-_CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
+# An id (site, sensor, headset, group, SLAM session, instance) is one key-expression segment and,
+# where it names a file, a file name: letters, digits, '_', '-', '.', not starting with a dot (no
+# '..', no hidden file), at most 64 characters. No '/', wildcard or reserved character ('*', '$',
+# '?', '#'), no NUL or newline. One pattern for settings, bus messages and headset frames alike.
+_CHUNK = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]{0,63}")
 
 
 def check_chunk(value: str, what: str) -> str:
     """Return ``value`` if it can be one key-expression segment, else raise ``ConfigError``."""
-    if not _CHUNK.match(value):
+    if not isinstance(value, str) or not _CHUNK.fullmatch(value):
         raise ConfigError(
-            f"{what} {value!r} cannot be used in a Zenoh key: use letters, digits, '_', '-' or '.' only"
+            f"{what} {value!r} cannot be used in a Zenoh key or a file name: up to 64 letters, digits, "
+            "'_', '-' or '.', not starting with '.'"
         )
     return value
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from shared.files import inside
 from shared.schemas import FrameTransform
 from shared.topics import check_chunk
 
@@ -27,7 +28,7 @@ class TransformStore:
     def _path(self, headset_id: str, slam_session_id: str) -> Path:
         # Both ids are key-expression chunks (letters, digits, _ - .): safe as file names.
         name = f"{check_chunk(headset_id, 'headset id')}__{check_chunk(slam_session_id, 'SLAM session id')}"
-        return self.directory / f"{name}.json"
+        return inside(self.directory, f"{name}.json")
 
     def save(self, transform: FrameTransform) -> None:
         if transform.slam_session_id is None:

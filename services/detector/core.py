@@ -28,7 +28,9 @@ from services.detector.priors import (
     known_car,
     split_by_priors,
 )
+from shared.files import inside
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
+from shared.topics import check_chunk
 
 GROUND_EVERY_FRAMES = 20
 
@@ -85,7 +87,7 @@ class Detector:
 
     def _path(self, sensor_id: str) -> Path:
         assert self.model_dir is not None
-        return self.model_dir / f"background_{sensor_id}.npz"
+        return inside(self.model_dir, f"background_{check_chunk(sensor_id, 'sensor id')}.npz")
 
     def save(self) -> None:
         if self.model_dir is None:

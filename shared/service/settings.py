@@ -15,7 +15,7 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Literal, TypeVar
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import (
     BaseSettings,
     CliSettingsSource,
@@ -36,7 +36,7 @@ _yaml_file: ContextVar[Path | None] = ContextVar("arcas_settings_yaml", default=
 def default_instance() -> str:
     """Unique per process by default, so scaled-out instances never share a key."""
     host = socket.gethostname().split(".")[0] or "host"
-    return check_chunk(f"{host}-{os.getpid()}", "instance id")
+    return check_chunk(f"{host[:48]}-{os.getpid()}", "instance id")
 
 
 class ServiceSettings(BaseSettings):
@@ -51,6 +51,15 @@ class ServiceSettings(BaseSettings):
     bus: BusSettings = Field(default_factory=BusSettings)
     instance: str = Field(default_factory=default_instance, description="instance id in alive/status keys")
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+    @field_validator("instance")
+    @classmethod
+    def _instance_is_an_id(cls, value: str) -> str:
+        try:
+            return check_chunk(value, "instance id")
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
+
     watchdog_s: float = Field(
         default=3.0, gt=0, description="a loop of the service silent this long makes it unhealthy"
     )

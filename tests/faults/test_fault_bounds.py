@@ -122,3 +122,40 @@ def test_the_detector_keeps_a_background_for_at_most_max_sensors_and_checks_the_
         assert rejected().get("sensor_id_mismatch") == 1
         background = bus.get_json(topics.status("detector", "d1"), 2.0)[0][1]["state"]["background"]
         assert set(background) == {"s0", "s1"}
+
+
+BAD_IDS = ["../x", "/etc/passwd", "..", ".hidden", "a\x00b", "a" * 65, "*", "$x", "a?", "#", "a\n", "a b", ""]
+
+
+@pytest.mark.parametrize("bad", BAD_IDS)
+def test_one_id_pattern_refuses_every_path_trick_in_settings_messages_and_frames(bad: str) -> None:
+    from services.lidar_ingest.settings import SensorSettings
+    from services.tcp_gateway.protocol import Hello
+    from shared.topics import check_chunk
+
+    with pytest.raises(ConfigError):
+        check_chunk(bad, "id")
+    with pytest.raises((ValueError, ConfigError)):
+        SensorSettings(id=bad)
+    with pytest.raises((ValueError, ConfigError)):
+        Hello(type="hello", headset_id=bad, versions=[1])
+    raw = msgpack.unpackb(encode(_cloud("ok")), raw=False)
+    raw["sensor_id"] = bad
+    with pytest.raises(SchemaError):
+        decode(msgpack.packb(raw, use_bin_type=True), PointCloud)
+
+
+def test_files_named_after_ids_stay_in_their_directory(tmp_path: Path) -> None:
+    from shared.files import inside
+
+    assert inside(tmp_path, "background_front.npz") == (tmp_path / "background_front.npz").resolve()
+    for name in ("../x.npz", "/tmp/x.npz", "a/b.npz", ".."):
+        with pytest.raises(ConfigError):
+            inside(tmp_path, name)
+    assert check_ok("a" * 64)
+
+
+def check_ok(value: str) -> bool:
+    from shared.topics import check_chunk
+
+    return check_chunk(value, "id") == value
