@@ -69,6 +69,9 @@ services:
     environment:
       ARCAS_TCP_GATEWAY__BUS__CONNECT: '["tcp/router:7447"]'
       ARCAS_TCP_GATEWAY__TOKENS: '{"pedestrian": "${ARCAS_HEADSET_TOKEN:-arcas-demo}"}'
+      # The demo serves plain TCP. On a street, make certificates (`arcas certs init DIR --host ADDR`),
+      # mount DIR and set ARCAS_TCP_GATEWAY__TLS_CERT / __TLS_KEY instead: tokens must not cross in clear.
+      ARCAS_TCP_GATEWAY__ALLOW_PLAINTEXT: "${ARCAS_GATEWAY_ALLOW_PLAINTEXT:-true}"
     ports:
       - "7800:7800/tcp"  # headset protocol
 

@@ -17,6 +17,7 @@ import json
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -92,6 +93,8 @@ async def run(args: argparse.Namespace) -> int:
         primary=args.primary,
         on_hazards=on_hazards,
         keep_latency=False,
+        ca_file=args.ca,
+        pin_sha256=args.pin,
     )
     await client.connect(host or "127.0.0.1", int(port))
     last_status = None
@@ -125,6 +128,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--gateway", default="127.0.0.1:7800", help="HOST:PORT of the tcp_gateway")
     parser.add_argument("--id", default="hs1", help="headset id (letters, digits, _ - .)")
     parser.add_argument("--token", default="", help="auth token the gateway has for this id")
+    parser.add_argument(
+        "--ca", type=Path, help="TLS: check the gateway against this CA (ca.pem of arcas certs init)"
+    )
+    parser.add_argument(
+        "--pin", metavar="SHA256", help="TLS: accept only the gateway certificate with this SHA-256"
+    )
     parser.add_argument("--scene", help="follow an agent of this simulator scene (shipped name or YAML)")
     parser.add_argument("--agent", default="pedestrian", help="the agent of --scene to follow")
     parser.add_argument("--seed", type=int, default=0, help="trial seed of --scene, and of the SLAM frame")

@@ -149,6 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="headset TCP port of tcp_gateway (default: %(default)s)",
     )
     parser.add_argument(
+        "--gateway-tls",
+        type=Path,
+        metavar="DIR",
+        help="serve headsets over TLS on every interface with DIR's gateway.pem/.key (arcas certs init DIR); "
+        "without it the gateway speaks plain TCP on loopback only",
+    )
+    parser.add_argument(
         "--no-headsets",
         action="store_true",
         help="with sim://: do not connect the scene's simulated headsets to the gateway",
@@ -185,8 +192,21 @@ def headset_wiring(
     token = secrets.token_urlsafe(16)  # one per run: the demo's headsets know it, nobody else does
     tokens = {"ARCAS_TCP_GATEWAY__TOKENS": json.dumps(dict.fromkeys(wearers, token))}
     options = ["--headsets", f"127.0.0.1:{args.gateway_port}"]
+    if args.gateway_tls is not None:
+        options += ["--headset-ca", str(args.gateway_tls / "ca.pem")]
     command = [*simulator, *options, "--headset-log", str(state_dir / "headsets.jsonl")]
     return tokens, command, {"ARCAS_HEADSET_TOKEN": token}
+
+
+def gateway_tls(args: argparse.Namespace) -> dict[str, str]:
+    """TLS with the site's gateway certificate, else plain TCP bound to loopback (the demo): a token
+    never crosses a network in clear."""
+    if args.gateway_tls is None:
+        return {"ARCAS_TCP_GATEWAY__ALLOW_PLAINTEXT": "true", "ARCAS_TCP_GATEWAY__HOST": "127.0.0.1"}
+    return {
+        "ARCAS_TCP_GATEWAY__TLS_CERT": str(args.gateway_tls / "gateway.pem"),
+        "ARCAS_TCP_GATEWAY__TLS_KEY": str(args.gateway_tls / "gateway.key"),
+    }
 
 
 def child_commands(
@@ -198,7 +218,11 @@ def child_commands(
     gateway_env, simulator, simulator_env = headset_wiring(args, simulator, state_dir)
     service_env = {
         "lidar_ingest": ingest_env,
-        "tcp_gateway": {**gateway_env, "ARCAS_TCP_GATEWAY__PORT": str(args.gateway_port)},
+        "tcp_gateway": {
+            **gateway_env,
+            "ARCAS_TCP_GATEWAY__PORT": str(args.gateway_port),
+            **gateway_tls(args),
+        },
         "calibration": {"ARCAS_CALIBRATION__STATE_DIR": str(state_dir / "calibration")},
         # A restarted detector reloads the background it learned instead of learning it again.
         "detector": {"ARCAS_DETECTOR__MODEL_DIR": str(state_dir / "detector")},
@@ -286,7 +310,8 @@ def taken_ports(args: argparse.Namespace) -> list[str]:
     if not args.no_router and router is not None:
         wanted.append(("the router", "tcp", router[0], router[1], "--listen"))
     if "tcp_gateway" in args.services:
-        wanted.append(("the headset gateway", "tcp", "0.0.0.0", args.gateway_port, "--gateway-port"))
+        host = "0.0.0.0" if args.gateway_tls is not None else "127.0.0.1"
+        wanted.append(("the headset gateway", "tcp", host, args.gateway_port, "--gateway-port"))
     kind, _, rest = args.lidar.partition("://")
     host, _, port = rest.rpartition(":")
     if kind == "udp" and port.isdigit() and "lidar_ingest" in args.services:

@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="the token the gateway has for them (default: $ARCAS_HEADSET_TOKEN, which keeps it out of ps)",
     )
     parser.add_argument("--headset-log", type=Path, help="append what each headset would show (JSON lines)")
+    parser.add_argument(
+        "--headset-ca", type=Path, help="the headsets connect over TLS, checked against this CA"
+    )
     return parser
 
 
@@ -99,7 +102,9 @@ def _run(args: argparse.Namespace, scene: Scene, bus: Bus | None) -> int:
     seed = args.seed
     headsets = None
     if args.headsets and live:
-        headsets = SimulatedHeadsets(scene, args.headsets, args.headset_token, args.headset_log)
+        headsets = SimulatedHeadsets(
+            scene, args.headsets, args.headset_token, args.headset_log, ca_file=args.headset_ca
+        )
         headsets.start()
     try:
         return _play(args, scene, bus, spec, live, seed, headsets)

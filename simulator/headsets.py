@@ -35,8 +35,17 @@ def eyes(trajectory: Trajectory, scene: Scene, t: float) -> tuple[np.ndarray, fl
 
 
 class SimulatedHeadsets:
-    def __init__(self, scene: Scene, gateway: str, token: str, log_path: Path | None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        gateway: str,
+        token: str,
+        log_path: Path | None,
+        seed: int = 0,
+        ca_file: Path | None = None,
+    ) -> None:
         self.scene = scene
+        self.ca_file = ca_file
         host, _, port = gateway.rpartition(":")
         self.host, self.port = host or "127.0.0.1", int(port)
         self.token = token
@@ -145,7 +154,12 @@ class SimulatedHeadsets:
 
         for k, agent in enumerate(self.wearers):
             clients[agent] = HeadsetClient(
-                agent, self._where(agent), token=self.token, seed=self.seed + k, on_hazards=on_hazards(agent)
+                agent,
+                self._where(agent),
+                token=self.token,
+                seed=self.seed + k,
+                on_hazards=on_hazards(agent),
+                ca_file=self.ca_file,
             )
         seen_calibration: dict[str, Any] = {}
         while not self._trial and not self._stop.is_set():  # no walk to follow yet: a pose would be a jump

@@ -525,7 +525,7 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
     port = free_port()
     proc = processes.python(
         "-m", "services.tcp_gateway", "--bus.site", "gw", "--bus.connect", router_endpoint,
-        "--port", str(port), "--host", "127.0.0.1", "--tokens", '{"hs1": "secret"}',
+        "--port", str(port), "--host", "127.0.0.1", "--tokens", '{"hs1": "secret"}', "--allow_plaintext",
     )  # fmt: skip
     inbox = Inbox()
     with open_bus(BusSettings(site="gw", connect=[router_endpoint])) as bus:

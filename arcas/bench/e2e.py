@@ -121,6 +121,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
                 "--host",
                 "127.0.0.1",
                 "--open_access",
+                "--allow_plaintext",
             ]
         )
         with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:

@@ -214,6 +214,7 @@ def run(
                 "--host",
                 "127.0.0.1",
                 "--open_access",
+                "--allow_plaintext",
                 *(["--reuse_port"] if gateways > 1 else []),
                 "--log_level",
                 "WARNING",

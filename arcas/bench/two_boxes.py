@@ -200,7 +200,14 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
             start("b", "tracker", [*py, "services.tracker", *common])
             start("b", "calibration", [*py, "services.calibration", *common])
             start("b", "multi_headset_sync", [*py, "services.multi_headset_sync", *common])
-            gateway = ["--port", str(GATEWAY_PORT), "--host", "127.0.0.1", "--open_access"]
+            gateway = [
+                "--port",
+                str(GATEWAY_PORT),
+                "--host",
+                "127.0.0.1",
+                "--open_access",
+                "--allow_plaintext",
+            ]
             start("b", "tcp_gateway", [*py, "services.tcp_gateway", *common, *gateway])
             time.sleep(3.0)  # the services connect; the warm-up below waits for data
             warmup_s = 15.0

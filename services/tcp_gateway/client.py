@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import hmac
 import logging
 import math
+import ssl
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -43,6 +47,20 @@ class ClientStats:
     closed: bool = False
 
 
+def client_tls(ca_file: Path | None, pin_sha256: str | None) -> ssl.SSLContext | None:
+    """The TLS context of a headset: checked against a CA, or pinned (checked after the handshake)."""
+    if ca_file is None and pin_sha256 is None:
+        return None
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    context.minimum_version = ssl.TLSVersion.TLSv1_3
+    if ca_file is not None:
+        context.load_verify_locations(ca_file)
+    else:  # a pin stands for the CA: the one certificate is compared whole
+        context.check_hostname = False
+        context.verify_mode = ssl.CERT_NONE
+    return context
+
+
 class HeadsetClient:
     def __init__(
         self,
@@ -61,7 +79,13 @@ class HeadsetClient:
         keep_latency: bool = True,
         decode_items: bool = True,
         slam_frame: RigidTransform | None = None,
+        ca_file: Path | None = None,
+        pin_sha256: str | None = None,
     ) -> None:
+        """``ca_file``: connect over TLS and check the gateway against that CA (and its name);
+        ``pin_sha256``: over TLS, accept exactly the certificate with that SHA-256 (hex)."""
+        self.tls = client_tls(ca_file, pin_sha256)
+        self.pin_sha256 = pin_sha256
         rng = np.random.default_rng(seed)
         self.headset_id = headset_id
         self.trajectory = trajectory
@@ -118,7 +142,16 @@ class HeadsetClient:
         }
 
     async def connect(self, host: str, port: int, resume: bool = False) -> None:
-        reader, writer = await asyncio.open_connection(host, port)
+        reader, writer = await asyncio.open_connection(
+            host, port, ssl=self.tls, server_hostname=host if self.tls is not None else None
+        )
+        if self.pin_sha256 is not None:
+            der = writer.get_extra_info("ssl_object").getpeercert(binary_form=True)
+            if der is None or not hmac.compare_digest(
+                hashlib.sha256(der).hexdigest(), self.pin_sha256.lower()
+            ):
+                writer.close()
+                raise ConnectionError(f"{host}:{port}: the gateway's certificate is not the pinned one")
         self._writer = writer
         self.stats.closed = False
         hello = {

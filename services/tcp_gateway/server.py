@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import hmac
 import logging
+import ssl
 import time
 import uuid
 from collections import deque
@@ -92,6 +93,7 @@ class GatewayConfig:
     max_connections: int = 1024
     max_connections_per_address: int = 32
     close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
+    tls: ssl.SSLContext | None = None  # None: plain TCP (the service allows it only when told)
     max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects
     # An address that failed authentication this often within auth_window_s is refused until the
     # oldest failure leaves the window: a token cannot be guessed at thousands per second.
@@ -220,11 +222,17 @@ class Gateway:
             self.config.host,
             self.config.port,
             reuse_port=self.config.reuse_port or None,
+            ssl=self.config.tls,
         )
         self._spawn(self._heartbeats())
         self._spawn(self._idle_hazards())
         port = int(self.server.sockets[0].getsockname()[1])
-        log.info("headset gateway listening on %s:%d", self.config.host, port)
+        log.info(
+            "headset gateway listening on %s:%d (%s)",
+            self.config.host,
+            port,
+            "TLS" if self.config.tls is not None else "plain TCP",
+        )
         return port
 
     async def stop(self) -> None:

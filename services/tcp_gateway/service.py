@@ -7,8 +7,10 @@ The headset server runs on its own asyncio loop in a thread; bus messages are ha
 from __future__ import annotations
 
 import asyncio
+import ssl
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 
 from services.tcp_gateway.hazards import CueSettings
 from services.tcp_gateway.server import Gateway, GatewayConfig
@@ -47,8 +49,20 @@ class ZenohBusOut:
         self._group.put((command.group_id, command.headset_id), command)
 
 
+def tls_context(cert: Path, key: Path) -> ssl.SSLContext:
+    """TLS 1.3 only, the server's certificate and key."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    context.minimum_version = ssl.TLSVersion.TLSv1_3
+    context.load_cert_chain(cert, key)
+    return context
+
+
 def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
+    tls = None
+    if settings.tls_cert is not None and settings.tls_key is not None:
+        tls = tls_context(settings.tls_cert, settings.tls_key)
     return GatewayConfig(
+        tls=tls,
         host=settings.host,
         port=settings.port,
         max_frame=settings.max_frame_bytes,

@@ -1,6 +1,8 @@
 from __future__ import annotations
 
-from pydantic import Field
+from pathlib import Path
+
+from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from shared.service import ServiceSettings
@@ -13,6 +15,12 @@ class TcpGatewaySettings(ServiceSettings):
 
     host: str = Field(default="0.0.0.0", description="address the headset server listens on")
     port: int = Field(default=7800, ge=0, le=65535, description="headset TCP port (0: any free port)")
+    tls_cert: Path | None = Field(default=None, description="TLS certificate (PEM) headsets are served with")
+    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
+    allow_plaintext: bool = Field(
+        default=False,
+        description="serve plain TCP without TLS: tokens cross the network in clear (loopback or a lab only)",
+    )
     tokens: dict[str, str] = Field(default_factory=dict, description="headset id -> its auth token")
     open_access: bool = Field(default=False, description="accept any token (a lab bench only)")
     reuse_port: bool = Field(
@@ -38,3 +46,17 @@ class TcpGatewaySettings(ServiceSettings):
         default=4.0,
         description="also point at out-of-view hazards beyond 3 m with a TTC under this (null: off)",
     )
+
+    @model_validator(mode="after")
+    def _tls_or_plaintext_on_purpose(self) -> TcpGatewaySettings:
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("tls_cert and tls_key go together")
+        if self.tls_cert is None and not self.allow_plaintext:
+            raise ValueError(
+                "headsets need TLS: set tls_cert and tls_key (arcas certs init DIR makes them), "
+                "or allow_plaintext: true on loopback or a lab bench"
+            )
+        for path in (self.tls_cert, self.tls_key):
+            if path is not None and not path.is_file():
+                raise ValueError(f"{path} does not exist")
+        return self
