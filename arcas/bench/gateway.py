@@ -215,6 +215,8 @@ def run(
                 "127.0.0.1",
                 "--open_access",
                 "--allow_plaintext",
+                "--max_connections_per_address",
+                "1000",  # every simulated headset is on 127.0.0.1
                 *(["--reuse_port"] if gateways > 1 else []),
                 "--log_level",
                 "WARNING",

@@ -91,7 +91,7 @@ class GatewayConfig:
     # LiDAR data older than this is never predicted forward: its items are left out, the frame says stale
     max_data_age_s: float = 0.4
     max_connections: int = 1024
-    max_connections_per_address: int = 32
+    max_connections_per_address: int = 64
     close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
     tls: ssl.SSLContext | None = None  # None: plain TCP (the service allows it only when told)
     max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects

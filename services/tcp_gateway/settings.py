@@ -40,7 +40,7 @@ class TcpGatewaySettings(ServiceSettings):
     )
     max_connections: int = Field(default=1024, ge=1, description="open headset connections, in total")
     max_connections_per_address: int = Field(
-        default=32, ge=1, description="open headset connections from one IP address"
+        default=64, ge=1, description="open headset connections from one IP address (raise it behind a NAT)"
     )
     arrow_ttc_s: float | None = Field(
         default=4.0,
