@@ -30,26 +30,29 @@ def _empty_arrays(n: int) -> bytes:
     )
 
 
+def _refused(payload: bytes, expected: type | None) -> tuple[str, int]:
+    """Why ``decode`` refused ``payload``, and the most memory it took meanwhile (bytes)."""
+    tracemalloc.start()
+    try:
+        with pytest.raises(SchemaError) as err:
+            decode(payload, expected)
+        return err.value.reason, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 def test_a_payload_over_its_types_byte_limit_is_refused_before_it_is_unpacked() -> None:
     payload = _empty_arrays(8_000_000)  # the 8 MB message that cost each subscriber 550 MB
-    tracemalloc.start()
-    with pytest.raises(SchemaError) as err:
-        decode(payload, TrackList)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    assert err.value.reason == "too_large"
+    reason, peak = _refused(payload, TrackList)
+    assert reason == "too_large"
     assert peak < 1_000_000
 
 
 @pytest.mark.parametrize("expected", [TrackList, PointCloud, None])
 def test_many_small_objects_within_the_byte_limit_are_refused_with_little_memory(expected) -> None:
     payload = _empty_arrays(1_500_000)  # 1.5 MB: under TrackList's byte limit, 1.5 million lists
-    tracemalloc.start()
-    with pytest.raises(SchemaError) as err:
-        decode(payload, expected)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    assert err.value.reason in ("too_many_objects", "too_large")
+    reason, peak = _refused(payload, expected)
+    assert reason in ("too_many_objects", "too_large")
     assert peak < 20_000_000  # unbounded, it was about 100 MB
 
 
@@ -60,12 +63,8 @@ def test_nested_arrays_each_short_enough_are_stopped_by_the_container_count() ->
     inner = b"\xdc" + (4000).to_bytes(2, "big") + b"\x90" * 4000  # 4,000 empty arrays: each under max_len
     payload = bytes([head[0] + 1]) + head[1:] + msgpack.packb("tracks") + b"\xdc" + (375).to_bytes(2, "big")
     payload += inner * 375  # 1.5 MB, 1.5 million lists
-    tracemalloc.start()
-    with pytest.raises(SchemaError) as err:
-        decode(payload, TrackList)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    assert err.value.reason == "too_many_objects"
+    reason, peak = _refused(payload, TrackList)
+    assert reason == "too_many_objects"
     assert peak < 5_000_000
 
 
