@@ -6,6 +6,7 @@ import asyncio
 import ssl
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,7 @@ from services.tcp_gateway.client import HeadsetClient
 from services.tcp_gateway.server import Gateway
 from services.tcp_gateway.service import tls_context
 from tests.conftest import REPO
-from tests.test_gateway import RecordingBus, hello, raw_connection, run_gateway, standing
+from tests.test_gateway import RecordingBus, hello, raw_connection, read_until, run_gateway, standing
 
 
 @pytest.fixture(scope="module")
@@ -103,3 +104,49 @@ def test_certs_init_makes_a_ca_and_refuses_to_overwrite_it(tmp_path: Path) -> No
     assert ((tmp_path / "site" / "ca.key").stat().st_mode & 0o077) == 0  # keys readable by the owner only
     again = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert again.returncode == 1
+
+
+def _token(command: str, headset: str, file: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "arcas", "token", command, headset, "--file", str(file)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_hashed_tokens_are_added_and_revoked_without_a_restart(tmp_path: Path) -> None:
+    file = tmp_path / "tokens.json"
+    made = _token("new", "hs9", file)
+    token = made.stdout.strip()
+    assert made.returncode == 0 and len(token) >= 40 and token not in file.read_text()
+    assert (file.stat().st_mode & 0o077) == 0
+
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        client = HeadsetClient("hs9", standing, token=token)
+        await client.connect("127.0.0.1", port)
+        await asyncio.sleep(0.3)
+        assert client.stats.welcome is not None
+        assert _token("revoke", "hs9", file).returncode == 0
+        await asyncio.sleep(1.5)  # the gateway rereads the file at its next heartbeat
+        assert client.stats.error is not None and client.stats.error["code"] == "auth_failed"
+        again = HeadsetClient("hs9", standing, token=token)
+        await again.connect("127.0.0.1", port)
+        await asyncio.sleep(1.0)
+        assert again.stats.welcome is None and again.stats.error["code"] == "auth_failed"
+
+    board = run_gateway(test, tokens_file=file, heartbeat_every_s=0.5)
+    assert board.counter("token_file_reloads") >= 1
+
+
+@pytest.mark.parametrize(("headset", "token"), [("hs1", "wrong"), ("nobody", "secret")])
+def test_every_failed_hello_is_answered_after_the_same_delay(headset: str, token: str) -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        sent = time.monotonic()
+        writer.write(hello(headset, token))
+        error = await read_until(reader, "error")
+        assert error["code"] == "auth_failed" and time.monotonic() - sent >= 0.45
+
+    run_gateway(test, auth_failure_delay_s=0.5)

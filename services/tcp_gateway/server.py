@@ -19,6 +19,7 @@ import time
 import uuid
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import msgpack
@@ -44,8 +45,10 @@ from services.tcp_gateway.protocol import (
     parse_model,
     parse_pose,
 )
+from services.tcp_gateway.tokens import TokenFile
 from shared.alignment import RigidTransform
 from shared.bus import StatusBoard
+from shared.errors import ConfigError
 from shared.schemas import (
     CalibrationCommand,
     FrameTransform,
@@ -94,6 +97,8 @@ class GatewayConfig:
     max_connections_per_address: int = 64
     close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
     tls: ssl.SSLContext | None = None  # None: plain TCP (the service allows it only when told)
+    tokens_file: Path | None = None  # hashed tokens (tokens.py), reread when the file changes
+    auth_failure_delay_s: float = 0.5  # every failed hello is answered after this, whatever failed
     max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects
     # An address that failed authentication this often within auth_window_s is refused until the
     # oldest failure leaves the window: a token cannot be guessed at thousands per second.
@@ -209,6 +214,7 @@ class Gateway:
         self.last_tracks: TrackList | None = None
         self.per_address: dict[str, int] = {}
         self.auth_failures: dict[str, deque[float]] = {}  # by address, bounded (see _auth_failed)
+        self.token_file = TokenFile(config.tokens_file) if config.tokens_file is not None else None
         self.open_connections = 0
         self.server: asyncio.AbstractServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -359,7 +365,10 @@ class Gateway:
         hello: Hello = parse_model(message, Hello)
         if not self.config.open_access and not self._token_ok(hello.headset_id, hello.token):
             self._auth_failed(conn.address)
-            raise ProtocolError("auth_failed", "that headset id and token are not allowed")
+            self.board.reject("auth_failed", f"{conn.peer}: headset {hello.headset_id!r}")
+            conn.closed = True  # nothing more is read; the same answer comes after the same delay
+            asyncio.get_running_loop().call_later(self.config.auth_failure_delay_s, self._refuse_hello, conn)
+            return
         common = set(hello.versions) & set(PROTOCOL_VERSIONS)
         if not common:
             raise ProtocolError("unsupported_version", f"server speaks {list(PROTOCOL_VERSIONS)}")
@@ -391,9 +400,17 @@ class Gateway:
             state.group = hello.group
             self.bus.group(self._group_command(state, "join", hello.group, hello.primary))
 
+    def _refuse_hello(self, conn: Connection) -> None:
+        if conn.transport.is_closing():  # the peer left while it waited
+            return
+        conn.closed = False  # to let _close send the error frame
+        self._close(conn, "auth_failed", "that headset id and token are not allowed")
+
     def _token_ok(self, headset_id: str, token: str) -> bool:
         """Constant time, and the same answer and work for an unknown id as for a wrong token (an
         attacker learns nothing of which ids exist). Bytes, not str: compare_digest refuses non-ASCII str."""
+        if self.token_file is not None and self.token_file.check(headset_id, token):
+            return True
         expected = self.config.tokens.get(headset_id)
         given = token.encode("utf-8", "surrogatepass")
         match = hmac.compare_digest((expected if expected is not None else "\0" * 32).encode(), given)
@@ -511,6 +528,22 @@ class Gateway:
             )
         self.board.count("connections_closed")
 
+    def _reread_tokens(self) -> None:
+        """A token added or revoked in the file counts from now; connected headsets whose token was
+        revoked are closed."""
+        if self.token_file is None:
+            return
+        try:
+            changed = self.token_file.refresh()
+        except ConfigError as exc:  # a broken file keeps the tokens read before
+            self.board.error(str(exc))
+            return
+        if changed:
+            self.board.count("token_file_reloads")
+            for headset_id, conn in list(self.connections.items()):
+                if headset_id not in self.token_file.hashes and headset_id not in self.config.tokens:
+                    self._close(conn, "auth_failed", "the headset's token was revoked")
+
     def _abort(self, conn: Connection) -> None:
         if not conn.transport.is_closing() or conn.transport.get_write_buffer_size():
             self.board.count("connections_aborted")
@@ -519,6 +552,7 @@ class Gateway:
     async def _heartbeats(self) -> None:
         while True:
             await asyncio.sleep(self.config.heartbeat_every_s)
+            self._reread_tokens()
             now = time.monotonic()
             for conn in list(self.connections.values()):
                 if now - conn.last_rx > self.config.silence_timeout_s:

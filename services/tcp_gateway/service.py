@@ -73,6 +73,7 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         max_connections_per_address=settings.max_connections_per_address,
         silence_timeout_s=settings.silence_timeout_s,
         tokens=dict(settings.tokens),
+        tokens_file=settings.tokens_file,
         open_access=settings.open_access,
         reuse_port=settings.reuse_port,
         cue=CueSettings(arrow_ttc_s=settings.arrow_ttc_s),

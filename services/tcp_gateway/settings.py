@@ -21,7 +21,14 @@ class TcpGatewaySettings(ServiceSettings):
         default=False,
         description="serve plain TCP without TLS: tokens cross the network in clear (loopback or a lab only)",
     )
-    tokens: dict[str, str] = Field(default_factory=dict, description="headset id -> its auth token")
+    tokens: dict[str, str] = Field(
+        default_factory=dict,
+        description="headset id -> its auth token, in clear (the demo; else tokens_file)",
+    )
+    tokens_file: Path | None = Field(
+        default=None,
+        description="headset tokens as salted hashes (arcas token new ID --file F), reread when it changes",
+    )
     open_access: bool = Field(default=False, description="accept any token (a lab bench only)")
     reuse_port: bool = Field(
         default=False,
