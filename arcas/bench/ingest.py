@@ -80,7 +80,7 @@ def _send(port: int, rate: float, duration_s: float, start_s: float, out_path: s
             i += 1
         time.sleep(0.0003)
     sock.close()
-    Path(out_path).write_text(json.dumps({"sent": count, "straddles": straddle_sent}))
+    Path(out_path).write_text(json.dumps({"sent": count, "rate": 1.0 / period, "straddles": straddle_sent}))
 
 
 def run(rate: float, duration_s: float) -> dict[str, object]:
@@ -163,7 +163,7 @@ def run(rate: float, duration_s: float) -> dict[str, object]:
     state = status[0][1]["state"]["sensors"][SENSOR] if status else {}
     lat = np.asarray(latencies)
     return {
-        "rate": rate,
+        "rate": round(sent_info["rate"], 3),  # as paced: the sensor's own packet rate
         "duration_s": duration_s,
         "sent": sent_info["sent"],
         "received": received[0],
