@@ -134,6 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="log level of the children (default: %(default)s)",
     )
     parser.add_argument(
+        "--log-format",
+        choices=["text", "json"],
+        default="text",
+        help="the services' log lines (json: for shippers)",
+    )
+    parser.add_argument(
         "--lidar",
         default=DEFAULT_LIDAR,
         metavar="SOURCE",
@@ -256,6 +262,8 @@ def child_commands(
             "0",
             "--log_level",
             args.log_level,
+            "--log_format",
+            args.log_format,
         ]
         if args.service_config is not None:
             argv += ["--config", str(args.service_config)]

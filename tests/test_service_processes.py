@@ -125,3 +125,32 @@ def test_a_service_waiting_for_its_router_still_stops_on_sigterm(processes: Proc
     assert proc.poll() is None
     code, took = _stop(proc, signal.SIGTERM)
     assert code == 0 and took < 2.0
+
+
+def test_log_lines_name_the_service_and_instance_and_can_be_json(processes: Processes) -> None:
+    import json
+
+    argv = [
+        "-m",
+        "services.tracker",
+        "--bus.connect",
+        "tcp/127.0.0.1:1",
+        "--instance",
+        "lg1",
+        "--log_level",
+        "INFO",
+    ]
+    text = processes.python(*argv)
+    as_json = processes.python(*argv, "--log_format", "json")
+    time.sleep(3.0)
+    for proc in (text, as_json):
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(10)
+    lines = [ln for ln in (text.stdout.read() if text.stdout else "").splitlines() if ln.strip()]
+    assert lines and all(" tracker/lg1 " in ln for ln in lines)
+    records = [
+        json.loads(ln) for ln in (as_json.stdout.read() if as_json.stdout else "").splitlines() if ln.strip()
+    ]
+    assert records and all(
+        r["service"] == "tracker" and r["instance"] == "lg1" and r["message"] for r in records
+    )

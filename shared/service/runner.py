@@ -7,6 +7,7 @@ is counted (``handler_errors`` and the status's ``last_error``) and the service 
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import sys
@@ -56,10 +57,36 @@ class ServiceContext(Generic[S]):
 Setup = Callable[[ServiceContext[S]], dict[str, Handler]]
 
 
-def configure_logging(level: str) -> None:
-    logging.basicConfig(
-        level=level, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s", force=True
-    )
+class JsonLines(logging.Formatter):
+    """One JSON object per record, for log shippers (Loki, Fluent Bit, journald's JSON)."""
+
+    def __init__(self, service: str, instance: str) -> None:
+        super().__init__()
+        self.service, self.instance = service, instance
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry = {
+            "t": record.created,
+            "level": record.levelname,
+            "service": self.service,
+            "instance": self.instance,
+            "logger": record.name,
+            "message": record.getMessage(),
+        }
+        if record.exc_info:
+            entry["exception"] = self.formatException(record.exc_info)
+        return json.dumps(entry)
+
+
+def configure_logging(level: str, service: str = "", instance: str = "", log_format: str = "text") -> None:
+    """Every line names the service and instance it comes from (many processes share one log)."""
+    handler = logging.StreamHandler(sys.stderr)
+    if log_format == "json":
+        handler.setFormatter(JsonLines(service, instance))
+    else:
+        who = f"{service}/{instance} " if service else ""
+        handler.setFormatter(logging.Formatter(f"%(asctime)s %(levelname)s {who}%(name)s: %(message)s"))
+    logging.basicConfig(level=level, handlers=[handler], force=True)
 
 
 def _install_signal_handlers(stop: threading.Event) -> None:
@@ -144,7 +171,7 @@ def main_for(name: str, settings_cls: type[S], setup: Setup[S], argv: Sequence[s
     except ConfigError as exc:
         sys.stderr.write(f"{exc}\n")
         return 2
-    configure_logging(settings.log_level)
+    configure_logging(settings.log_level, name, settings.instance, settings.log_format)
     stop = threading.Event()
     _install_signal_handlers(stop)
     try:

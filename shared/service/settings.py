@@ -51,6 +51,7 @@ class ServiceSettings(BaseSettings):
     bus: BusSettings = Field(default_factory=BusSettings)
     instance: str = Field(default_factory=default_instance, description="instance id in alive/status keys")
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    log_format: Literal["text", "json"] = Field(default="text", description="json: one JSON object a line")
 
     @field_validator("instance")
     @classmethod
