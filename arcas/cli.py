@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "certs": ("arcas.certs", "a site's certificate authority and the certificates it signs (TLS)"),
     "sim": ("arcas.sim", "a scene as real Velodyne packets (pcap, UDP, the bus) with ground truth"),
     "decode": ("arcas.decode", "a Velodyne capture decoded into revolutions"),
-    "detect": ("arcas.detect_capture", "the detector over a Velodyne capture, a line per revolution"),
+    "detect_capture": ("arcas.detect_capture", "the detector over a Velodyne capture, a line per revolution"),
     "bench": ("arcas.bench", "benchmarks against a baseline measured in the same run"),
     "eval_detection": ("arcas.eval_detection", "detection quality on simulated scenes"),
     "eval_tracking": ("arcas.eval_tracking", "tracking quality (CLEAR MOT) on simulated scenes"),
@@ -41,9 +41,18 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+# Old names, still taken for one release with a warning.
+RENAMED = {"detect": "detect_capture"}  # two letters from the detector service
+
+
 def resolve(name: str) -> Callable[[Sequence[str]], int] | None:
     """The ``main(argv)`` of a command or service name (``lidar-ingest`` and ``lidar_ingest`` alike)."""
     name = name.replace("-", "_")
+    if name in RENAMED:
+        sys.stderr.write(
+            f"arcas: '{name}' is now '{RENAMED[name].replace('_', '-')}'; the old name goes next release\n"
+        )
+        name = RENAMED[name]
     if name in COMMANDS:
         module = COMMANDS[name][0]
     elif name in SERVICE_NAMES:

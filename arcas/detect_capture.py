@@ -1,4 +1,4 @@
-"""``arcas detect CAPTURE``: the detector over every revolution of a Velodyne pcap/pcapng capture.
+"""``arcas detect-capture CAPTURE``: the detector over every revolution of a Velodyne pcap/pcapng capture.
 
 One line per revolution: points, whether it is complete, the background model's state, the detections
 (by class), and how much of the scene changed since the revolution before — the share of ring × azimuth
@@ -56,7 +56,7 @@ def revolutions(capture: Path, model: str = "auto", learn_s: float = 0.35) -> It
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="arcas detect", description=__doc__)
+    parser = argparse.ArgumentParser(prog="arcas detect-capture", description=__doc__)
     parser.add_argument("capture", type=Path, help="pcap or pcapng file of Velodyne UDP packets")
     parser.add_argument("--model", default="auto", choices=["auto", "VLP-16", "VLP-32C", "HDL-32E"])
     parser.add_argument("--learn-s", type=float, default=0.35, help="seconds that teach the background")

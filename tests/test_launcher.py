@@ -270,3 +270,10 @@ def test_the_top_level_help_names_every_command_and_service(capsys: pytest.Captu
         assert cli.resolve(name) is not None  # and each resolves to a main
     assert all(service in shown for service in SERVICE_NAMES)
     assert cli.main(["--version"]) == 0 and capsys.readouterr().out.startswith("arcas ")
+
+
+def test_the_old_detect_name_still_works_with_a_warning(capsys: pytest.CaptureFixture[str]) -> None:
+    from arcas import cli
+
+    assert cli.resolve("detect") is cli.resolve("detect-capture")
+    assert "now 'detect-capture'" in capsys.readouterr().err
