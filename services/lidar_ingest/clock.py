@@ -33,12 +33,15 @@ class LiveClock:
     """Stamps live packets: ``auto`` (device time, re-based if unsynchronised), ``device`` or ``receive``.
 
     One packet never moves the clock. In ``auto`` the offset (receive − device, the least delayed
-    packet's) is only lowered by packets within ``jitter_s`` of it; a packet further off is refused
-    (``clock_jump``) unless it is one of ``confirm_packets`` in a row that agree with each other — a
-    revolution's worth of packets (and of time) with a new clock is a real jump (the sensor locked onto GPS, a
-    restart) and is believed. In every mode a stamp more than ``max_skew_s`` from the receive time
-    (in the future, or older) is refused (``clock_skew``): a forged time, or a packet that sat so long
-    in a buffer that whatever it shows is gone. ``stamp`` returns None for a refused packet and
+    packet's) follows the least delayed of the first ``confirm_packets``; after that single packets
+    lower it by at most ``jitter_s`` a second, and a packet more than ``jitter_s`` ahead is refused
+    (``clock_jump``) unless it is one of ``confirm_packets`` (over ``confirm_s``) that agree with each
+    other within ``max_delay_s`` while every packet in between is explained by them with a delay
+    under ``max_delay_s`` — a revolution's worth of a new clock is a real jump (the sensor locked onto
+    GPS, a restart) and is believed; forged packets between real ones never move it further. In every
+    mode a stamp more than ``max_skew_s`` from the receive time (in the future, or older) is refused
+    (``clock_skew``): a forged time, or a packet that sat so long in a buffer that whatever it shows
+    is gone. ``stamp`` returns None for a refused packet and
     leaves the reason in ``refused``.
     """
 
@@ -52,6 +55,7 @@ class LiveClock:
         jitter_s: float = 0.01,
         confirm_packets: int = 75,
         confirm_s: float = 0.1,
+        max_delay_s: float = 0.1,
     ):
         self.mode = mode
         self.synced_within_s = synced_within_s
@@ -60,6 +64,7 @@ class LiveClock:
         self.jitter_s = jitter_s
         self.confirm_packets = confirm_packets
         self.confirm_s = confirm_s
+        self.max_delay_s = max_delay_s
         self.offset_s: float | None = None  # receive - device, smallest seen
         self.jumps = 0  # offsets believed after a run of agreeing packets
         self.refused: str | None = None
@@ -68,6 +73,7 @@ class LiveClock:
         self._candidate_run = 0
         self._candidate_since_s = 0.0
         self._accepted = 0
+        self._walk_s = 0.0  # how far single packets may still lower the offset (refills at jitter_s/s)
 
     @property
     def synchronised(self) -> bool:
@@ -91,9 +97,19 @@ class LiveClock:
             self.offset_s = candidate  # delayed (a start poisoned by a forged time heals by the jump rule)
         if -self.jitter_s <= deviation <= self.max_skew_s:
             self._accepted += 1
-            self._candidate_run = 0
+            # A packet the pending clock explains only by a delay longer than max_delay_s shows that
+            # clock is not real (a forged run between real packets); one it explains as a delayed
+            # packet leaves the run alone. So a forged run never moves the clock past max_delay_s.
+            if self._candidate_run and abs(candidate - self._candidate_s) > self.max_delay_s:
+                self._candidate_run = 0
+            elapsed = max(0.0, recv_s - self._last_recv_s)
+            # Down (a less delayed packet) by at most jitter_s a second outside start-up: packets each
+            # a little earlier than the last cannot walk the clock; a real step goes by the jump rule.
+            self._walk_s = min(self.jitter_s, self._walk_s + self.jitter_s * elapsed)
             if deviation < 0:
-                self.offset_s = candidate
+                step = -deviation if self._accepted <= self.confirm_packets else min(-deviation, self._walk_s)
+                self.offset_s -= step
+                self._walk_s = max(0.0, self._walk_s - step)
             else:  # let the estimate follow a slowly drifting device clock
                 self.offset_s = min(
                     candidate, self.offset_s + self.drift_s_per_s * max(0.0, recv_s - self._last_recv_s)
@@ -108,7 +124,7 @@ class LiveClock:
         return self._checked(stamped, recv_s)
 
     def _believe_jump(self, candidate: float, recv_s: float) -> bool:
-        if self._candidate_run and abs(candidate - self._candidate_s) <= self.jitter_s:
+        if self._candidate_run and abs(candidate - self._candidate_s) <= self.max_delay_s:
             self._candidate_run += 1
             self._candidate_s = min(self._candidate_s, candidate)
         else:

@@ -77,6 +77,36 @@ def test_a_device_half_an_hour_off_the_host_stays_in_one_hour() -> None:
         assert np.all(np.diff(stamps) > 0)
 
 
+def test_a_clock_started_from_late_packets_corrects_itself_through_jittery_delays() -> None:
+    clock = LiveClock()
+    rng = np.random.default_rng(3)
+    t0 = 1_700_000_000.0
+    stamps, refused = [], 0
+    for k in range(1500):
+        t = t0 + k * PERIOD_S
+        delay = 0.030 if k < 100 else 3e-4 + (rng.uniform(0.0, 0.04) if rng.random() < 0.3 else 0.0)
+        stamp = clock.stamp(_device_us(t, 60.0), t + delay)
+        refused += stamp is None
+        stamps.append((t, stamp))
+    assert clock.jumps == 1 and refused <= 160  # about a revolution, though delayed packets interleave
+    late = [abs(s - t) for t, s in stamps[-500:] if s is not None]
+    assert max(late) < 1e-3
+
+
+def test_forged_packets_each_a_little_earlier_cannot_walk_the_clock() -> None:
+    clock = LiveClock()
+    t0 = 1_700_000_000.0
+    _stream(clock, t0, 200, 5.0)
+    offset = clock.offset_s
+    assert offset is not None
+    for k in range(300):  # one forged packet after every real one, each 9 ms further ahead
+        t = t0 + (200 + k) * PERIOD_S
+        clock.stamp(_device_us(t, 5.0), t + 3e-4)
+        clock.stamp(_device_us(t + 0.009 * (k + 1), 5.0), t + 3e-4)
+    elapsed = 300 * PERIOD_S
+    assert offset - clock.offset_s <= clock.jitter_s * (1 + elapsed)  # at most the walk budget, not 2.7 s
+
+
 def test_device_mode_refuses_a_time_far_from_the_receive_clock() -> None:
     clock = LiveClock("device", max_skew_s=1.0)
     t = 1_700_000_000.0
@@ -147,5 +177,7 @@ def test_a_running_lidar_ingest_refuses_a_forged_time_and_counts_a_burst_of_loss
     assert len(clouds) >= 18
     ages = [round(arrived - cloud.stamp_s, 3) for arrived, cloud in clouds]
     assert all(abs(a) < 5.0 for a in ages), ages  # none 1750 s off (this machine may be slow)
-    assert sum(status["rejected"].get(r, 0) for r in ("clock_jump", "clock_skew")) == 1
+    # The forged one; on a loaded machine also up to a revolution of good packets while the clock
+    # corrects a start it made from late packets (see the pure test of that case).
+    assert 1 <= sum(status["rejected"].get(r, 0) for r in ("clock_jump", "clock_skew")) <= 160
     assert status["counters"]["lost_packets"] == 50 and "out_of_order" not in status["rejected"]
