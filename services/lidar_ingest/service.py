@@ -9,6 +9,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from services.lidar_ingest.clock import LiveClock
 from services.lidar_ingest.pipeline import Output, SensorPipeline, batch_message, model_by_name, scan_to_cloud
 from services.lidar_ingest.settings import LidarIngestSettings, SensorSettings
@@ -16,7 +18,8 @@ from services.lidar_ingest.sources import UdpSource, parse_source, replay
 from shared.schemas import PacketBatch, PointCloud
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.timings import Timings
-from shared.velodyne import DATA_PACKET_BYTES
+from shared.velodyne import DATA_PACKET_BYTES, MODELS
+from shared.velodyne.encode import RotatingSensor
 
 NAME = "lidar_ingest"
 log = logging.getLogger(__name__)
@@ -175,7 +178,19 @@ class SensorRunner(threading.Thread):
         return state
 
 
+def warm_up() -> None:
+    """Decode one synthetic revolution before any packet is read: the decode kernel compiles (or
+    loads from numba's cache) here, not on the first live revolution, where the stall would leave a
+    second of packets waiting in the socket, too old to keep."""
+    sensor = RotatingSensor(MODELS["VLP-16"], rpm=600)
+    pipeline = SensorPipeline("warm-up", MODELS["VLP-16"], lambda reason, detail: None)
+    for t, payload in sensor.packets(lambda i, az: np.full((12, 32), 10.0), 1000.0, 80):
+        pipeline.feed(payload, t)
+    pipeline.finish()
+
+
 def setup(ctx: ServiceContext[LidarIngestSettings]) -> dict[str, Handler]:
+    warm_up()
     runners = [SensorRunner(ctx, sensor) for sensor in ctx.settings.sensors]
     for runner in runners:
         runner.start()

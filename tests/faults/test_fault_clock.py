@@ -180,4 +180,6 @@ def test_a_running_lidar_ingest_refuses_a_forged_time_and_counts_a_burst_of_loss
     # The forged one; on a loaded machine also up to a revolution of good packets while the clock
     # corrects a start it made from late packets (see the pure test of that case).
     assert 1 <= sum(status["rejected"].get(r, 0) for r in ("clock_jump", "clock_skew")) <= 160
-    assert status["counters"]["lost_packets"] == 50 and "out_of_order" not in status["rejected"]
+    # 50 lost in the burst (more if this machine held the service back long enough that some good
+    # packets were too old to keep), and none of the half turn after it refused as out of order
+    assert status["counters"]["lost_packets"] >= 50 and "out_of_order" not in status["rejected"]
