@@ -63,7 +63,6 @@ class Child:
     notify: socket.socket | None = None  # its watchdog socket, kept across restarts
     notify_address: str = ""
     last_notify: float | None = None  # when it last said WATCHDOG=1 (None: not since it started)
-    unresponsive_kills: int = 0
 
     @property
     def running(self) -> bool:
@@ -146,7 +145,6 @@ class Supervisor:
                 and now - child.last_notify > self.watchdog_s
             ):
                 assert child.process is not None
-                child.unresponsive_kills += 1
                 child.last_notify = None
                 self._on_event("unresponsive", child)
                 os.killpg(child.process.pid, signal.SIGKILL)  # works on a stopped process too

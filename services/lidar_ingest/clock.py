@@ -41,8 +41,7 @@ class LiveClock:
     GPS, a restart) and is believed; forged packets between real ones never move it further. In every
     mode a stamp more than ``max_skew_s`` from the receive time (in the future, or older) is refused
     (``clock_skew``): a forged time, or a packet that sat so long in a buffer that whatever it shows
-    is gone. ``stamp`` returns None for a refused packet and
-    leaves the reason in ``refused``.
+    is gone. ``stamp`` returns None for a refused packet and leaves the reason in ``refused``.
     """
 
     def __init__(
@@ -111,9 +110,7 @@ class LiveClock:
                 self.offset_s -= step
                 self._walk_s = max(0.0, self._walk_s - step)
             else:  # let the estimate follow a slowly drifting device clock
-                self.offset_s = min(
-                    candidate, self.offset_s + self.drift_s_per_s * max(0.0, recv_s - self._last_recv_s)
-                )
+                self.offset_s = min(candidate, self.offset_s + self.drift_s_per_s * elapsed)
             self._last_recv_s = recv_s
         elif self._believe_jump(candidate, recv_s):
             device = device_time_near(timestamp_us, recv_s - self.offset_s)
