@@ -63,6 +63,13 @@ services:
     environment:
       ARCAS_MULTI_HEADSET_SYNC__BUS__CONNECT: '["tcp/router:7447"]'
 
+  # What each wearer is warned about (risk, TTC, box or arrow), on the bus for gateways and recordings.
+  hazards:
+    <<: *arcas-service
+    command: ["arcas", "hazards"]
+    environment:
+      ARCAS_HAZARDS__BUS__CONNECT: '["tcp/router:7447"]'
+
   tcp_gateway:
     <<: *arcas-service
     command: ["arcas", "tcp_gateway"]

@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="arcas up",
         description=(
-            "Start the Zenoh router and all six ARCAS services as separate processes, show their liveliness, "
+            "Start the Zenoh router and every ARCAS service as its own process, show their liveliness, "
             "restart any that dies, and stop them all on Ctrl-C."
         ),
     )

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=list(SERVICE_NAMES),
         metavar="NAME",
-        help="processes that should be alive (default: the six services)",
+        help="processes that should be alive (default: every service)",
     )
     parser.add_argument("--headset-log", type=Path, metavar="FILE.jsonl", help="what simulated headsets show")
     parser.add_argument(

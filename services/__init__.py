@@ -6,5 +6,6 @@ SERVICE_NAMES = (
     "tracker",
     "calibration",
     "multi_headset_sync",
+    "hazards",
     "tcp_gateway",
 )

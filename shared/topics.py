@@ -10,6 +10,8 @@ one edit. Layout (``<site>`` defaults to ``demo``)::
     arcas/<site>/headsets/<headset>/pose         headset pose in its own SLAM frame
     arcas/<site>/headsets/<headset>/transform    calibration result, site -> headset frame
     arcas/<site>/headsets/<headset>/calibrate    calibration commands from the headset
+    arcas/<site>/hazards                         every headset's hazards of one track update
+    arcas/<site>/headsets/<headset>/hazards      one headset's hazards (published while subscribed)
     arcas/<site>/groups/<group>/poses/<headset>       member pose in the group's shared frame
     arcas/<site>/groups/<group>/transforms/<headset>  member frame -> group frame
     arcas/<site>/groups/<group>/commands/<headset>    join / leave / anchor
@@ -82,6 +84,12 @@ class Topics:
 
     def headset_command(self, headset: str) -> str:
         return f"{self.prefix}/headsets/{_chunk_or_any(headset, 'headset id')}/calibrate"
+
+    def hazards(self) -> str:
+        return f"{self.prefix}/hazards"
+
+    def headset_hazards(self, headset: str) -> str:
+        return f"{self.prefix}/headsets/{_chunk_or_any(headset, 'headset id')}/hazards"
 
     def group_command(self, group: str, headset: str) -> str:
         group = _chunk_or_any(group, "group id")

@@ -9,9 +9,10 @@ paper's means and SDs). Each party becomes **aware** of the other:
   as an alert — a cue (a box in view or an arrow; cue ``none`` is not shown) with a risk above
   ``low`` (closest approach within 3 m in 6 s: a far box in view does not draw attention) — from the real
   pipeline — simulated VLP-16 packets → lidar_ingest's decoder and assembler → detector → tracker →
-  the gateway's hazard math — plus the end-to-end latency; the counterpart as in (A);
-- (C) AR + multi-headset sharing, both parties: at the first such alert built from the other's
-  shared pose (the gateway's teammate path), with no LiDAR.
+  the hazards stage's core (``services/hazards/core.py``, as the live stage runs it) — plus the
+  end-to-end latency; the counterpart as in (A);
+- (C) AR + multi-headset sharing, both parties: at the first such alert the hazards stage's core
+  builds from the other's shared pose (its teammate path), with no LiDAR.
 
 After awareness and a perception–reaction time, a party yields: it decelerates to stop short of the
 expected intersection point. TTC = d_EIP / v for each party at its own awareness, the EIP from the
@@ -26,9 +27,18 @@ from typing import Literal
 
 import numpy as np
 
+from services.hazards.core import HazardStage
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from services.tcp_gateway.hazards import CueSettings, Targets, TurnRates, compute
 from services.tracker.offline import Perception
+from shared.schemas import (
+    FrameTransform,
+    GroupCommand,
+    SharedPose,
+    SiteHazards,
+    TransformQuality,
+    headset_rows,
+)
+from shared.schemas.hazards import CUES, RISKS
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
@@ -187,8 +197,8 @@ def lidar_first_cue(
     lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
     pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
     perception = Perception()
-    cue = CueSettings(fov_deg=settings.headset_fov_deg)
-    turn_rates = TurnRates()
+    stage = HazardStage()
+    stage.on_transform(_calibrated(WEARER, "site"))  # the wearer's SLAM frame is the site frame here
     for chunk in lidar.stream(0.0, settings.duration_s):
         for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
             for scan in pipeline.feed(payload, float(stamp)).scans:
@@ -199,29 +209,34 @@ def lidar_first_cue(
                 confirmed = [tr for tr in tracks.tracks if tr.state != "tentative"]
                 if not confirmed:
                     continue
-                rates = turn_rates.update(
-                    [tr.track_id for tr in confirmed],
-                    t,
-                    np.array([tr.velocity_mps for tr in confirmed]),
-                    np.array([tr.age_s for tr in confirmed]),
-                )
+                eye = ped_c[0] + np.array([0.0, 0.0, 0.7])
+                stage.place(WEARER, t, tuple(eye), tuple(ped_v[0]), float(ped_h[0]), settings.headset_fov_deg)
+                hazards = stage.update(tracks, t)
                 positions = np.array([tr.position_m for tr in confirmed])
                 near_other = np.hypot(*(positions[:, :2] - oth_c[0, :2]).T)
                 k = int(np.argmin(near_other))
-                if near_other[k] > 2.0:
+                if near_other[k] > 2.0 or hazards is None:
                     continue
-                heading = np.array([np.cos(ped_h[0]), np.sin(ped_h[0]), 0.0])
-                cols = compute(
-                    ped_c[0] + np.array([0.0, 0.0, 0.7]),
-                    ped_v[0],
-                    heading,
-                    Targets(positions[k : k + 1], np.array([confirmed[k].velocity_mps])),
-                    cue,
-                    rates[k : k + 1],
-                )
-                if alerts(settings, cols.cue[0], cols.risk[0]):
+                rows = headset_rows(hazards, WEARER)
+                mine = [r for r in rows if hazards.targets[int(r["target"])].id == confirmed[k].track_id]
+                if mine and alerts(settings, CUES[mine[0]["cue"]], RISKS[mine[0]["risk"]]):
                     return t + settings.pipeline_latency_s
     return None
+
+
+WEARER = "wearer"
+
+
+def _calibrated(headset: str, frame: str) -> FrameTransform:
+    quality = TransformQuality(rmse_m=0.0, samples=0, path_length_m=0.0, mode="4dof")
+    return FrameTransform(
+        stamp_s=0.0,
+        frame_id=frame,
+        headset_id=headset,
+        source_frame="site",
+        status="calibrated",
+        quality=quality,
+    )
 
 
 def run_trial(
@@ -249,7 +264,6 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
     )
     boxes = [s for s in scene.static if isinstance(s, StaticBox)]
     b_aware = lidar_first_cue(scene, seed, ped_i, other_i, settings) if condition == "B" else None
-    cue = CueSettings(fov_deg=settings.headset_fov_deg)
     half_fov = np.radians(settings.human_fov_deg) / 2
 
     def sees(p: Party, q: Party) -> bool:
@@ -259,21 +273,36 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
         angle = abs(np.arctan2(hp[0] * rel[1] - hp[1] * rel[0], hp @ rel))
         return bool(angle <= half_fov and not any(_segment_hits_box(pp, qp, b) for b in boxes))
 
-    shared_turns = {id(ped): TurnRates(), id(other): TurnRates()}  # as the gateway estimates them
-
-    def rendered(p: Party, q: Party, t: float) -> bool:
-        pp, hp = p.pose()
-        qp, hq = q.pose()
-        velocity = np.array([[*(hq * q.v), 0.0]])
-        cols = compute(
-            np.array([*pp, 1.6]),
-            np.array([*(hp * p.v), 0.0]),
-            np.array([*hp, 0.0]),
-            Targets(np.array([[*qp, 1.0]]), velocity),
-            cue,
-            shared_turns[id(p)].update(["q"], t, velocity),
+    # (C): both parties wear headsets in one group whose frame is the site; the stage's teammate path.
+    stage = HazardStage()
+    names = {id(ped): "ped", id(other): "other"}
+    for name in names.values():
+        stage.on_group_command(
+            GroupCommand(stamp_s=0.0, frame_id="g", group_id="g", headset_id=name, action="join")
         )
-        return alerts(settings, cols.cue[0], cols.risk[0])
+        stage.on_group_transform(_calibrated(name, "site").model_copy(update={"group_id": "g"}))
+
+    def share(t: float) -> None:
+        """Both parties' shared poses and headsets at ``t``, then the stage's hazards of that moment."""
+        for p in (ped, other):
+            pp, hp = p.pose()
+            velocity = (*(hp * p.v), 0.0)
+            name = names[id(p)]
+            stage.on_shared_pose(
+                SharedPose(
+                    stamp_s=t, frame_id="site", group_id="g", headset_id=name,
+                    position_m=(*pp, 1.0), orientation_xyzw=(0.0, 0.0, 0.0, 1.0), velocity_mps=velocity,
+                )
+            )  # fmt: skip
+            stage.place(
+                name, t, (*pp, 1.6), velocity, float(np.arctan2(hp[1], hp[0])), settings.headset_fov_deg
+            )
+
+    def rendered(p: Party, hazards: SiteHazards | None) -> bool:
+        if hazards is None:
+            return False
+        rows = headset_rows(hazards, names[id(p)])
+        return any(alerts(settings, CUES[r["cue"]], RISKS[r["risk"]]) for r in rows)
 
     def become_aware(p: Party, q: Party, t: float) -> None:
         pp, hp = p.pose()
@@ -287,6 +316,10 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
         ped.step(t, settings.dt_s, ped_stop - settings.stop_short_m)
         other.step(t, settings.dt_s, other_stop - settings.stop_short_m)
         t += settings.dt_s
+        hazards = None
+        if condition == "C":
+            share(t)
+            hazards = stage.update(None, t, idle=True)
         for p, q, is_ped in ((ped, other, True), (other, ped, False)):
             if p.aware_at is not None:
                 continue
@@ -295,7 +328,7 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
             elif condition == "B":
                 aware = b_aware is not None and t >= b_aware
             else:
-                aware = rendered(p, q, t)
+                aware = rendered(p, hazards)
             if aware:
                 become_aware(p, q, t)
 

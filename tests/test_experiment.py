@@ -101,7 +101,7 @@ def test_awareness_points_lie_on_the_parties_paths() -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_realtime_trial_through_the_processes_agrees_with_simulated_time(processes: Processes) -> None:
-    """Condition B via router, six services, UDP and a calibrated headset on the gateway, against the
+    """Condition B via router, seven services, UDP and a calibrated headset on the gateway, against the
     simulated-time path on the same seed."""
     proc = processes.python(
         "-m", "arcas", "eval-ttc", "--realtime", "1", "--scenes", "ped_scooter", "--seed", "2", "--json"

@@ -1,4 +1,8 @@
-"""The headset gateway: hazard math against hand-computed cases, conventions, and the TCP server itself."""
+"""The headset gateway: hazard math against hand-computed cases, conventions, and the TCP server itself.
+
+Server tests run the gateway with the hazards stage's core beside it (``RecordingBus``), wired as
+the bus wires them: the gateway's poses and group commands go to the stage, the stage's hazards to
+the gateway."""
 
 from __future__ import annotations
 
@@ -17,14 +21,25 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from services.calibration.core import site_transform_message
+from services.hazards.core import HazardStage
+from services.hazards.risk import CueSettings, Targets, arrow, compute
 from services.tcp_gateway import conventions
 from services.tcp_gateway.client import HeadsetClient
-from services.tcp_gateway.hazards import CueSettings, Targets, arrow, compute
 from services.tcp_gateway.protocol import HEADER, encode_frame
 from services.tcp_gateway.server import Gateway, GatewayConfig
 from shared.alignment import RigidTransform
 from shared.bus import StatusBoard
-from shared.schemas import Box, FrameTransform, SharedPose, Track, TrackList, TransformQuality
+from shared.schemas import (
+    Box,
+    FrameTransform,
+    SharedPose,
+    SiteHazards,
+    Track,
+    TrackList,
+    TransformQuality,
+    decode,
+    encode,
+)
 
 # --- hazards -----------------------------------------------------------------------------------------
 
@@ -130,38 +145,79 @@ def test_unity_forward_is_body_x_and_up_is_z() -> None:
 
 
 class RecordingBus:
-    def __init__(self) -> None:
+    """The gateway's bus side in a test: what it publishes is kept, and poses and group commands also
+    reach a hazards stage whose output goes back to the gateway, as the services do over Zenoh."""
+
+    def __init__(self, idle_after_s: float = 0.15) -> None:
         self.poses: list[Any] = []
         self.commands: list[Any] = []
         self.groups: list[Any] = []
+        self.stage = HazardStage()
+        self.gateway: Gateway | None = None
+        self.idle_after_s = idle_after_s
+        self.last_tracks_s = 0.0
 
     def pose(self, pose: Any) -> None:
         self.poses.append(pose)
+        self.stage.on_pose(pose)
 
     def calibrate(self, command: Any) -> None:
         self.commands.append(command)
 
     def group(self, command: Any) -> None:
         self.groups.append(command)
+        self.stage.on_group_command(command)
+
+    # what the other services put on the bus
+    def on_transform(self, transform: FrameTransform) -> None:
+        self.stage.on_transform(transform)
+        assert self.gateway is not None
+        self.gateway.on_transform(transform)
+
+    def on_group_transform(self, transform: FrameTransform) -> None:
+        self.stage.on_group_transform(transform)
+
+    def on_shared_pose(self, pose: SharedPose) -> None:
+        self.stage.on_shared_pose(pose)
+
+    def on_tracks(self, tracks: TrackList, arrived_s: float) -> None:
+        self.last_tracks_s = time.time()
+        self._forward(self.stage.update(tracks, time.time()), arrived_s)
+
+    def _forward(self, hazards: Any, arrived_s: float) -> None:
+        if hazards is not None:
+            assert self.gateway is not None
+            self.gateway.on_hazards(decode(encode(hazards), SiteHazards), arrived_s)  # through the codec
+
+    async def idle(self) -> None:
+        """The stage's idle timer: the last tracks again while none come."""
+        while True:
+            await asyncio.sleep(0.05)
+            if time.time() - self.last_tracks_s > self.idle_after_s:
+                self._forward(self.stage.update(None, time.time(), idle=True), time.time())
 
 
 def run_gateway(test: Callable[[Gateway, int, RecordingBus], Awaitable[None]], **config: Any) -> StatusBoard:
     board = StatusBoard("tcp_gateway", "test")
-    bus = RecordingBus()
+    bus = RecordingBus(config.get("idle_after_s", 0.15))
 
     async def main() -> None:
         cfg = GatewayConfig(host="127.0.0.1", port=0, tokens={"hs1": "secret", "hs2": "other"}, **config)
-        gateway = Gateway(cfg, bus, board)
+        gateway = bus.gateway = Gateway(cfg, bus, board)
         port = await gateway.start()
+        idle = asyncio.get_running_loop().create_task(bus.idle())
         try:
             await asyncio.wait_for(test(gateway, port, bus), 30)
         finally:
+            idle.cancel()
             while RAW_WRITERS:
                 RAW_WRITERS.pop().close()
             await gateway.stop()
             await asyncio.sleep(0)
 
     asyncio.run(main())
+    for name, n in bus.stage.counters.items():  # the stage's counters, read like the gateway's
+        board.count(name, n)
     return board
 
 
@@ -343,9 +399,9 @@ def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(c
         client = HeadsetClient("hs1", standing, token="secret", convention=convention)  # type: ignore[arg-type]
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
-        gateway.on_transform(calibrated("hs1", client.slam_frame, ego=1))
+        bus.on_transform(calibrated("hs1", client.slam_frame, ego=1))
         now = time.time()
-        gateway.on_tracks(
+        bus.on_tracks(
             tracks_at(now, [(1, (0.0, 0.0, 0.9), (0, 0, 0)), (2, (4.0, 1.0, 0.85), (0, 0, 0))]), now
         )
         await asyncio.sleep(0.2)
@@ -368,11 +424,11 @@ def test_a_tentative_track_is_not_a_hazard() -> None:
         client = HeadsetClient("hs1", standing, token="secret")
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
-        gateway.on_transform(calibrated("hs1", client.slam_frame))
+        bus.on_transform(calibrated("hs1", client.slam_frame))
         now = time.time()
         tracks = tracks_at(now, [(3, (4.0, 1.0, 0.85), (0, 0, 0)), (4, (2.0, -1.0, 0.85), (-3.0, 0, 0))])
         young = tracks.tracks[1].model_copy(update={"state": "tentative", "hits": 1, "age_s": 0.0})
-        gateway.on_tracks(tracks.model_copy(update={"tracks": [tracks.tracks[0], young]}), now)
+        bus.on_tracks(tracks.model_copy(update={"tracks": [tracks.tracks[0], young]}), now)
         await asyncio.sleep(0.2)
         frame = client.stats.last_hazards
         assert frame is not None and [i["id"] for i in frame["items"]] == [3]
@@ -388,9 +444,9 @@ def test_tracks_are_predicted_to_the_send_time() -> None:
         )
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.4)
-        gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
+        bus.on_transform(calibrated("hs1", RigidTransform.identity()))
         stamp = time.time() - 0.3  # 0.3 s old: still young enough to predict from
-        gateway.on_tracks(tracks_at(stamp, [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))]), time.time())
+        bus.on_tracks(tracks_at(stamp, [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))]), time.time())
         await asyncio.sleep(0.2)
         frame = client.stats.last_hazards
         assert frame is not None and not frame["stale"]
@@ -410,7 +466,7 @@ def test_teammates_come_as_hazards_and_are_not_duplicated_by_lidar_tracks() -> N
         await asyncio.sleep(0.3)
         assert bus.groups and bus.groups[0].action == "join"
         member_to_group = client.slam_frame.inverse()  # the group frame is the site here
-        gateway.on_group_transform(
+        bus.on_group_transform(
             calibrated("hs1", member_to_group).model_copy(update={"frame_id": "site", "group_id": "team"})
         )
 
@@ -425,13 +481,13 @@ def test_teammates_come_as_hazards_and_are_not_duplicated_by_lidar_tracks() -> N
                 velocity_mps=(0.0, -1.0, 0.0),
             )
 
-        gateway.on_shared_pose(teammate((2.0, 5.0, 1.6)))
+        bus.on_shared_pose(teammate((2.0, 5.0, 1.6)))
         await asyncio.sleep(0.3)  # no LiDAR: the idle timer sends teammates
         items = client.stats.last_hazards["items"]  # type: ignore[index]
         assert [i["source"] for i in items] == ["teammate"] and items[0]["id"] == "hs2"
-        gateway.on_transform(calibrated("hs1", client.slam_frame))
+        bus.on_transform(calibrated("hs1", client.slam_frame))
         now = time.time()
-        gateway.on_tracks(tracks_at(now, [(9, (2.2, 5.1, 0.9), (0.0, -1.0, 0.0))]), now)
+        bus.on_tracks(tracks_at(now, [(9, (2.2, 5.1, 0.9), (0.0, -1.0, 0.0))]), now)
         await asyncio.sleep(0.1)
         items = client.stats.last_hazards["items"]  # type: ignore[index]
         assert [i["source"] for i in items] == ["lidar"]
@@ -450,11 +506,11 @@ def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> Non
                 encode_frame({"type": "pose", "t": time.time(), "p": [0, 0, 1.6], "q": [0, 0, 0, 1]})
             )
             await asyncio.sleep(0.01)
-        gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
+        bus.on_transform(calibrated("hs1", RigidTransform.identity()))
         targets = [(k, (5.0 + k, 1.0, 0.9), (0.0, 0.0, 0.0)) for k in range(40)]
         pose = {"type": "pose", "p": [0, 0, 1.6], "q": [0, 0, 0, 1]}
         for n in range(3000):  # far more than the socket buffers hold while nobody reads
-            gateway.on_tracks(tracks_at(time.time(), targets), time.time())
+            bus.on_tracks(tracks_at(time.time(), targets), time.time())
             if n % 20 == 0:  # the wearer stays fresh however slow this machine is
                 writer.write(encode_frame({**pose, "t": time.time()}))
                 await asyncio.sleep(0)
@@ -482,7 +538,7 @@ def test_a_reconnecting_headset_resumes_its_session_and_calibration() -> None:
         client = HeadsetClient("hs1", standing, token="secret")
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
-        gateway.on_transform(calibrated("hs1", client.slam_frame))
+        bus.on_transform(calibrated("hs1", client.slam_frame))
         await asyncio.sleep(0.1)
         first = client.stats.welcome
         await client.close()
@@ -527,9 +583,11 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
         "-m", "services.tcp_gateway", "--bus.site", "gw", "--bus.connect", router_endpoint,
         "--port", str(port), "--host", "127.0.0.1", "--tokens", '{"hs1": "secret"}', "--allow_plaintext",
     )  # fmt: skip
+    stage = processes.python("-m", "services.hazards", "--bus.site", "gw", "--bus.connect", router_endpoint)
     inbox = Inbox()
     with open_bus(BusSettings(site="gw", connect=[router_endpoint])) as bus:
-        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("tcp_gateway", "*"), 1.0)), 20.0)
+        for service in ("tcp_gateway", "hazards"):
+            assert wait_until(lambda s=service: bool(bus.alive_keys(topics.alive(s, "*"), 1.0)), 20.0)
         bus.subscribe(topics.headset_pose("hs1"), inbox, depth=1000)
         transforms = bus.publisher(topics.headset_transform("hs1"), FrameTransform)
         tracks = bus.publisher(topics.tracks(), TrackList)
@@ -554,8 +612,9 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
     assert client.stats.hazard_frames >= 5 and client.stats.last_hazards is not None
     assert client.stats.last_hazards["items"][0]["id"] == 3
     assert len(poses) > 50 and poses[-1].headset_id == "hs1"
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(10) == 0
+    for p in (proc, stage):
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(10) == 0
 
 
 def test_broadcast_only_benchmark_times_the_real_broadcast() -> None:
@@ -575,7 +634,7 @@ def test_arcas_headset_help_says_how_to_point_it_at_a_gateway_and_a_trajectory(p
 
 
 def test_a_turning_vehicle_is_a_risk_before_its_straight_line_says_so() -> None:
-    from services.tcp_gateway.hazards import TurnRates
+    from services.hazards.risk import TurnRates
 
     # Heading south at 6.5 m/s, turning towards a pedestrian walking north: 0.6 rad/s to the left.
     args = ([10.0, -3, 1.6], [0, 1.1, 0], [0, 1.0, 0], [-4.0, 12, 1.0], [0, -6.5, 0])
@@ -653,22 +712,31 @@ def test_hazard_bytes_built_with_numpy_are_what_msgpack_packs_for_the_list_form(
     words = [None, "left", "x" * 40]
     label = rng.integers(0, 3, shape)
 
-    seg = wire.Segments(shape)
+    # the items of every headset one after the other, as the gateway lays them out
+    flat = headsets * targets
+    seg = wire.Segments((flat,))
     seg.fixed(wire.item_header())
     table, lengths = wire.byte_table([msgpack.packb(i) + msgpack.packb("lidar") for i in ids] or [b""])
-    which = np.broadcast_to(np.arange(targets), shape)
+    which = np.tile(np.arange(targets), headsets)
     seg.variable(table[which], lengths[which])
-    seg.fixed(wire.float_block(p, fixarray=True))
-    seg.nullable(wire.float_block(ttc[..., None], fixarray=False), np.isnan(ttc))
-    seg.nullable(wire.float_block(eip, fixarray=True), np.isnan(ttc))
+    seg.fixed(wire.float_block(p.reshape(flat, 3), fixarray=True))
+    seg.nullable(wire.float_block(ttc.reshape(flat, 1), fixarray=False), np.isnan(ttc.reshape(flat)))
+    seg.nullable(wire.float_block(eip.reshape(flat, 3), fixarray=True), np.isnan(ttc.reshape(flat)))
     words_table, words_len = wire.byte_table([msgpack.packb(w) for w in words])
-    seg.variable(words_table[label], words_len[label])
+    seg.variable(words_table[label.reshape(flat)], words_len[label.reshape(flat)])
     # the 18-field header is what this test does not vary: pad each item to 18 fields with fixed ones
     for _ in range(18 - 6):
         seg.fixed(wire.float_block(np.ones((1, 1)), fixarray=False))
     counts = valid.sum(axis=1).tolist()
+    row_of = np.repeat(np.arange(headsets), targets)
     built = wire.frames(
-        [7 + h for h in range(headsets)], 1.5, 1.25, 0.25, False, counts, seg.item_bytes(valid)
+        [7 + h for h in range(headsets)],
+        1.5,
+        1.25,
+        0.25,
+        False,
+        counts,
+        seg.row_bytes(valid.reshape(flat), row_of, headsets),
     )
     for h, frame in enumerate(built):
         assert int.from_bytes(frame[:4], "big") == len(frame) - 4
@@ -696,10 +764,10 @@ def test_hazard_bytes_built_with_numpy_are_what_msgpack_packs_for_the_list_form(
 
 
 def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses() -> None:
-    from services.tcp_gateway.server import VELOCITY_WINDOW_S, HeadsetState
+    from services.hazards.core import VELOCITY_WINDOW_S, Wearer
 
-    gateway = Gateway(GatewayConfig(open_access=True), RecordingBus(), StatusBoard("tcp_gateway", "t"))
-    state = HeadsetState("hs1")
+    stage = HazardStage()
+    state = Wearer("hs1")
     now = time.time()
     start = now - 200 / 72
     for k in range(200):  # 72 Hz, walking +x at 1.2 m/s, then stopping for the last 0.1 s
@@ -708,7 +776,7 @@ def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses()
         state.add_pose(t, (x, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
     span = state.poses[-1][0] - state.poses[0][0]
     assert VELOCITY_WINDOW_S <= span < VELOCITY_WINDOW_S + 1.5 / 72  # bounded by time, not by count
-    wearer = gateway._wearer(state, now)
+    wearer = stage._motion(state, now)
     assert wearer is not None
     _, (vx, vy, _), forward = wearer
     # the mean velocity over the window: walking until 0.1 s ago, standing since

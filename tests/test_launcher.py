@@ -84,7 +84,9 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
     )  # fmt: skip
     seen, _ = viewer.communicate(timeout=60)
     assert viewer.returncode == 0, seen
-    assert "all 6 processes alive" in seen and "lidar " in seen and "tracks " in seen, seen
+    assert f"all {len(SERVICE_NAMES)} processes alive" in seen and "lidar " in seen and "tracks " in seen, (
+        seen
+    )
 
     victim = rows["tracker"]["pid"]
     os.kill(victim, signal.SIGKILL)
@@ -100,7 +102,7 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
     assert launcher.wait(20) == 0
     out = launcher.stdout.read()
     assert "tracker exited with -9; restarting" in out
-    assert "all 7 processes alive" in out
+    assert f"all {len(SERVICE_NAMES) + 1} processes alive" in out  # the router too
     _, alive = psutil.wait_procs(children, timeout=5)
     assert alive == [], f"left behind: {alive}"
 
@@ -166,7 +168,9 @@ def test_bench_e2e_times_every_stage_of_a_short_run(processes: Processes) -> Non
     assert proc.returncode == 0, out
     result = json.loads(out.strip().splitlines()[-1])
     assert result["revolutions_timed"] >= 20 and result["p50_ms"] > 0 and result["baseline_p50_ms"] > 0
-    assert set(result["stages"]) == {"ingest", "detector", "tracker", "gateway_and_transport"}
+    assert set(result["stages"]) == {"ingest", "detector", "tracker", "gateway_and_transport", "hazards"}
+    stage, after_tracker = result["stages"]["hazards"], result["stages"]["gateway_and_transport"]
+    assert 0 < stage["p50"] < after_tracker["p50"]  # the hazards stage is part of what follows the tracker
     assert result["p90_ms"] >= result["p50_ms"]
 
 

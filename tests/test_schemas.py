@@ -14,6 +14,7 @@ from hypothesis.extra import numpy as hnp
 
 from shared.errors import SchemaError, UnknownMessageType
 from shared.schemas import (
+    HAZARD_ITEM_DTYPE,
     POINT_DTYPE,
     REGISTRY,
     Box,
@@ -22,12 +23,16 @@ from shared.schemas import (
     DetectionList,
     FrameTransform,
     GroupCommand,
+    HazardItem,
+    HazardList,
+    HazardTarget,
     HeadsetPose,
     Message,
     PacketBatch,
     PointCloud,
     Pose,
     SharedPose,
+    SiteHazards,
     Track,
     TrackList,
     TransformQuality,
@@ -103,7 +108,70 @@ def packet_batches(draw: st.DrawFn) -> PacketBatch:
     )
 
 
+targets = st.builds(
+    HazardTarget,
+    id=st.integers(0, 10**6) | ident,
+    source=st.sampled_from(["lidar", "teammate"]),
+    object_class=st.sampled_from(["pedestrian", "cyclist", "car", "unknown"]),
+)
+
+
+@st.composite
+def site_hazards(draw: st.DrawFn) -> SiteHazards:
+    who = draw(st.lists(targets, min_size=1, max_size=4))
+    counts = draw(st.lists(st.integers(0, 3), max_size=4))
+    items = draw(hnp.arrays(HAZARD_ITEM_DTYPE, (sum(counts),)))
+    items["target"] %= len(who)
+    items["risk"] %= 3
+    items["cue"] %= 3
+    return SiteHazards(
+        stamp_s=draw(stamp),
+        frame_id="site",
+        track_stamp_s=draw(stamp),
+        data_age_s=draw(st.none() | finite),
+        stale=draw(st.booleans()),
+        idle=draw(st.booleans()),
+        headset_ids=[f"h{k}" for k in range(len(counts))],
+        counts=np.array(counts, np.int32),
+        targets=who,
+        items=items,
+    )
+
+
+hazard_items = st.builds(
+    HazardItem,
+    id=st.integers(0, 10**6) | ident,
+    source=st.sampled_from(["lidar", "teammate"]),
+    object_class=st.sampled_from(["pedestrian", "cyclist", "car", "unknown"]),
+    p=vec3,
+    v=vec3,
+    size=vec3,
+    q=quats(),
+    distance_m=finite,
+    bearing_deg=finite,
+    ttc_s=st.none() | finite,
+    ttc_other_s=st.none() | finite,
+    eip=st.none() | vec3,
+    closest_dist_m=finite,
+    closest_t_s=finite,
+    risk=st.sampled_from(["low", "medium", "high"]),
+    cue=st.sampled_from(["none", "box", "arrow"]),
+    side=st.sampled_from([None, "left", "right"]),
+    vertical=st.sampled_from([None, "up", "down"]),
+)
+
 MESSAGES: dict[type[Message], st.SearchStrategy[Message]] = {
+    SiteHazards: site_hazards(),
+    HazardList: st.builds(
+        HazardList,
+        stamp_s=stamp,
+        frame_id=ident,
+        headset_id=ident,
+        track_stamp_s=stamp,
+        data_age_s=st.none() | finite,
+        stale=st.booleans(),
+        items=st.lists(hazard_items, max_size=4),
+    ),
     PacketBatch: packet_batches(),
     PointCloud: st.builds(
         PointCloud,
@@ -146,6 +214,7 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Message]] = {
         tracking_state=st.sampled_from(["tracking", "limited", "lost"]),
         slam_session_id=ident,
         device_stamp_s=stamp,
+        fov_deg=st.floats(1.0, 360.0),
     ),
     FrameTransform: st.builds(
         FrameTransform,

@@ -1,12 +1,14 @@
 """``arcas bench e2e --rate 10 --duration 30``: from a revolution's last packet to a headset's hazards frame.
 
 Every stage is its own process, as in ``arcas up``: the simulator plays ``ped_scooter`` as a VLP-16
-over UDP (``--rate`` 10 or 20 Hz), then lidar_ingest, detector, tracker and tcp_gateway, through one
+over UDP (``--rate`` 10 or 20 Hz), then lidar_ingest, detector, tracker, hazards and tcp_gateway, through one
 Zenoh router; a reference headset, calibrated with a known transform, reads the hazards. The
 simulator's packets carry their send time as the device clock (it paces them), so a cloud's
 ``end_stamp_s`` is when the revolution's last packet left. This process also listens to the clouds,
-detections and tracks, which splits the time into stages: ingest (last packet → cloud on the bus),
-detector (→ detections), tracker (→ tracks), gateway + transport (→ hazards frame read by the headset).
+detections, tracks and hazards, which splits the time into stages: ingest (last packet → cloud on
+the bus), detector (→ detections), tracker (→ tracks), gateway + transport (→ hazards frame read by
+the headset: the hazards stage, the gateway and the sockets), and within it hazards (tracks → the
+hazards stage's ``SiteHazards`` on the bus).
 
 The baseline, in the same run, is a plain relay over the same path: the raw packet batches that
 lidar_ingest puts on the bus, forwarded by a process that only frames them onto a TCP socket to a
@@ -38,7 +40,7 @@ import zenoh
 
 from arcas.loopback import free_port, zenoh_config
 from shared.bus import BusSettings, open_bus
-from shared.schemas import DetectionList, PacketBatch, PointCloud, TrackList, decode
+from shared.schemas import DetectionList, PacketBatch, PointCloud, SiteHazards, TrackList, decode
 from shared.topics import Topics
 
 SITE = "benche2e"
@@ -103,6 +105,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
     clouds: dict[float, tuple[float, float]] = {}  # stamp -> (end_stamp, arrived)
     detections: dict[float, float] = {}
     tracks: list[tuple[float, float]] = []  # (track stamp, arrived)
+    site_hazards: dict[float, float] = {}  # track stamp -> the stage's hazards arrived
     relay_latency: list[float] = []
     hazards: list[tuple[float, float]] = []  # (track stamp, read by the headset)
     lock = threading.Lock()
@@ -111,6 +114,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
         start([*py, "services.lidar_ingest", *common], {"ARCAS_LIDAR_INGEST__SENSORS": sensors})
         start([*py, "services.detector", *common, "--learn_s", "2"])
         start([*py, "services.tracker", *common])
+        start([*py, "services.hazards", *common])
         start(
             [
                 *py,
@@ -126,7 +130,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
         )
         with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
             deadline = time.monotonic() + 40
-            for service in ("lidar_ingest", "detector", "tracker", "tcp_gateway"):
+            for service in ("lidar_ingest", "detector", "tracker", "hazards", "tcp_gateway"):
                 while not bus.alive_keys(topics.alive(service, "e2e"), 1.0):
                     if time.monotonic() > deadline:
                         raise SystemExit(f"{service} did not come up")
@@ -152,7 +156,15 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
                     with lock:
                         tracks.append((track_list.stamp_s, now))
 
+            def on_site_hazards(sample: zenoh.Sample) -> None:
+                now = time.time()
+                message = decode(sample.payload.to_bytes(), SiteHazards)
+                if not message.idle:
+                    with lock:
+                        site_hazards.setdefault(message.track_stamp_s, now)
+
             subs = [
+                bus.session.declare_subscriber(topics.hazards(), on_site_hazards),
                 bus.session.declare_subscriber(topics.lidar_cloud("*"), on_cloud),
                 bus.session.declare_subscriber(topics.detections("vlp16"), on_detections),
                 bus.session.declare_subscriber(topics.tracks(), on_tracks),
@@ -247,6 +259,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
         "detector": [],
         "tracker": [],
         "gateway_and_transport": [],
+        "hazards": [],
     }
     total: list[float] = []
     tracks_at = dict(tracks)
@@ -263,6 +276,8 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
         stages["detector"].append((detections[stamp] - cloud_at) * 1e3)
         stages["tracker"].append((tracks_at[track_stamp] - detections[stamp]) * 1e3)
         stages["gateway_and_transport"].append((read_at - tracks_at[track_stamp]) * 1e3)
+        if track_stamp in site_hazards:
+            stages["hazards"].append((site_hazards[track_stamp] - tracks_at[track_stamp]) * 1e3)
         total.append((read_at - end_stamp) * 1e3)
 
     def pct(values: list[float], q: float) -> float | None:

@@ -1,12 +1,18 @@
-"""``arcas bench gateway --clients 100 --duration 60``: the headset gateway under load, as its own process.
+"""``arcas bench gateway --clients 100 --duration 60``: hazards to 100 headsets under load, as processes.
 
 A client process runs ``--clients`` reference headsets (72 Hz poses, pings, heartbeats) against a
-tcp_gateway process; this process is the bus side: a Zenoh router, a calibrated transform per headset
-and a track list of ``--targets`` moving objects at ``--rate`` Hz. The gateway times every hazards
-frame from its track list's arrival on the bus to the frame's write to the socket; the baseline, in
-the same run, is a plain relay of the same track list bytes to the same number of sockets (no
-hazard work) over the same loop, so the ratio says what the hazard work costs. Disconnects, dropped
-frames (slow readers) and the gateway's resident memory at the start and end are reported.
+tcp_gateway process and the hazards stage; this process is the bus side: a Zenoh router, a calibrated
+transform per headset and a track list of ``--targets`` moving objects at ``--rate`` Hz, each stamped
+when it is published. Two figures, each against a baseline in the same run, a plain relay of the
+same track list bytes to the same number of sockets (no hazard work):
+
+- ``p50_ms``: the gateway alone, from the hazards' arrival on the bus to the frame's write to the
+  socket (the relay: from the track list's arrival to its write);
+- ``path_p50_ms``: what the headsets see, from the track list's publication to a client reading the
+  frame of that list (through the hazards stage, the router twice and the gateway; the relay's readers
+  time the same from the list's stamp).
+
+Disconnects, dropped frames (slow readers) and the gateway's resident memory are reported.
 """
 
 from __future__ import annotations
@@ -45,15 +51,31 @@ def _clients(port: int, n: int, duration_s: float, out_path: str) -> None:
         spot = np.array([i % 10 * 2.0, i // 10 * 2.0, 1.6])
         return lambda t: (spot, 0.0)
 
+    path_ms: dict[str, list[float]] = {}
+
+    def timed(client: HeadsetClient) -> HeadsetClient:
+        mine = path_ms[client.headset_id] = []
+        last = [0.0]
+
+        def on_hazards(message: dict) -> None:  # the first frame of each track list: publication -> here
+            stamp = message["track_stamp"]
+            if stamp > 0 and stamp != last[0] and not message["stale"]:
+                last[0] = stamp
+                mine.append((time.time() - stamp) * 1e3)
+
+        client.on_hazards = on_hazards
+        return client
+
     async def main() -> dict[str, object]:
         clients = [
-            HeadsetClient(f"h{i:03d}", standing(i), seed=i, convention="unity", decode_items=False)
+            timed(HeadsetClient(f"h{i:03d}", standing(i), seed=i, convention="unity", decode_items=False))
             for i in range(n)
         ]
         for c in clients:
             await c.connect("127.0.0.1", port)
         await asyncio.sleep(duration_s)
         disconnects = sum(c.stats.closed for c in clients)
+        path = np.concatenate([np.asarray(v) for v in path_ms.values()] or [np.zeros(0)])
         latencies = np.concatenate([np.asarray(c.stats.receive_latency_ms) for c in clients] or [np.zeros(0)])
         frames = sum(c.stats.hazard_frames for c in clients)
         for c in clients:
@@ -61,13 +83,20 @@ def _clients(port: int, n: int, duration_s: float, out_path: str) -> None:
         return {
             "disconnects": int(disconnects),
             "hazard_frames": int(frames),
-            "client_receive_ms": {
-                "p50": round(float(np.percentile(latencies, 50)), 3) if len(latencies) else None,
-                "p90": round(float(np.percentile(latencies, 90)), 3) if len(latencies) else None,
-            },
+            "client_receive_ms": _pcts(latencies),
+            "path_ms": _pcts(path),
         }
 
     Path(out_path).write_text(json.dumps(asyncio.run(main())))
+
+
+def _pcts(values: np.ndarray) -> dict[str, float | None]:
+    if not len(values):
+        return {"p50": None, "p90": None}
+    return {
+        "p50": round(float(np.percentile(values, 50)), 3),
+        "p90": round(float(np.percentile(values, 90)), 3),
+    }
 
 
 def _relay(endpoint: str, port: int, duration_s: float, out_path: str) -> None:
@@ -114,24 +143,31 @@ def _relay(endpoint: str, port: int, duration_s: float, out_path: str) -> None:
     )
 
 
-def _readers(port: int, n: int, duration_s: float) -> None:
-    """Baseline clients: n sockets that read and discard."""
+def _readers(port: int, n: int, duration_s: float, out_path: str) -> None:
+    """Baseline clients: n sockets that read each relayed track list and time it from its stamp."""
+    import msgpack
+
+    path: list[float] = []
 
     async def main() -> None:
         async def one() -> None:
             reader, writer = await asyncio.open_connection("127.0.0.1", port)
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(_drain(reader), duration_s)
+            with contextlib.suppress(TimeoutError, asyncio.IncompleteReadError):
+                await asyncio.wait_for(_read_lists(reader, path, msgpack), duration_s)
             writer.close()
 
         await asyncio.gather(*(one() for _ in range(n)))
 
     asyncio.run(main())
+    Path(out_path).write_text(json.dumps(_pcts(np.asarray(path))))
 
 
-async def _drain(reader: asyncio.StreamReader) -> None:
-    while await reader.read(65536):
-        pass
+async def _read_lists(reader: asyncio.StreamReader, path: list[float], msgpack: object) -> None:
+    while True:
+        n = int.from_bytes(await reader.readexactly(4), "big")
+        payload = await reader.readexactly(n)
+        stamp = msgpack.unpackb(payload)["stamp_s"]  # type: ignore[attr-defined]
+        path.append((time.time() - stamp) * 1e3)
 
 
 def _publish_tracks(
@@ -225,6 +261,13 @@ def run(
         )
         for k in range(gateways)
     ]
+    procs.append(
+        subprocess.Popen(
+            [sys.executable, "-m", "services.hazards", "--bus.site", SITE, "--bus.connect", endpoint,
+             "--instance", "bench", "--log_level", "WARNING"],
+            start_new_session=True,
+        )
+    )  # fmt: skip
     topics = Topics(SITE)
     result: dict[str, object] = {
         "clients": clients, "duration_s": duration_s, "rate_hz": rate_hz, "gateways": gateways
@@ -232,9 +275,11 @@ def run(
     try:
         with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
             deadline = time.monotonic() + 30
-            while len(bus.alive_keys(topics.alive("tcp_gateway", "*"), 1.0)) < gateways:
+            while len(bus.alive_keys(topics.alive("tcp_gateway", "*"), 1.0)) < gateways or not bus.alive_keys(
+                topics.alive("hazards", "*"), 1.0
+            ):
                 if time.monotonic() > deadline or any(g.poll() is not None for g in procs):
-                    raise SystemExit("tcp_gateway did not come up")
+                    raise SystemExit("tcp_gateway or hazards did not come up")
             transforms = bus.publishers(topics.headset_transform, FrameTransform, congestion="block")
             tracks_pub = bus.publisher(topics.tracks(), TrackList, express=True)
             with tempfile.TemporaryDirectory() as tmp:
@@ -247,7 +292,7 @@ def run(
                 for i in range(clients):
                     transforms.put((f"h{i:03d}",), _transform(f"h{i:03d}"))
                 time.sleep(1.0)
-                gws = [psutil.Process(g.pid) for g in procs]
+                gws = [psutil.Process(g.pid) for g in procs[:gateways]]
 
                 def rss_mb() -> float:
                     return round(sum(g.memory_info().rss for g in gws) / 2**20, 1)
@@ -260,6 +305,7 @@ def run(
                 result["rss_mb_every_10_s"] = trace
                 result["rss_mb_end"] = rss_mb()
                 status = bus.get_json(topics.status("tcp_gateway", "*"), 3.0)
+                stage_status = bus.get_json(topics.status("hazards", "*"), 3.0)
                 proc.join(30)
                 client_result = json.loads(Path(out_path).read_text())
                 for g in procs:
@@ -277,13 +323,17 @@ def run(
                 )
                 relay_proc.start()
                 time.sleep(2.0)
-                readers = ctx.Process(target=_readers, args=(relay_port, clients, relay_s + 1.5))
+                readers_path = str(Path(tmp) / "readers.json")
+                readers = ctx.Process(
+                    target=_readers, args=(relay_port, clients, relay_s + 1.5, readers_path)
+                )
                 readers.start()
                 time.sleep(1.0)
                 _publish_tracks(bus, tracks_pub, rate_hz, relay_s, targets)
                 readers.join(30)
                 relay_proc.join(30)
                 relay_result = json.loads(Path(relay_path).read_text())
+                readers_result = json.loads(Path(readers_path).read_text())
             result["track_lists_sent"] = sent
     finally:
         for g in procs:
@@ -304,8 +354,17 @@ def run(
         name: sum(b.get("counters", {}).get(name, 0) for b in bodies)
         for name in ("hazard_frames_dropped", "hazard_frames_sent")
     }
+    stage_state = stage_status[0][1].get("state", {}) if stage_status else {}
+    path = client_result["path_ms"]
     result.update(
         {
+            "path_p50_ms": path["p50"],
+            "path_p90_ms": path["p90"],
+            "baseline_path_p50_ms": readers_result["p50"],
+            "baseline_path_p90_ms": readers_result["p90"],
+            "path_ratio_p50": round(path["p50"] / readers_result["p50"], 2)
+            if path["p50"] and readers_result["p50"]
+            else None,
             "p50_ms": latency.get("p50"),
             "p90_ms": latency.get("p90"),
             "baseline_relay_p50_ms": relay.get("p50"),
@@ -314,6 +373,7 @@ def run(
             if latency.get("p50") and relay.get("p50")
             else None,
             "stages_ms": {
+                "hazards_stage": stage_state.get("bus_to_published_ms"),
                 "bus_to_broadcast": body.get("state", {}).get("bus_to_broadcast_ms"),
                 "broadcast_all_headsets": body.get("state", {}).get("broadcast_ms"),
             },
@@ -327,69 +387,94 @@ def run(
     return result
 
 
+class Sink:
+    """A socket that takes everything at once (and keeps it, if asked)."""
+
+    def __init__(self, keep: bool = False) -> None:
+        self.frames: list[bytes] | None = [] if keep else None
+
+    def get_write_buffer_size(self) -> int:
+        return 0
+
+    def write(self, data: bytes) -> None:
+        if self.frames is not None:
+            self.frames.append(data)
+
+    def get_extra_info(self, name: str) -> None:
+        return None
+
+
+class NoBus:
+    """A gateway's bus side that publishes nowhere."""
+
+    def pose(self, pose: object) -> None: ...
+    def calibrate(self, command: object) -> None: ...
+    def group(self, command: object) -> None: ...
+
+
 def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, object]:
-    """The hazard work alone, one process, no sockets: one broadcast to ``clients`` headsets, timed,
-    against relaying the same track list's bytes to every headset."""
+    """The hazard work alone, one process, no sockets, per track list to ``clients`` headsets: the
+    hazards stage's update, its ``SiteHazards`` through the codec, and the gateway's broadcast, timed
+    against relaying the same track list's bytes to every headset. Beside it, what per-headset
+    messages would cost instead: one ``HazardList`` built and encoded for every headset."""
     from services.calibration.core import site_transform_message
+    from services.hazards.core import HazardStage
     from services.tcp_gateway.protocol import HEADER
     from services.tcp_gateway.server import Connection, Gateway, GatewayConfig, HeadsetState
     from shared.alignment import RigidTransform
     from shared.bus import StatusBoard
-    from shared.schemas import encode
+    from shared.schemas import HeadsetPose, SiteHazards, decode, encode, hazard_list
 
-    class Sink:  # a socket that takes everything at once
-        def get_write_buffer_size(self) -> int:
-            return 0
-
-        def write(self, data: bytes) -> None:
-            pass
-
-        def get_extra_info(self, name: str) -> None:
-            return None
-
-    class NoBus:
-        def pose(self, pose: object) -> None: ...
-        def calibrate(self, command: object) -> None: ...
-        def group(self, command: object) -> None: ...
-
-    async def run_rounds() -> tuple[list[float], list[float]]:
+    async def run_rounds() -> dict[str, list[float]]:
         gateway = Gateway(GatewayConfig(), NoBus(), StatusBoard("tcp_gateway", "bench"))
+        stage = HazardStage()
         for i in range(clients):
             state = HeadsetState(f"h{i:03d}")
             frame = RigidTransform.from_yaw(0.1 * i, [i % 10 * 2.0, i // 10 * 2.0, 0.0])
-            gateway.on_transform(
-                site_transform_message(state.headset_id, frame, stamp_s=0.0, slam_session_id="s1")
-            )
-            state.site_to_headset = frame
+            transform = site_transform_message(state.headset_id, frame, stamp_s=0.0, slam_session_id="s1")
+            gateway.on_transform(transform)
+            stage.on_transform(transform)
             conn = Connection(Sink(), gateway.config)  # type: ignore[arg-type]
             conn.state = state
             gateway.connections[state.headset_id] = conn
-        ours, baseline = [], []
+        times: dict[str, list[float]] = {"ours": [], "baseline": [], "per_headset": []}
         for _ in range(rounds):
             now = time.time()
-            for conn in gateway.connections.values():  # fresh wearer poses, walking
-                assert conn.state is not None
-                conn.state.poses.clear()
+            for i in range(clients):  # fresh wearer poses, walking
                 for k in range(30):
-                    conn.state.add_pose(now - 0.3 + k * 0.01, (k * 0.014, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
+                    stage.on_pose(
+                        HeadsetPose(
+                            stamp_s=now - 0.3 + k * 0.01, frame_id=f"h{i:03d}", headset_id=f"h{i:03d}",
+                            position_m=(k * 0.014, 0.0, 1.6), orientation_xyzw=(0.0, 0.0, 0.0, 1.0),
+                            slam_session_id="s1", device_stamp_s=now,
+                        )
+                    )  # fmt: skip
             tracks = _tracks(now, targets)
             started = time.perf_counter()
-            gateway.broadcast(tracks, now)
-            ours.append((time.perf_counter() - started) * 1e3)
+            hazards = stage.update(tracks, now)
+            assert hazards is not None
+            gateway.on_hazards(decode(encode(hazards), SiteHazards), now)
+            times["ours"].append((time.perf_counter() - started) * 1e3)
             started = time.perf_counter()
             payload = encode(tracks)  # a relay: the track list's bytes, framed for every headset
             for conn in gateway.connections.values():
                 conn.transport.write(HEADER.pack(len(payload)) + payload)
-            baseline.append((time.perf_counter() - started) * 1e3)
-        return ours, baseline
+            times["baseline"].append((time.perf_counter() - started) * 1e3)
+            started = time.perf_counter()
+            for headset_id in hazards.headset_ids:
+                encode(hazard_list(hazards, headset_id))
+            times["per_headset"].append((time.perf_counter() - started) * 1e3)
+        return times
 
-    ours, baseline = asyncio.run(run_rounds())
+    times = asyncio.run(run_rounds())
     return {
         "clients": clients,
         "targets": targets,
-        "broadcast_p50_ms": round(float(np.percentile(ours, 50)), 3),
-        "broadcast_p90_ms": round(float(np.percentile(ours, 90)), 3),
-        "baseline_relay_p50_ms": round(float(np.percentile(baseline, 50)), 3),
+        "broadcast_p50_ms": round(float(np.percentile(times["ours"], 50)), 3),
+        "broadcast_p90_ms": round(float(np.percentile(times["ours"], 90)), 3),
+        "baseline_relay_p50_ms": round(float(np.percentile(times["baseline"], 50)), 3),
+        "per_headset_lists_p50_ms": round(float(np.percentile(times["per_headset"], 50)), 3),
+        "per_headset_lists_p90_ms": round(float(np.percentile(times["per_headset"], 90)), 3),
     }
 
 

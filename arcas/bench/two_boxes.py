@@ -39,7 +39,7 @@ ROUTER = "tcp/127.0.0.1:7447"
 GATEWAY_PORT = 7800
 UDP_PORT = 2368
 A_SERVICES = ("lidar_ingest", "detector")
-B_SERVICES = ("tracker", "calibration", "multi_headset_sync", "tcp_gateway")
+B_SERVICES = ("tracker", "calibration", "multi_headset_sync", "hazards", "tcp_gateway")
 
 
 def _probe(out: Path, duration_s: float) -> None:
@@ -200,6 +200,7 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
             start("b", "tracker", [*py, "services.tracker", *common])
             start("b", "calibration", [*py, "services.calibration", *common])
             start("b", "multi_headset_sync", [*py, "services.multi_headset_sync", *common])
+            start("b", "hazards", [*py, "services.hazards", *common])
             gateway = [
                 "--port",
                 str(GATEWAY_PORT),

@@ -1,7 +1,9 @@
 """The headset TCP server: asyncio, one task per connection, nothing here blocks on the bus.
 
-The bus side calls ``on_tracks`` / ``on_transform`` / ``on_group_transform`` / ``on_shared_pose``
-through ``loop.call_soon_threadsafe``; the server publishes what headsets send through ``BusOut``.
+The bus side calls ``on_hazards`` (the hazards stage's ``SiteHazards``: what each wearer is warned
+about, already decided) and ``on_transform`` through ``loop.call_soon_threadsafe``; the server
+publishes what headsets send through ``BusOut``. It does no risk work: it predicts each item from the
+stage's time to its send time, converts it to the headset's convention and writes the bytes.
 Connections are asyncio Protocols: frames are parsed out of whatever arrives, with no coroutine per
 frame (7,200 poses a second from 100 headsets). A hazards frame is written straight to the socket
 while its buffer is under ``write_buffer_limit`` (the low-latency path); a slow reader instead keeps
@@ -26,7 +28,6 @@ import msgpack
 import numpy as np
 
 from services.tcp_gateway import conventions, wire
-from services.tcp_gateway.hazards import CUES, RISKS, CueSettings, TurnRates, compute_batch
 from services.tcp_gateway.protocol import (
     CLIENT_FRAMES,
     DEFAULT_MAX_FRAME,
@@ -46,7 +47,6 @@ from services.tcp_gateway.protocol import (
     parse_pose,
 )
 from services.tcp_gateway.tokens import TokenFile
-from shared.alignment import RigidTransform
 from shared.bus import StatusBoard
 from shared.errors import ConfigError
 from shared.schemas import (
@@ -54,16 +54,12 @@ from shared.schemas import (
     FrameTransform,
     GroupCommand,
     HeadsetPose,
-    SharedPose,
-    TrackList,
+    SiteHazards,
 )
+from shared.schemas.hazards import CUES, RISKS
 from shared.service.timings import Timings
 
 log = logging.getLogger(__name__)
-
-TEAMMATE_SIZE_M = [0.5, 0.5, 1.8]
-VELOCITY_WINDOW_S = 0.2  # the wearer's velocity: over its last 0.2 s of poses
-Vec3 = tuple[float, float, float]
 
 
 class BusOut(Protocol):
@@ -85,12 +81,11 @@ class GatewayConfig:
     reuse_port: bool = False  # several gateway processes share the port; the kernel spreads headsets
     write_buffer_limit: int = 256 * 1024
     control_queue: int = 64
-    cue: CueSettings = field(default_factory=CueSettings)
-    teammate_dedup_m: float = 1.0
-    teammate_stale_s: float = 1.0
     pose_stale_s: float = 1.0
-    idle_hazards_hz: float = 20.0  # without fresh LiDAR tracks, frames (teammates, stale) still come
-    idle_after_s: float = 0.15  # no track list for this long: the idle timer sends frames
+    # Without hazards from the bus for this long (the hazards stage is down or cut off), a headset that
+    # sends poses gets stale frames with no items at idle_hazards_hz: it can say "no data".
+    idle_hazards_hz: float = 20.0
+    idle_after_s: float = 0.3
     # LiDAR data older than this is never predicted forward: its items are left out, the frame says stale
     max_data_age_s: float = 0.4
     max_connections: int = 1024
@@ -117,24 +112,12 @@ class HeadsetState:
     group: str | None = None
     offsets: deque[float] = field(default_factory=lambda: deque(maxlen=16))
     clock_offset_s: float | None = None
-    site_to_headset: RigidTransform | None = None
-    ego_track_id: int | None = None
-    calibration: dict[str, Any] | None = None
-    group_frame: str | None = None
-    member_to_group: RigidTransform | None = None
-    # The newest poses back to the newest one at least VELOCITY_WINDOW_S older: the wearer's velocity
-    # is the difference of the ends, read in O(1) at every broadcast.
-    poses: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = field(
-        default_factory=lambda: deque(maxlen=256)
-    )
+    calibration: dict[str, Any] | None = None  # the last calibration frame, sent again on reconnect
+    last_pose_s: float = 0.0  # server time of its newest pose
 
-    def add_pose(
-        self, stamp: float, p: tuple[float, float, float], q: tuple[float, float, float, float]
-    ) -> None:
-        poses = self.poses
-        poses.append((stamp, p, q))
-        while len(poses) > 2 and stamp - poses[1][0] >= VELOCITY_WINDOW_S:
-            poses.popleft()
+    @property
+    def calibrated(self) -> bool:
+        return self.calibration is not None and self.calibration["status"] in ("calibrated", "drifting")
 
 
 class Connection:
@@ -145,6 +128,7 @@ class Connection:
         self.state: HeadsetState | None = None
         self.control: deque[bytes] = deque(maxlen=config.control_queue)  # held while the socket is full
         self.pending_hazards: tuple[bytes, float] | None = None
+        self.last_hazards_s = 0.0  # when it was last sent a hazards frame
         self.paused = False  # the transport's buffer is over its high-water mark: a slow reader
         self.last_rx = time.monotonic()
         self.closed = False
@@ -193,9 +177,8 @@ class Gateway:
         self.board = board
         self.headsets: dict[str, HeadsetState] = {}
         self.connections: dict[str, Connection] = {}  # by headset id, authenticated only
-        self.teammates: dict[tuple[str, str], SharedPose] = {}
         self.latency_ms = Timings(window=200_000)  # a whole benchmark run of frames
-        self.queue_ms = Timings()  # track list on the bus -> its broadcast starts
+        self.queue_ms = Timings()  # hazards on the bus -> their broadcast starts
         self.broadcast_ms = Timings()  # one broadcast to every headset
         self._packer = msgpack.Packer(use_bin_type=True)  # reused: packb builds one per call
         labels = [
@@ -209,9 +192,7 @@ class Gateway:
             for up in (0, 1)
         ]
         self._label_table, self._label_lengths = wire.byte_table(labels)
-        self.turn_rates = TurnRates()
-        self.last_tracks_s = 0.0  # when the newest track list arrived (this clock)
-        self.last_tracks: TrackList | None = None
+        self.last_hazards: SiteHazards | None = None
         self.per_address: dict[str, int] = {}
         self.auth_failures: dict[str, deque[float]] = {}  # by address, bounded (see _auth_failed)
         self.token_file = TokenFile(config.tokens_file) if config.tokens_file is not None else None
@@ -419,9 +400,7 @@ class Gateway:
     def _fresh_state(self, hello: Hello, previous: HeadsetState | None) -> HeadsetState:
         state = HeadsetState(hello.headset_id)
         if previous is not None:  # a new session of a known headset keeps what the bus told us about it
-            state.site_to_headset, state.ego_track_id = previous.site_to_headset, previous.ego_track_id
             state.calibration, state.group = previous.calibration, previous.group
-            state.group_frame, state.member_to_group = previous.group_frame, previous.member_to_group
         return state
 
     def _group_command(self, state: HeadsetState, action: str, group: str, primary: bool) -> GroupCommand:
@@ -480,7 +459,7 @@ class Gateway:
             stamp = now
         p_rh = conventions.point_to_rh(state.convention, p)
         q_rh = conventions.quat_to_rh(state.convention, q)
-        state.add_pose(stamp, p_rh, q_rh)
+        state.last_pose_s = stamp
         self.bus.pose(
             HeadsetPose.model_construct(  # validated by hand above, on the 72 Hz path
                 stamp_s=stamp,
@@ -491,6 +470,7 @@ class Gateway:
                 tracking_state=tracking,
                 slam_session_id=slam,
                 device_stamp_s=t,
+                fov_deg=state.fov_deg,
             )
         )
         self.board.count("poses_received")
@@ -564,16 +544,27 @@ class Gateway:
                 self._send(conn, {"type": "heartbeat", "t": time.time()})
 
     async def _idle_hazards(self) -> None:
-        """While no track list comes: the last one again (until it is too old to predict, then a stale
-        frame with no LiDAR items) and the teammates, so a headset can tell "no LiDAR data" from "no
-        hazard"."""
+        """While the bus brings no hazards (the hazards stage is down or cut off; it sends its own idle
+        frames otherwise): a stale frame with no items to each headset that sends poses, so it can tell
+        "no data" from "no hazard"."""
         period = 1.0 / self.config.idle_hazards_hz
-        never = TrackList(stamp_s=0.0, frame_id="site", tracks=[])
         while True:
             await asyncio.sleep(period)
             now = time.time()
-            if now - self.last_tracks_s > self.config.idle_after_s and self.connections:
-                self.broadcast(self.last_tracks or never, now, idle=True)
+            quiet = [
+                conn
+                for conn in self.connections.values()
+                if not conn.closed
+                and conn.state is not None
+                and now - conn.last_hazards_s > self.config.idle_after_s
+                and now - conn.state.last_pose_s <= self.config.pose_stale_s
+            ]
+            if quiet:
+                self.board.count("idle_frames_without_hazards", len(quiet))
+                track_stamp = self.last_hazards.track_stamp_s if self.last_hazards is not None else 0.0
+                self._send_items(
+                    quiet, now, track_stamp, True, [0] * len(quiet), [b""] * len(quiet), now, True
+                )
 
     # --- from the bus -------------------------------------------------------------------------------
 
@@ -584,21 +575,14 @@ class Gateway:
                 self.board.reject("too_many_headsets", f"transform for unknown {transform.headset_id}")
                 return
             state = self.headsets[transform.headset_id] = HeadsetState(transform.headset_id)
-        if transform.status in ("calibrated", "drifting"):
-            state.site_to_headset = RigidTransform.from_quaternion(
-                transform.rotation_xyzw, transform.translation_m
-            )
-        elif transform.status in ("uncalibrated", "collecting"):
-            state.site_to_headset = None
         quality = transform.quality
-        state.ego_track_id = quality.ego_track_id if quality is not None else None
         frame = {
             "type": "calibration",
             "status": transform.status,
             "progress": transform.progress,
             "rmse_m": quality.rmse_m if quality else None,
             "mode": quality.mode if quality else None,
-            "ego_track_id": state.ego_track_id,
+            "ego_track_id": quality.ego_track_id if quality else None,
             "failure_reason": transform.failure_reason,
         }
         changed = state.calibration is None or {
@@ -610,207 +594,135 @@ class Gateway:
         if conn is not None and (changed or progressed):
             self._send(conn, frame)
 
-    def on_group_transform(self, transform: FrameTransform) -> None:
-        state = self.headsets.get(transform.headset_id)
-        if state is None:
-            return
-        if transform.status in ("calibrated", "collecting"):
-            state.group_frame = transform.frame_id
-            state.member_to_group = RigidTransform.from_quaternion(
-                transform.rotation_xyzw, transform.translation_m
-            )
-        else:
-            state.member_to_group = None
-
-    def on_shared_pose(self, pose: SharedPose) -> None:
-        if pose.needs_reanchor:
-            self.teammates.pop((pose.group_id, pose.headset_id), None)
-            return
-        self.teammates[(pose.group_id, pose.headset_id)] = pose
-
-    def on_tracks(self, tracks: TrackList, arrived_s: float) -> None:
-        self.last_tracks_s = time.time()
-        self.last_tracks = tracks
-        self.broadcast(tracks, arrived_s)
+    def on_hazards(self, hazards: SiteHazards, arrived_s: float) -> None:
+        self.last_hazards = hazards
+        self.broadcast(hazards, arrived_s, idle=hazards.idle)
 
     # --- hazards ------------------------------------------------------------------------------------
 
-    def broadcast(self, tracks: TrackList, arrived_s: float, idle: bool = False) -> None:
-        """One hazards frame per connected headset, every headset × target pair in one array pass.
+    def broadcast(self, hazards: SiteHazards, arrived_s: float, idle: bool = False) -> None:
+        """One hazards frame per connected headset with rows in ``hazards``, all of them in one array pass.
 
-        ``idle``: sent by the idle timer, not for a new track list (no latency is recorded)."""
+        The items are the stage's: here each is predicted from ``hazards.stamp_s`` to the send time
+        (constant velocity), converted to the headset's convention and packed. ``idle``: not for a new
+        track list (no latency is recorded)."""
         send_t = time.time()
         if not idle:
             self.queue_ms.add((send_t - arrived_s) * 1e3)
-        # Tracks are predicted to the send time, but never from data older than max_data_age_s: a late
-        # or mis-stamped revolution would put people metres from where they are.
-        data_age_s = send_t - tracks.stamp_s if tracks.stamp_s > 0 else None
-        stale = (
-            data_age_s is None or not -self.config.max_data_age_s <= data_age_s <= self.config.max_data_age_s
-        )
-        if stale and not idle and data_age_s is not None:
-            self.board.count("stale_track_lists")
-        live: list[tuple[Connection, HeadsetState, tuple[Vec3, Vec3, Vec3]]] = []
-        for conn in list(self.connections.values()):
-            if conn.closed or conn.state is None:
-                continue
-            wearer = self._wearer(conn.state, send_t)
-            if wearer is not None:
-                live.append((conn, conn.state, wearer))
-        if not live:
+        rows = [
+            (conn, h)
+            for h, headset_id in enumerate(hazards.headset_ids)
+            if (conn := self.connections.get(headset_id)) is not None and not conn.closed
+        ]
+        if not rows:
             return
-        # A tentative track is one or two hits of maybe nothing, with no velocity yet: not a hazard.
-        targets = [] if stale else [tr for tr in tracks.tracks if tr.state != "tentative"]
-        n = len(targets)
-        site_p = np.array([tr.position_m for tr in targets], dtype=np.float64).reshape(n, 3)
-        site_v = np.array([tr.velocity_mps for tr in targets], dtype=np.float64).reshape(n, 3)
-        site_p = site_p + site_v * (send_t - tracks.stamp_s)  # predicted to the send time
-        sizes = [list(tr.box.size_m) for tr in targets]
-        site_yaw = np.array([tr.box.yaw_rad for tr in targets], dtype=np.float64)
-        ids: list[int | str] = [tr.track_id for tr in targets]
-        classes = [tr.object_class for tr in targets]
+        counts_all = hazards.counts.astype(np.int64)
+        all_rows = len(rows) == len(hazards.headset_ids)  # one gateway: every row is ours
+        chosen = np.array([h for _, h in rows], dtype=np.int64)
+        row_of_all = np.repeat(np.arange(len(counts_all)), counts_all)
+        if all_rows:
+            items, row_of = hazards.items, row_of_all
+        else:
+            mine = np.full(len(counts_all), -1, dtype=np.int64)
+            mine[chosen] = np.arange(len(chosen))
+            pick = mine[row_of_all] >= 0
+            items, row_of = hazards.items[pick], mine[row_of_all[pick]]
+        # rows are in headset_ids order, and so are their items: row_of is non-decreasing
+        order = np.argsort(chosen, kind="stable")
+        rows = [rows[k] for k in order]
+        if not all_rows:
+            row_of = np.argsort(order)[row_of]
+        h_count = len(rows)
+        targets = hazards.targets
+        valid = np.ones(len(items), dtype=bool)
+        # LiDAR data too old at the send time (a late message, a stalled stage) is never predicted on.
+        track_stamp = hazards.track_stamp_s
+        data_age_s = send_t - track_stamp if track_stamp > 0 else None
+        limit = self.config.max_data_age_s
+        stale = hazards.stale or data_age_s is None or not -limit <= data_age_s <= limit
+        if stale and not hazards.stale:
+            self.board.count("stale_on_arrival")
+        if stale and len(targets):
+            lidar = np.array([t.source == "lidar" for t in targets], dtype=bool)
+            valid &= ~lidar[items["target"]]
 
-        h_count = len(live)
-        rotations = np.empty((h_count, 3, 3))
-        translations = np.zeros((h_count, 3))
-        calibrated = np.zeros(h_count, dtype=bool)
-        ego = np.full(h_count, -1)
-        for h, (_, state, _) in enumerate(live):
-            if state.site_to_headset is not None:
-                rotations[h] = state.site_to_headset.rotation
-                translations[h] = state.site_to_headset.translation
-                calibrated[h] = True
-                ego[h] = -1 if state.ego_track_id is None else state.ego_track_id
-            else:
-                rotations[h] = np.eye(3)
-        wearer_p = np.array([w[0] for _, _, w in live])
-        wearer_v = np.array([w[1] for _, _, w in live])
-        forward = np.array([w[2] for _, _, w in live])
-        teams = [self._teammates_for(state, send_t) for _, state, _ in live]
-        m_count = n + max((len(t) for t in teams), default=0)
-        p = np.zeros((h_count, m_count, 3))
-        v = np.zeros((h_count, m_count, 3))
-        yaw = np.zeros((h_count, m_count))
-        valid = np.zeros((h_count, m_count), dtype=bool)
-        if n:
-            p[:, :n] = np.einsum("hij,nj->hni", rotations, site_p) + translations[:, None, :]
-            v[:, :n] = np.einsum("hij,nj->hni", rotations, site_v)
-            yaw[:, :n] = site_yaw[None] + np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])[:, None]
-            track_ids = np.array([tr.track_id for tr in targets])
-            # The wearer's own track is left out by id, and by place while its id is not known.
-            off_wearer = np.hypot(p[:, :n, 0] - wearer_p[:, :1], p[:, :n, 1] - wearer_p[:, 1:2]) > 0.5
-            valid[:, :n] = calibrated[:, None] & (track_ids[None] != ego[:, None]) & off_wearer
-        for h, team in enumerate(teams):
-            for k, (_, tp, tv) in enumerate(team):
-                lidar = p[h, :n][valid[h, :n]]
-                if len(lidar) and np.hypot(*(lidar[:, :2] - tp[:2]).T).min() < self.config.teammate_dedup_m:
-                    continue  # already a LiDAR target: one item per person
-                p[h, n + k] = tp
-                v[h, n + k] = tv
-                valid[h, n + k] = True
-                yaw[h, n + k] = np.arctan2(tv[1], tv[0])
-        fov = np.array([state.fov_deg for _, state, _ in live])
-        cue = self.config.cue
-        turn = np.zeros((h_count, m_count))
-        if n:
-            ages = np.array([tr.age_s for tr in targets])
-            rates = (
-                self.turn_rates.current(list(ids))
-                if idle
-                else self.turn_rates.update(list(ids), tracks.stamp_s, site_v, ages)
-            )
-            turn[:, :n] = rates[None, :]
-        cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
-
-        unity = np.array([state.convention == "unity" for _, state, _ in live])[:, None, None]
+        ahead = send_t - hazards.stamp_s  # predicted from the stage's time to the send time
+        v = np.stack([items["vx"], items["vy"], items["vz"]], axis=1)
+        p = np.stack([items["x"], items["y"], items["z"]], axis=1) + v * ahead
+        size = np.stack([items["length"], items["width"], items["height"]], axis=1)
+        eip = np.stack([items["eip_x"], items["eip_y"], items["eip_z"]], axis=1)
+        yaw = items["yaw"]
+        unity_rows = np.array(
+            [conn.state is not None and conn.state.convention == "unity" for conn, _ in rows]
+        )
+        unity = unity_rows[row_of][:, None]
         m = conventions.UNITY_TO_RH
         half_s, half_c = np.sin(yaw / 2), np.cos(yaw / 2)
         zeros = np.zeros_like(yaw)
         q = np.where(
             unity,
-            np.stack([zeros, -half_s, zeros, half_c], axis=2),
-            np.stack([zeros, zeros, half_s, half_c], axis=2),
+            np.stack([zeros, -half_s, zeros, half_c], axis=1),
+            np.stack([zeros, zeros, half_s, half_c], axis=1),
         )
         # Each field of every item as msgpack bytes at once, in protocol.ITEM_FIELDS order (wire.py).
-        shape = (h_count, m_count)
-        seg = wire.Segments(shape)
+        seg = wire.Segments((len(items),))
         seg.fixed(wire.item_header())
-        # id, source and class: packed once per LiDAR target, and per teammate of each headset
-        chunks = [self._pack_target(ids[k], "lidar", classes[k]) for k in range(n)] + [b""]
-        which = np.full(shape, n, dtype=np.int64)
-        which[:, :n] = np.arange(n)
-        size_rows = np.array([*sizes, TEAMMATE_SIZE_M], dtype=np.float64).reshape(n + 1, 3)
-        size_of = np.full(shape, n, dtype=np.int64)  # the teammate row
-        size_of[:, :n] = np.arange(n)
-        for h, team in enumerate(teams):
-            for j, (hid, _, _) in enumerate(team):
-                which[h, n + j] = len(chunks)
-                chunks.append(self._pack_target(hid, "teammate", "pedestrian"))
-        table, lengths = wire.byte_table(chunks)
+        # id, source and class: packed once per target of the update
+        table, lengths = wire.byte_table([self._pack_target(t.id, t.source, t.object_class) for t in targets])
+        which = items["target"]
         seg.variable(table[which], lengths[which])
         seg.fixed(wire.float_block(np.where(unity, p @ m, p), fixarray=True))
         seg.fixed(wire.float_block(np.where(unity, v @ m, v), fixarray=True))
-        seg.fixed(wire.float_block(size_rows, fixarray=True)[size_of])
+        seg.fixed(wire.float_block(size, fixarray=True))
         seg.fixed(wire.float_block(q, fixarray=True))
-        seg.fixed(wire.float_block(np.stack([cols.distance_m, cols.bearing_deg], axis=2), fixarray=False))
-        seg.nullable(wire.float_block(cols.ttc_s[..., None], fixarray=False), np.isnan(cols.ttc_s))
-        no_other = np.isnan(cols.ttc_other_s)
-        seg.nullable(wire.float_block(cols.ttc_other_s[..., None], fixarray=False), no_other)
-        seg.nullable(wire.float_block(np.where(unity, cols.eip @ m, cols.eip), fixarray=True), no_other)
-        seg.fixed(wire.float_block(np.stack([cols.closest_dist_m, cols.closest_t_s], axis=2), fixarray=False))
+        seg.fixed(
+            wire.float_block(np.stack([items["distance_m"], items["bearing_deg"]], axis=1), fixarray=False)
+        )
+        ttc, ttc_other = items["ttc_s"], items["ttc_other_s"]
+        seg.nullable(wire.float_block(ttc[:, None], fixarray=False), np.isnan(ttc))
+        no_other = np.isnan(ttc_other)
+        seg.nullable(wire.float_block(ttc_other[:, None], fixarray=False), no_other)
+        seg.nullable(wire.float_block(np.where(unity, eip @ m, eip), fixarray=True), no_other)
+        closest = np.stack([items["closest_dist_m"], items["closest_t_s"]], axis=1)
+        seg.fixed(wire.float_block(closest, fixarray=False))
         # risk (0-2), cue (0-2), arrow side and vertical, as one code into a table of their bytes
-        codes = cols.risk * 12 + cols.cue * 4 + cols.side_right * 2 + cols.vertical_up
+        codes = (
+            items["risk"].astype(np.int64) * 12
+            + items["cue"].astype(np.int64) * 4
+            + items["side_right"].astype(np.int64) * 2
+            + items["vertical_up"].astype(np.int64)
+        )
         seg.variable(self._label_table[codes], self._label_lengths[codes])
-        conns = [conn for conn, _, _ in live]
+        counts = np.bincount(row_of[valid], minlength=h_count).tolist()
+        blobs = seg.row_bytes(valid, row_of, h_count)
+        conns = [conn for conn, _ in rows]
+        self._send_items(conns, send_t, track_stamp, stale, counts, blobs, arrived_s, idle)
+        self.broadcast_ms.add((time.time() - send_t) * 1e3)
+
+    def _send_items(
+        self,
+        conns: list[Connection],
+        send_t: float,
+        track_stamp: float,
+        stale: bool,
+        counts: list[int],
+        blobs: list[bytes],
+        arrived_s: float,
+        idle: bool,
+    ) -> None:
+        data_age_s = send_t - track_stamp if track_stamp > 0 else None
         for conn in conns:
             conn.seq += 1
+            conn.last_hazards_s = send_t
         seqs = [conn.seq for conn in conns]
-        counts = valid.sum(axis=1).tolist()
         for conn, frame in zip(
-            conns,
-            wire.frames(seqs, send_t, tracks.stamp_s, data_age_s, stale, counts, seg.item_bytes(valid)),
-            strict=True,
+            conns, wire.frames(seqs, send_t, track_stamp, data_age_s, stale, counts, blobs), strict=True
         ):
             self._deliver(conn, frame, arrived_s, idle)
-        self.broadcast_ms.add((time.time() - send_t) * 1e3)
 
     def _pack_target(self, target_id: int | str, source: str, object_class: str) -> bytes:
         pack = self._packer.pack
         return pack(target_id) + pack(source) + pack(object_class)
-
-    def _wearer(self, state: HeadsetState, t: float) -> tuple[Vec3, Vec3, Vec3] | None:
-        """Wearer position (predicted to ``t``), velocity over the last 0.2 s, and forward axis."""
-        poses = state.poses
-        if not poses or t - poses[-1][0] > self.config.pose_stale_s:
-            return None
-        t1, p1, q1 = poses[-1]
-        t0, p0, _ = poses[0]
-        vx = vy = vz = 0.0
-        if t1 - t0 > 0.05:
-            dt = t1 - t0
-            vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
-        x, y, z, w = q1
-        ahead = t - t1
-        return (
-            (p1[0] + vx * ahead, p1[1] + vy * ahead, p1[2] + vz * ahead),
-            (vx, vy, vz),
-            (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)),
-        )
-
-    def _teammates_for(self, state: HeadsetState, t: float) -> list[tuple[str, np.ndarray, np.ndarray]]:
-        if state.group is None or state.member_to_group is None:
-            return []
-        to_me = state.member_to_group.inverse()
-        out = []
-        for (group, hid), pose in self.teammates.items():
-            if group != state.group or hid == state.headset_id or pose.frame_id != state.group_frame:
-                continue
-            if t - pose.stamp_s > self.config.teammate_stale_s:
-                continue
-            v = np.array(pose.velocity_mps)
-            p = np.array(pose.position_m) + v * (t - pose.stamp_s)
-            out.append((hid, to_me.apply(p), to_me.rotate(v)))
-        return out
 
     def _deliver(self, conn: Connection, frame: bytes, arrived_s: float, idle: bool = False) -> None:
         if not conn.paused and not conn.control and conn.pending_hazards is None:

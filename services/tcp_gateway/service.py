@@ -1,4 +1,4 @@
-"""Bus adapter of the gateway: tracks, transforms and shared poses in; headset poses and commands out.
+"""Bus adapter of the gateway: hazards and calibration transforms in; headset poses and commands out.
 
 The headset server runs on its own asyncio loop in a thread; bus messages are handed to it with
 ``call_soon_threadsafe``, so a slow headset never holds up the bus and the bus never blocks a socket.
@@ -12,7 +12,6 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from services.tcp_gateway.hazards import CueSettings
 from services.tcp_gateway.server import Gateway, GatewayConfig
 from services.tcp_gateway.settings import TcpGatewaySettings
 from shared.bus import Bus, RawSample
@@ -22,8 +21,7 @@ from shared.schemas import (
     FrameTransform,
     GroupCommand,
     HeadsetPose,
-    SharedPose,
-    TrackList,
+    SiteHazards,
 )
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.inputs import typed
@@ -76,7 +74,6 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         tokens_file=settings.tokens_file,
         open_access=settings.open_access,
         reuse_port=settings.reuse_port,
-        cue=CueSettings(arrow_ttc_s=settings.arrow_ttc_s),
     )
 
 
@@ -122,39 +119,27 @@ def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
 
     ctx.on_shutdown(shutdown)
 
-    def on_tracks(tracks: TrackList, sample: RawSample) -> None:
-        loop.call_soon_threadsafe(gateway.on_tracks, tracks, sample.received_s)
+    def on_hazards(hazards: SiteHazards, sample: RawSample) -> None:
+        loop.call_soon_threadsafe(gateway.on_hazards, hazards, sample.received_s)
 
     def on_transform(transform: FrameTransform, sample: RawSample) -> None:
         loop.call_soon_threadsafe(gateway.on_transform, transform)
 
-    def on_group_transform(transform: FrameTransform, sample: RawSample) -> None:
-        loop.call_soon_threadsafe(gateway.on_group_transform, transform)
-
-    def on_shared(pose: SharedPose, sample: RawSample) -> None:
-        loop.call_soon_threadsafe(gateway.on_shared_pose, pose)
-
     def state() -> dict[str, object]:
         return {
             "connections": len(gateway.connections),
-            "headsets_calibrated": sum(s.site_to_headset is not None for s in gateway.headsets.values()),
+            "headsets_calibrated": sum(s.calibrated for s in gateway.headsets.values()),
             "hazard_latency_ms": gateway.latency_ms.summary(),
             "bus_to_broadcast_ms": gateway.queue_ms.summary(),
             "broadcast_ms": gateway.broadcast_ms.summary(),
         }
 
     ctx.board.add_state_provider(state)
-    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=4, accepts=TrackList)
+    hazards = ctx.bus.subscribe(topics.hazards(), ctx.inbox, depth=4, accepts=SiteHazards)
     transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64, accepts=FrameTransform)
-    group_transforms = ctx.bus.subscribe(
-        topics.group_transform("*", "*"), ctx.inbox, depth=64, accepts=FrameTransform
-    )
-    shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512, accepts=SharedPose)
     return {
-        tracks: typed(ctx, TrackList, "track_lists_received", on_tracks),
+        hazards: typed(ctx, SiteHazards, "hazard_updates_received", on_hazards),
         transforms: typed(ctx, FrameTransform, "transforms_received", on_transform),
-        group_transforms: typed(ctx, FrameTransform, "group_transforms_received", on_group_transform),
-        shared: typed(ctx, SharedPose, "shared_poses_received", on_shared),
     }
 
 

@@ -40,7 +40,7 @@ class TcpGatewaySettings(ServiceSettings):
     max_data_age_s: float = Field(
         default=0.4,
         gt=0,
-        description="LiDAR data older than this is not predicted forward: hazards frames say stale instead",
+        description="LiDAR items older than this at the send time are left out: hazards frames say stale",
     )
     max_auth_failures: int = Field(
         default=10, ge=1, description="failed hellos from one address within a minute before it is refused"
@@ -48,10 +48,6 @@ class TcpGatewaySettings(ServiceSettings):
     max_connections: int = Field(default=1024, ge=1, description="open headset connections, in total")
     max_connections_per_address: int = Field(
         default=64, ge=1, description="open headset connections from one IP address (raise it behind a NAT)"
-    )
-    arrow_ttc_s: float | None = Field(
-        default=4.0,
-        description="also point at out-of-view hazards beyond 3 m with a TTC under this (null: off)",
     )
 
     @model_validator(mode="after")

@@ -4,10 +4,11 @@ A broadcast to 100 headsets × 10 targets is 1000 hazard items of 18 fields; bui
 lists and packing those took most of the gateway's time per track list. Every field of an item has
 a fixed msgpack width (a float64 is 0xcb and 8 big-endian bytes, a fixarray one byte more) except a
 few: the target's id, source and class (packed once per target), the nullable TTCs and EIP (nil is
-one byte) and the cue labels (looked up by code). So each field is a (headsets, targets, width)
-byte block with a per-item length; one boolean mask per headset picks the bytes of its valid
-items, in order — the same bytes ``msgpack.packb`` gives for the list form (``tests/test_gateway.py``
-checks that on random broadcasts).
+one byte) and the cue labels (looked up by code). So each field is an (items, width) byte block
+with a per-item length, the items of every headset one after the other; a mask picks the bytes of
+the items that are sent, in order, and each headset's share is cut out by its item count — the same
+bytes ``msgpack.packb`` gives for the list form (``tests/test_gateway.py`` checks that on random
+broadcasts).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def array_header(count: int) -> bytes:
 class Segments:
     """The fields of every item, in order, as byte blocks with per-item lengths."""
 
-    def __init__(self, shape: tuple[int, int]) -> None:
+    def __init__(self, shape: tuple[int]) -> None:
         self.shape = shape
         self.blocks: list[np.ndarray] = []
         self.lengths: list[np.ndarray | int] = []
@@ -71,8 +72,9 @@ class Segments:
         block[null, 0] = 0xC0
         self.variable(block, np.where(null, 1, block.shape[-1]))
 
-    def item_bytes(self, valid: np.ndarray) -> list[bytes]:
-        """Per headset: its valid items' bytes, concatenated in target order."""
+    def row_bytes(self, valid: np.ndarray, row_of: np.ndarray, rows: int) -> list[bytes]:
+        """Per row (headset), the bytes of its valid items concatenated in order; ``row_of`` (items,) is
+        each item's row, non-decreasing."""
         data = np.concatenate(self.blocks, axis=-1)
         keep = np.ones(data.shape, bool)
         start = 0
@@ -83,7 +85,8 @@ class Segments:
             start += width
         keep[~valid] = False
         flat = data[keep].tobytes()  # every headset's bytes, one after the other
-        ends = np.cumsum(keep.reshape(self.shape[0], -1).sum(axis=1)).tolist()
+        per_row = np.bincount(row_of, weights=keep.sum(axis=1), minlength=rows).astype(np.int64)
+        ends = np.cumsum(per_row).tolist()
         return [flat[start:end] for start, end in zip([0, *ends[:-1]], ends, strict=True)]
 
 

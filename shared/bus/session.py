@@ -60,6 +60,12 @@ class TypedPublisher:
         self._publisher.put(payload)
         return len(payload)
 
+    def has_subscribers(self) -> bool:
+        """Whether any subscriber matches the key now (Zenoh's matching status): a message built only
+        for someone who listens can be skipped."""
+        status: Any = self._publisher.matching_status  # a MatchingStatus (the 1.x stub says bool)
+        return bool(getattr(status, "matching", status))
+
     def put_fields(self, fields: dict[str, Any]) -> int:
         """Publish a message given as its ``model_dump(mode="python")``, built by the producer without
         the objects (the tracker's track list, from its arrays)."""
@@ -76,10 +82,19 @@ class PublisherFamily:
         self._publishers: dict[tuple[str, ...], TypedPublisher] = {}
 
     def put(self, ids: tuple[str, ...], message: Message) -> int:
+        return self.get(ids).put(message)
+
+    def get(self, ids: tuple[str, ...]) -> TypedPublisher:
         publisher = self._publishers.get(ids)
         if publisher is None:
             publisher = self._publishers[ids] = self._declare(*ids)
-        return publisher.put(message)
+        return publisher
+
+    def __len__(self) -> int:
+        return len(self._publishers)
+
+    def __contains__(self, ids: object) -> bool:
+        return (ids if isinstance(ids, tuple) else (ids,)) in self._publishers
 
 
 class Bus:

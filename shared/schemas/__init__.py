@@ -7,6 +7,15 @@ from shared.schemas.arrays import Array
 from shared.schemas.base import REGISTRY, Message, construct_all
 from shared.schemas.codec import decode, encode, encode_fields, zenoh_encoding_string
 from shared.schemas.geometry import IDENTITY_QUAT, Pose, Quat, Vec3
+from shared.schemas.hazards import (
+    HAZARD_ITEM_DTYPE,
+    HazardItem,
+    HazardList,
+    HazardTarget,
+    SiteHazards,
+    hazard_list,
+    headset_rows,
+)
 from shared.schemas.headset import (
     CalibrationCommand,
     FrameTransform,
@@ -28,6 +37,7 @@ from shared.schemas.perception import Box, Detection, DetectionList, Track, Trac
 from shared.schemas.status import ServiceStatus
 
 __all__ = [
+    "HAZARD_ITEM_DTYPE",
     "IDENTITY_QUAT",
     "POINT_DTYPE",
     "REGISTRY",
@@ -42,6 +52,9 @@ __all__ = [
     "DetectionList",
     "FrameTransform",
     "GroupCommand",
+    "HazardItem",
+    "HazardList",
+    "HazardTarget",
     "HeadsetPose",
     "Message",
     "PacketBatch",
@@ -50,6 +63,7 @@ __all__ = [
     "Quat",
     "ServiceStatus",
     "SharedPose",
+    "SiteHazards",
     "Track",
     "TrackList",
     "TransformQuality",
@@ -58,5 +72,7 @@ __all__ = [
     "decode",
     "encode",
     "encode_fields",
+    "hazard_list",
+    "headset_rows",
     "zenoh_encoding_string",
 ]

@@ -34,6 +34,7 @@ class HeadsetPose(Message):
     tracking_state: TrackingState = "tracking"
     slam_session_id: Id = Field(description="changes when the headset's SLAM map is reset")
     device_stamp_s: float
+    fov_deg: float = Field(default=106.0, gt=0.0, le=360.0, description="horizontal field of view (hello)")
 
 
 class TransformQuality(BaseModel):

@@ -27,21 +27,21 @@ from tests.test_gateway import (
 CAR = [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))]
 
 
-async def _calibrated_client(gateway: Gateway, port: int) -> HeadsetClient:
+async def _calibrated_client(bus: RecordingBus, port: int) -> HeadsetClient:
     client = HeadsetClient(
         "hs1", standing, token="secret", convention="rh_zup", slam_frame=RigidTransform.identity()
     )
     await client.connect("127.0.0.1", port)
     await asyncio.sleep(0.3)
-    gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
+    bus.on_transform(calibrated("hs1", RigidTransform.identity()))
     return client
 
 
 @pytest.mark.parametrize("age_s", [1750.0, -1800.0, 0.6])
 def test_a_track_list_stamped_long_ago_or_ahead_is_never_predicted_forward(age_s: float) -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = await _calibrated_client(gateway, port)
-        gateway.on_tracks(tracks_at(time.time() - age_s, CAR), time.time())
+        client = await _calibrated_client(bus, port)
+        bus.on_tracks(tracks_at(time.time() - age_s, CAR), time.time())
         await asyncio.sleep(0.1)
         frame = client.stats.last_hazards
         assert frame is not None and frame["stale"] is True
@@ -55,9 +55,9 @@ def test_a_track_list_stamped_long_ago_or_ahead_is_never_predicted_forward(age_s
 
 def test_when_track_lists_stop_the_frames_turn_stale_within_half_a_second() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = await _calibrated_client(gateway, port)
+        client = await _calibrated_client(bus, port)
         for _ in range(5):  # the LiDAR chain at 10 Hz, each list about 0.11 s old on arrival
-            gateway.on_tracks(tracks_at(time.time() - 0.11, CAR), time.time())
+            bus.on_tracks(tracks_at(time.time() - 0.11, CAR), time.time())
             await asyncio.sleep(0.1)
         cut = time.time()
         assert client.stats.last_hazards is not None and client.stats.last_hazards["items"]
@@ -74,7 +74,7 @@ def test_when_track_lists_stop_the_frames_turn_stale_within_half_a_second() -> N
         await asyncio.sleep(0.3)
         assert client.stats.hazard_frames > frames_at_stale  # still told, at the idle rate
         # The LiDAR comes back: items again at once.
-        gateway.on_tracks(tracks_at(time.time() - 0.11, CAR), time.time())
+        bus.on_tracks(tracks_at(time.time() - 0.11, CAR), time.time())
         await asyncio.sleep(0.05)
         assert not client.stats.last_hazards["stale"] and client.stats.last_hazards["items"]
         await client.close()
@@ -134,10 +134,10 @@ def test_a_peer_that_stops_reading_is_released_after_it_is_closed() -> None:
         await read_frame(reader)  # welcome; from now on it reads nothing
         writer.write(encode_frame({"type": "pose", "t": time.time(), "p": [0, 0, 1.6], "q": [0, 0, 0, 1]}))
         await asyncio.sleep(0.1)
-        gateway.on_transform(calibrated("hs1", RigidTransform.identity()))
+        bus.on_transform(calibrated("hs1", RigidTransform.identity()))
         many = [(k, (10.0 + k, float(k), 0.9), (-1.0, 0.0, 0.0)) for k in range(60)]
         for _ in range(400):  # megabytes of hazards into a socket nobody reads
-            gateway.on_tracks(tracks_at(time.time() - 0.1, many), time.time())
+            bus.on_tracks(tracks_at(time.time() - 0.1, many), time.time())
         conn = gateway.connections["hs1"]
         assert conn.paused
         deadline = time.monotonic() + 5.0
@@ -157,7 +157,7 @@ def test_a_peer_that_stops_reading_is_released_after_it_is_closed() -> None:
 def test_transforms_for_a_flood_of_unknown_headsets_are_not_all_kept() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
         for k in range(20):
-            gateway.on_transform(calibrated(f"fake{k}", RigidTransform.identity()))
+            bus.on_transform(calibrated(f"fake{k}", RigidTransform.identity()))
         assert len(gateway.headsets) == 5
 
     assert run_gateway(test, max_known_headsets=5).rejected("too_many_headsets") == 15
@@ -165,17 +165,17 @@ def test_transforms_for_a_flood_of_unknown_headsets_are_not_all_kept() -> None:
 
 def test_a_track_list_sent_again_by_the_idle_timer_leaves_the_turn_rates_alone() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = await _calibrated_client(gateway, port)
+        client = await _calibrated_client(bus, port)
         now = time.time()
         old = tracks_at(now - 0.2, [(5, (10.0, 0.0, 0.9), (-4.0, 0.0, 0.0))])
         new = tracks_at(now - 0.1, [(5, (9.6, 0.0, 0.9), (-4.0, -0.4, 0.0))])  # turning
-        gateway.on_tracks(old, time.time())
-        gateway.on_tracks(new, time.time())
-        before = dict(gateway.turn_rates._last)
+        bus.on_tracks(old, time.time())
+        bus.on_tracks(new, time.time())
+        before = dict(bus.stage.turn_rates._last)
         assert before[5][2] != 0.0
         await asyncio.sleep(0.3)  # the idle timer sends the last list again, twice or more
         assert client.stats.hazard_frames >= 4
-        assert gateway.turn_rates._last == before
+        assert bus.stage.turn_rates._last == before
         await client.close()
 
     run_gateway(test)

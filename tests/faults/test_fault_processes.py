@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from arcas.loopback import free_port
+from services import SERVICE_NAMES
 from services.tcp_gateway.client import HeadsetClient
 from shared.bus import BusSettings, open_bus
 from shared.topics import Topics
@@ -27,7 +28,7 @@ from tests.conftest import REPO, wait_until
 
 pytestmark = pytest.mark.slow
 
-SERVICES = ("lidar_ingest", "detector", "tracker", "calibration", "multi_headset_sync", "tcp_gateway")
+SERVICES = SERVICE_NAMES
 
 
 def children(parent: int) -> dict[str, int]:

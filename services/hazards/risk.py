@@ -16,7 +16,7 @@ horizontal plane, where people and vehicles meet. Definitions (the paper's where
   target in view gets its world-locked box; others ``none``.
 
 ``compute_batch`` does every headset × target pair of one track update in one pass of array
-operations: the gateway's cost per update is then nearly independent of the number of headsets.
+operations: the stage's cost per update is then nearly independent of the number of headsets.
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.schemas.hazards import CUES, RISKS
+
 STANDING_MPS = 0.2
 CLOSE_M = 3.0
-RISKS = ("low", "medium", "high")
-CUES = ("none", "box", "arrow")
 
 
 @dataclass(frozen=True)
@@ -236,7 +236,7 @@ class TurnRates:
 
 
 @dataclass(frozen=True)
-class HazardList:
+class HeadsetHazards:
     """One headset's hazards with the cue as names, for callers that want one headset at a time."""
 
     distance_m: np.ndarray
@@ -259,7 +259,7 @@ def compute(
     targets: Targets,
     cue: CueSettings,
     turn_rate: np.ndarray | None = None,
-) -> HazardList:
+) -> HeadsetHazards:
     cols = compute_batch(
         wearer_p[None],
         wearer_v[None],
@@ -272,7 +272,7 @@ def compute(
         None if turn_rate is None else np.asarray(turn_rate, dtype=np.float64)[None],
     )
     arrows = cols.cue[0] == 2
-    return HazardList(
+    return HeadsetHazards(
         cols.distance_m[0],
         cols.bearing_deg[0],
         cols.ttc_s[0],

@@ -1,0 +1,1 @@
+"""hazards: what each wearer is warned about, from tracks, headset poses and transforms (``core.py``)."""

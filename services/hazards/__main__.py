@@ -1,0 +1,5 @@
+import sys
+
+from services.hazards.service import main
+
+sys.exit(main())

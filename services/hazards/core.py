@@ -1,0 +1,354 @@
+"""The hazards stage, pure: what each wearer is warned about, for every headset at once.
+
+Tracks (site frame), headset poses (each in its own SLAM frame), calibration transforms (site ->
+headset), group transforms and teammates' shared poses in; per track update one ``SiteHazards``
+out: every headset's items in its own frame, right-handed z up, predicted to the time given. No
+bus, no sockets, no clock of its own: the caller passes the time, so the service, the tests and
+the evaluations run the same code. The math is ``risk.py``; this module decides who is a target
+of whom (calibrated headsets only, never the wearer's own track, a teammate once) and lays the
+rows out.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.hazards.risk import CueSettings, TurnRates, compute_batch
+from shared.alignment import RigidTransform
+from shared.schemas import (
+    HAZARD_ITEM_DTYPE,
+    FrameTransform,
+    GroupCommand,
+    HazardTarget,
+    HeadsetPose,
+    SharedPose,
+    SiteHazards,
+    Track,
+    TrackList,
+)
+
+TEAMMATE_SIZE_M = (0.5, 0.5, 1.8)
+VELOCITY_WINDOW_S = 0.2  # the wearer's velocity: over its last 0.2 s of poses
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class HazardConfig:
+    cue: CueSettings = field(default_factory=CueSettings)
+    teammate_dedup_m: float = 1.0  # a teammate this near a LiDAR target is that target
+    teammate_stale_s: float = 1.0
+    pose_stale_s: float = 1.0  # a headset without a pose this recent gets no rows
+    # LiDAR data older than this is never predicted forward: its items are left out, the list says stale
+    max_data_age_s: float = 0.4
+    max_headsets: int = 1024  # headsets remembered; the one heard from least recently goes first
+    max_teammates: int = 4096
+
+
+@dataclass
+class Wearer:
+    """What the stage knows of one headset, from the bus."""
+
+    headset_id: str
+    fov_deg: float = 106.0
+    site_to_headset: RigidTransform | None = None
+    ego_track_id: int | None = None
+    group: str | None = None
+    group_frame: str | None = None
+    member_to_group: RigidTransform | None = None
+    last_heard_s: float = 0.0
+    # The newest poses back to the newest one at least VELOCITY_WINDOW_S older: the wearer's velocity
+    # is the difference of the ends, read in O(1) per update.
+    poses: deque[tuple[float, Vec3, tuple[float, float, float, float]]] = field(
+        default_factory=lambda: deque(maxlen=256)
+    )
+
+    def add_pose(self, stamp: float, p: Vec3, q: tuple[float, float, float, float]) -> None:
+        poses = self.poses
+        poses.append((stamp, p, q))
+        while len(poses) > 2 and stamp - poses[1][0] >= VELOCITY_WINDOW_S:
+            poses.popleft()
+
+
+class HazardStage:
+    def __init__(self, config: HazardConfig | None = None) -> None:
+        self.config = config or HazardConfig()
+        self.wearers: dict[str, Wearer] = {}
+        self.teammates: dict[tuple[str, str], SharedPose] = {}
+        self.turn_rates = TurnRates()
+        # A teammate's heading rate, from its shared poses (a driver with a headset on a curve): each its
+        # own estimator, stepped once per update in which it sent a newer pose.
+        self.teammate_turns: dict[tuple[str, str], tuple[TurnRates, float, float]] = {}  # (est, stamp, rate)
+        self.last_tracks: TrackList | None = None
+        self.counters: Counter[str] = Counter()
+
+    # --- inputs -------------------------------------------------------------------------------------
+
+    def _wearer(self, headset_id: str) -> Wearer:
+        wearer = self.wearers.get(headset_id)
+        if wearer is None:
+            if len(self.wearers) >= self.config.max_headsets:
+                oldest = min(self.wearers.values(), key=lambda w: w.last_heard_s)
+                del self.wearers[oldest.headset_id]
+                self.counters["headsets_forgotten"] += 1
+            wearer = self.wearers[headset_id] = Wearer(headset_id)
+        return wearer
+
+    def on_pose(self, pose: HeadsetPose) -> None:
+        wearer = self._wearer(pose.headset_id)
+        wearer.fov_deg = pose.fov_deg
+        wearer.last_heard_s = max(wearer.last_heard_s, pose.stamp_s)
+        wearer.add_pose(pose.stamp_s, pose.position_m, pose.orientation_xyzw)
+
+    def on_transform(self, transform: FrameTransform) -> None:
+        """Calibration's site -> headset transform; only a calibrated (or drifting) one places targets."""
+        wearer = self._wearer(transform.headset_id)
+        if transform.status in ("calibrated", "drifting"):
+            wearer.site_to_headset = RigidTransform.from_quaternion(
+                transform.rotation_xyzw, transform.translation_m
+            )
+        elif transform.status in ("uncalibrated", "collecting"):
+            wearer.site_to_headset = None
+        quality = transform.quality
+        wearer.ego_track_id = quality.ego_track_id if quality is not None else None
+
+    def on_group_transform(self, transform: FrameTransform) -> None:
+        """multi_headset_sync's member -> group frame transform."""
+        wearer = self.wearers.get(transform.headset_id)
+        if wearer is None:
+            return
+        if transform.status in ("calibrated", "collecting"):
+            wearer.group_frame = transform.frame_id
+            wearer.member_to_group = RigidTransform.from_quaternion(
+                transform.rotation_xyzw, transform.translation_m
+            )
+        else:
+            wearer.member_to_group = None
+
+    def on_group_command(self, command: GroupCommand) -> None:
+        wearer = self._wearer(command.headset_id)
+        if command.action == "leave":
+            if wearer.group == command.group_id:
+                wearer.group = None
+        else:
+            wearer.group = command.group_id
+
+    def on_shared_pose(self, pose: SharedPose) -> None:
+        key = (pose.group_id, pose.headset_id)
+        if pose.needs_reanchor:
+            self.teammates.pop(key, None)
+            self.teammate_turns.pop(key, None)
+            return
+        if key not in self.teammates and len(self.teammates) >= self.config.max_teammates:
+            oldest = next(iter(self.teammates))  # the first heard of: memory stays bounded
+            self.teammates.pop(oldest)
+            self.teammate_turns.pop(oldest, None)
+        self.teammates[key] = pose
+
+    def place(
+        self,
+        headset_id: str,
+        t: float,
+        position: Vec3,
+        velocity: Vec3,
+        yaw_rad: float,
+        fov_deg: float = 106.0,
+    ) -> None:
+        """A wearer whose motion is known (a simulation, an evaluation): its poses become two, 0.2 s
+        apart, that give exactly ``velocity``, facing ``yaw_rad``."""
+        wearer = self._wearer(headset_id)
+        wearer.fov_deg = fov_deg
+        wearer.last_heard_s = t
+        wearer.poses.clear()
+        q = (0.0, 0.0, float(np.sin(yaw_rad / 2)), float(np.cos(yaw_rad / 2)))
+        back = tuple(p - v * VELOCITY_WINDOW_S for p, v in zip(position, velocity, strict=True))
+        wearer.add_pose(t - VELOCITY_WINDOW_S, back, q)  # type: ignore[arg-type]
+        wearer.add_pose(t, position, q)
+
+    # --- one update ---------------------------------------------------------------------------------
+
+    def update(self, tracks: TrackList | None, now: float, idle: bool = False) -> SiteHazards | None:
+        """Every headset's hazards from ``tracks`` (None: the last ones) predicted to ``now``; None when no
+        headset has a fresh pose. ``idle``: the same tracks again (teammates, stale), turn rates kept."""
+        if tracks is None:
+            tracks = self.last_tracks or TrackList(stamp_s=0.0, frame_id="site", tracks=[])
+        else:
+            self.last_tracks = tracks
+        # Tracks are predicted to ``now``, but never from data older than max_data_age_s: a late or
+        # mis-stamped revolution would put people metres from where they are.
+        data_age_s = now - tracks.stamp_s if tracks.stamp_s > 0 else None
+        limit = self.config.max_data_age_s
+        stale = data_age_s is None or not -limit <= data_age_s <= limit
+        if stale and not idle and data_age_s is not None:
+            self.counters["stale_track_lists"] += 1
+        live: list[tuple[Wearer, tuple[Vec3, Vec3, Vec3]]] = []
+        for wearer in self.wearers.values():
+            motion = self._motion(wearer, now)
+            if motion is not None:
+                live.append((wearer, motion))
+        # A tentative track is one or two hits of maybe nothing, with no velocity yet: not a hazard.
+        targets = [] if stale else [tr for tr in tracks.tracks if tr.state != "tentative"]
+        rates = self._turn_rates(tracks, targets, idle)
+        if not live:
+            return None
+        n = len(targets)
+        site_p = np.array([tr.position_m for tr in targets], dtype=np.float64).reshape(n, 3)
+        site_v = np.array([tr.velocity_mps for tr in targets], dtype=np.float64).reshape(n, 3)
+        site_p = site_p + site_v * (now - tracks.stamp_s)  # predicted to now
+        site_yaw = np.array([tr.box.yaw_rad for tr in targets], dtype=np.float64)
+
+        h_count = len(live)
+        rotations = np.empty((h_count, 3, 3))
+        translations = np.zeros((h_count, 3))
+        calibrated = np.zeros(h_count, dtype=bool)
+        ego = np.full(h_count, -1)
+        for h, (wearer, _) in enumerate(live):
+            if wearer.site_to_headset is not None:
+                rotations[h] = wearer.site_to_headset.rotation
+                translations[h] = wearer.site_to_headset.translation
+                calibrated[h] = True
+                ego[h] = -1 if wearer.ego_track_id is None else wearer.ego_track_id
+            else:
+                rotations[h] = np.eye(3)
+        wearer_p = np.array([m[0] for _, m in live])
+        wearer_v = np.array([m[1] for _, m in live])
+        forward = np.array([m[2] for _, m in live])
+        team_rates = self._teammate_rates(now)
+        teams = [self._teammates_for(wearer, now, team_rates) for wearer, _ in live]
+        m_count = n + max((len(t) for t in teams), default=0)
+        turn = np.zeros((h_count, m_count))
+        turn[:, :n] = rates[None, :]
+        p = np.zeros((h_count, m_count, 3))
+        v = np.zeros((h_count, m_count, 3))
+        yaw = np.zeros((h_count, m_count))
+        valid = np.zeros((h_count, m_count), dtype=bool)
+        if n:
+            p[:, :n] = np.einsum("hij,nj->hni", rotations, site_p) + translations[:, None, :]
+            v[:, :n] = np.einsum("hij,nj->hni", rotations, site_v)
+            yaw[:, :n] = site_yaw[None] + np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])[:, None]
+            track_ids = np.array([tr.track_id for tr in targets])
+            # The wearer's own track is left out by id, and by place while its id is not known.
+            off_wearer = np.hypot(p[:, :n, 0] - wearer_p[:, :1], p[:, :n, 1] - wearer_p[:, 1:2]) > 0.5
+            valid[:, :n] = calibrated[:, None] & (track_ids[None] != ego[:, None]) & off_wearer
+        table = [
+            HazardTarget.model_construct(id=tr.track_id, source="lidar", object_class=tr.object_class)
+            for tr in targets
+        ]
+        which = np.zeros((h_count, m_count), dtype=np.int32)
+        which[:, :n] = np.arange(n)
+        teammate_rows: dict[str, int] = {}
+        for h, team in enumerate(teams):
+            for k, (hid, tp, tv, rate) in enumerate(team):
+                lidar = p[h, :n][valid[h, :n]]
+                if len(lidar) and np.hypot(*(lidar[:, :2] - tp[:2]).T).min() < self.config.teammate_dedup_m:
+                    continue  # already a LiDAR target: one item per person
+                p[h, n + k] = tp
+                v[h, n + k] = tv
+                valid[h, n + k] = True
+                yaw[h, n + k] = np.arctan2(tv[1], tv[0])
+                turn[h, n + k] = rate
+                if hid not in teammate_rows:
+                    teammate_rows[hid] = len(table)
+                    table.append(
+                        HazardTarget.model_construct(id=hid, source="teammate", object_class="pedestrian")
+                    )
+                which[h, n + k] = teammate_rows[hid]
+        fov = np.array([wearer.fov_deg for wearer, _ in live])
+        cue = self.config.cue
+        cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
+
+        items = np.zeros(int(valid.sum()), dtype=HAZARD_ITEM_DTYPE)
+        items["target"] = which[valid]
+        for k, name in enumerate(("x", "y", "z")):
+            items[name] = p[..., k][valid]
+            items["v" + name] = v[..., k][valid]
+            items["eip_" + name] = cols.eip[..., k][valid]
+        sizes = np.array([*(tr.box.size_m for tr in targets), TEAMMATE_SIZE_M], dtype=np.float64).reshape(
+            n + 1, 3
+        )
+        size_of = np.full((h_count, m_count), n)
+        size_of[:, :n] = np.arange(n)
+        for k, name in enumerate(("length", "width", "height")):
+            items[name] = sizes[size_of[valid], k]
+        items["yaw"] = yaw[valid]
+        for name in ("distance_m", "bearing_deg", "ttc_s", "ttc_other_s", "closest_dist_m", "closest_t_s"):
+            items[name] = getattr(cols, name)[valid]
+        items["risk"] = cols.risk[valid]
+        items["cue"] = cols.cue[valid]
+        items["side_right"] = cols.side_right[valid]
+        items["vertical_up"] = cols.vertical_up[valid]
+        return SiteHazards.model_construct(
+            stamp_s=now,
+            frame_id="site",
+            track_stamp_s=tracks.stamp_s,
+            data_age_s=data_age_s,
+            stale=stale,
+            idle=idle,
+            headset_ids=[wearer.headset_id for wearer, _ in live],
+            counts=valid.sum(axis=1).astype(np.int32),
+            targets=table,
+            items=items,
+        )
+
+    def _turn_rates(self, tracks: TrackList, targets: list[Track], idle: bool) -> np.ndarray:
+        """Each target's turn rate; a new track list updates them even when no headset listens."""
+        if not targets:
+            return np.zeros(0)
+        ids: list[object] = [tr.track_id for tr in targets]
+        if idle:
+            return self.turn_rates.current(ids)
+        velocities = np.array([tr.velocity_mps for tr in targets], dtype=np.float64)
+        ages = np.array([tr.age_s for tr in targets])
+        return self.turn_rates.update(ids, tracks.stamp_s, velocities, ages)
+
+    def _motion(self, wearer: Wearer, t: float) -> tuple[Vec3, Vec3, Vec3] | None:
+        """Wearer position (predicted to ``t``), velocity over the last 0.2 s, and forward axis."""
+        poses = wearer.poses
+        if not poses or t - poses[-1][0] > self.config.pose_stale_s:
+            return None
+        t1, p1, q1 = poses[-1]
+        t0, p0, _ = poses[0]
+        vx = vy = vz = 0.0
+        if t1 - t0 > 0.05:
+            dt = t1 - t0
+            vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
+        x, y, z, w = q1
+        ahead = t - t1
+        return (
+            (p1[0] + vx * ahead, p1[1] + vy * ahead, p1[2] + vz * ahead),
+            (vx, vy, vz),
+            (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)),
+        )
+
+    def _teammate_rates(self, now: float) -> dict[tuple[str, str], float]:
+        """Each fresh teammate's turn rate, stepped with each newer shared pose (the group frame's z is
+        up, so the rate is the same in every member's frame)."""
+        out = {}
+        for key, pose in self.teammates.items():
+            if now - pose.stamp_s > self.config.teammate_stale_s:
+                continue
+            estimator, stamp, rate = self.teammate_turns.get(key) or (TurnRates(), -np.inf, 0.0)
+            if pose.stamp_s > stamp:
+                rate = float(estimator.update([key], pose.stamp_s, np.array([pose.velocity_mps]))[0])
+                self.teammate_turns[key] = (estimator, pose.stamp_s, rate)
+            out[key] = rate
+        return out
+
+    def _teammates_for(
+        self, wearer: Wearer, t: float, rates: dict[tuple[str, str], float]
+    ) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
+        if wearer.group is None or wearer.member_to_group is None:
+            return []
+        to_me = wearer.member_to_group.inverse()
+        out = []
+        for (group, hid), pose in self.teammates.items():
+            if group != wearer.group or hid == wearer.headset_id or pose.frame_id != wearer.group_frame:
+                continue
+            if (group, hid) not in rates:
+                continue  # stale
+            v = np.array(pose.velocity_mps)
+            p = np.array(pose.position_m) + v * (t - pose.stamp_s)
+            out.append((hid, to_me.apply(p), to_me.rotate(v), rates[(group, hid)]))
+        return out

@@ -1,0 +1,106 @@
+"""Bus adapter of the hazards stage: tracks, poses, transforms and shared poses in, hazards out.
+
+One ``SiteHazards`` per track update on ``arcas/<site>/hazards`` (what gateways read: one message
+whatever the number of headsets), and, for each headset some subscriber listens to (Zenoh's matching
+status), its ``HazardList`` on ``arcas/<site>/headsets/<id>/hazards``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+from services.hazards.core import HazardStage
+from services.hazards.settings import HazardsSettings
+from shared.bus import RawSample
+from shared.schemas import (
+    FrameTransform,
+    GroupCommand,
+    HazardList,
+    HeadsetPose,
+    SharedPose,
+    SiteHazards,
+    TrackList,
+    hazard_list,
+)
+from shared.service import Handler, ServiceContext, main_for
+from shared.service.inputs import typed
+from shared.service.timings import Timings
+
+NAME = "hazards"
+
+
+def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
+    topics = ctx.bus.topics
+    settings = ctx.settings
+    stage = HazardStage(settings.core())
+    site_out = ctx.bus.publisher(topics.hazards(), SiteHazards, priority="interactive_high", express=True)
+    per_headset = ctx.bus.publishers(topics.headset_hazards, HazardList, priority="interactive_high")
+    latency_ms = Timings()  # track list on the bus -> its hazards published
+    update_ms = Timings()
+    last_tracks_s = [0.0]
+
+    def publish(hazards: SiteHazards | None) -> None:
+        if hazards is None:
+            return
+        site_out.put(hazards)
+        ctx.board.count("idle_updates_published" if hazards.idle else "updates_published")
+        if not settings.per_headset_topics:
+            return
+        for headset_id in hazards.headset_ids:
+            if headset_id not in per_headset and len(per_headset) >= settings.max_headsets:
+                ctx.board.count("per_headset_topics_full")
+                continue
+            publisher = per_headset.get((headset_id,))
+            if publisher.has_subscribers():  # built only for someone who listens
+                publisher.put(hazard_list(hazards, headset_id))
+                ctx.board.count("headset_lists_published")
+
+    def on_tracks(tracks: TrackList, sample: RawSample) -> None:
+        started = time.perf_counter()
+        now = time.time()
+        last_tracks_s[0] = now
+        hazards = stage.update(tracks, now)
+        update_ms.add((time.perf_counter() - started) * 1e3)
+        publish(hazards)
+        if hazards is not None:
+            latency_ms.add((time.time() - sample.received_s) * 1e3)
+
+    def idle() -> None:
+        now = time.time()
+        if now - last_tracks_s[0] > settings.idle_after_s:
+            publish(stage.update(None, now, idle=True))
+
+    def state() -> dict[str, object]:
+        return {
+            "headsets": len(stage.wearers),
+            "headsets_calibrated": sum(w.site_to_headset is not None for w in stage.wearers.values()),
+            "bus_to_published_ms": latency_ms.summary(),
+            "update_ms": update_ms.summary(),
+            "core": dict(stage.counters),
+        }
+
+    ctx.board.add_state_provider(state)
+    ctx.every(1.0 / settings.idle_hz, idle)
+    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=4, accepts=TrackList)
+    poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=1024, accepts=HeadsetPose)
+    transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64, accepts=FrameTransform)
+    group_transforms = ctx.bus.subscribe(
+        topics.group_transform("*", "*"), ctx.inbox, depth=64, accepts=FrameTransform
+    )
+    commands = ctx.bus.subscribe(topics.group_command("*", "*"), ctx.inbox, depth=64, accepts=GroupCommand)
+    shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512, accepts=SharedPose)
+    return {
+        tracks: typed(ctx, TrackList, "track_lists_received", on_tracks),
+        poses: typed(ctx, HeadsetPose, "poses_received", lambda m, s: stage.on_pose(m)),
+        transforms: typed(ctx, FrameTransform, "transforms_received", lambda m, s: stage.on_transform(m)),
+        group_transforms: typed(
+            ctx, FrameTransform, "group_transforms_received", lambda m, s: stage.on_group_transform(m)
+        ),
+        commands: typed(ctx, GroupCommand, "group_commands_received", lambda m, s: stage.on_group_command(m)),
+        shared: typed(ctx, SharedPose, "shared_poses_received", lambda m, s: stage.on_shared_pose(m)),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return main_for(NAME, HazardsSettings, setup, argv)
