@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import signal
 import threading
 import time
 
+import msgpack
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -133,14 +135,13 @@ def test_the_stage_forgets_the_headset_heard_from_least_recently_when_full() -> 
     targets=st.integers(0, 8),
     seed=st.integers(0, 2**31),
     convention=st.sampled_from(["rh_zup", "unity"]),
+    one_by_one=st.booleans(),
 )
 def test_the_gateways_frame_is_the_stages_list_predicted_to_the_send_time(
-    headsets: int, targets: int, seed: int, convention: str
+    headsets: int, targets: int, seed: int, convention: str, one_by_one: bool
 ) -> None:
     """Whatever the scene: each headset's hazards frame carries exactly its HazardList's items, in
     its convention, positions moved on by the velocity over the time between list and frame."""
-    import msgpack
-
     from services.tcp_gateway import conventions
 
     rng = np.random.default_rng(seed)
@@ -159,15 +160,8 @@ def test_the_gateways_frame_is_the_stages_list_predicted_to_the_send_time(
     assert hazards is not None
     hazards = decode(encode(hazards), SiteHazards)
 
-    gateway = Gateway(GatewayConfig(), NoBus(), StatusBoard("tcp_gateway", "t"))
-    sinks = {}
-    for h in range(headsets):
-        conn = Connection(sinks.setdefault(f"h{h}", Sink(keep=True)), gateway.config)  # type: ignore[arg-type]
-        conn.state = HeadsetState(f"h{h}", convention=convention)  # type: ignore[arg-type]
-        gateway.connections[f"h{h}"] = conn
-    gateway.on_hazards(hazards, now)
-    for hid, sink in sinks.items():
-        (raw,) = sink.frames or []
+    sent = frames_of(hazards, [convention] * headsets, pack_one_by_one_up_to=10**6 if one_by_one else 0)
+    for hid, raw in sent.items():
         frame = msgpack.unpackb(raw[4:])
         expected = hazard_list(hazards, hid)
         assert frame["track_stamp"] == expected.track_stamp_s and frame["stale"] == expected.stale
@@ -194,6 +188,74 @@ def test_the_gateways_frame_is_the_stages_list_predicted_to_the_send_time(
             if eip is not None:
                 assert np.allclose(conventions.point_to_rh(convention, eip), want.eip, atol=1e-9)  # type: ignore[arg-type]
             assert labels == [want.risk, want.cue, want.side, want.vertical]
+
+
+def frames_of(
+    hazards: SiteHazards, conventions: list[str], at: float | None = None, **config: object
+) -> dict:
+    """The hazards frame each headset ``h<k>`` (in ``conventions[k]``) gets from a gateway; at time ``at``."""
+    from unittest import mock
+
+    gateway = Gateway(GatewayConfig(**config), NoBus(), StatusBoard("tcp_gateway", "t"))  # type: ignore[arg-type]
+    sinks = {}
+    for h, convention in enumerate(conventions):
+        conn = Connection(sinks.setdefault(f"h{h}", Sink(keep=True)), gateway.config)  # type: ignore[arg-type]
+        conn.state = HeadsetState(f"h{h}", convention=convention)  # type: ignore[arg-type]
+        gateway.connections[f"h{h}"] = conn
+    with (
+        mock.patch("services.tcp_gateway.server.time.time", return_value=at)
+        if at
+        else contextlib.nullcontext()
+    ):
+        gateway.on_hazards(hazards, hazards.stamp_s)
+    return {hid: (sink.frames or [b""])[0] for hid, sink in sinks.items()}
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    headsets=st.integers(1, 5),
+    targets=st.integers(0, 12),
+    seed=st.integers(0, 2**31),
+    late_s=st.sampled_from([0.01, 0.6]),
+)
+def test_items_packed_one_by_one_are_the_bytes_of_the_array_pass(
+    headsets: int, targets: int, seed: int, late_s: float
+) -> None:
+    """The gateway packs a few items one by one and many in one array pass: the same bytes either way,
+    for every convention and teammate, fresh or too old to send (stale)."""
+    rng = np.random.default_rng(seed)
+    now = time.time()
+    stage = HazardStage()
+    for h in range(headsets):
+        walking(stage, f"h{h}", now, tuple(rng.uniform(-5, 5, 2)), tuple(rng.uniform(-1.5, 1.5, 2)))  # type: ignore[arg-type]
+        stage.on_transform(
+            calibrated(f"h{h}", RigidTransform.from_yaw(float(rng.uniform(-3, 3)), [1.0, 2.0, 0.0]))
+        )
+        stage.on_group_command(
+            GroupCommand(stamp_s=now, frame_id="g", group_id="g", headset_id=f"h{h}", action="join")
+        )
+        stage.on_group_transform(
+            calibrated(f"h{h}", RigidTransform.identity()).model_copy(
+                update={"frame_id": "site", "group_id": "g"}
+            )
+        )
+        stage.on_shared_pose(
+            SharedPose(
+                stamp_s=now, frame_id="site", group_id="g", headset_id=f"h{h}",
+                position_m=(*rng.uniform(-9, 9, 2), 1.6), orientation_xyzw=(0, 0, 0, 1),
+                velocity_mps=(*rng.uniform(-2, 2, 2), 0.0),
+            )
+        )  # fmt: skip
+    tracks = tracks_at(
+        now, [(k, (*rng.uniform(-15, 15, 2), 0.9), (*rng.uniform(-5, 5, 2), 0.0)) for k in range(targets)]
+    )  # type: ignore[misc]
+    hazards = decode(encode(stage.update(tracks, now)), SiteHazards)  # type: ignore[arg-type]
+    kinds = [("unity", "rh_zup")[int(k)] for k in rng.integers(0, 2, headsets)]
+    one = frames_of(hazards, kinds, now + late_s, pack_one_by_one_up_to=10**6)
+    many = frames_of(hazards, kinds, now + late_s, pack_one_by_one_up_to=0)
+    assert one == many
+    if late_s > 0.4:
+        assert all(msgpack.unpackb(f[4:])["stale"] for f in one.values())
 
 
 def test_the_zenoh_cli_codec_decodes_both_hazard_messages() -> None:
@@ -323,3 +385,35 @@ def test_a_forged_site_list_that_would_index_out_of_range_is_refused(forged: dic
     with pytest.raises(SchemaError) as refused:
         decode(encode(bad), SiteHazards)
     assert refused.value.reason == "invalid_fields"
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    headsets=st.integers(1, 4),
+    targets=st.integers(0, 9),
+    seed=st.integers(0, 2**31),
+    arrow_ttc_s=st.sampled_from([None, 4.0]),
+)
+def test_the_compiled_pairs_are_the_array_definitions_bit_for_bit(
+    headsets: int, targets: int, seed: int, arrow_ttc_s: float | None
+) -> None:
+    """The stage runs a compiled loop; the array code is the reference: every field identical, standing
+    and walking wearers, still and moving targets, turning ones along their arcs."""
+    from services.hazards.risk import compute_batch, compute_batch_numpy
+
+    rng = np.random.default_rng(seed)
+    shape = (headsets, targets)
+    args = (
+        rng.normal(0, 5, (headsets, 3)),
+        rng.normal(0, 1, (headsets, 3)) * rng.integers(0, 2, (headsets, 1)),  # some stand
+        rng.normal(0, 1, (headsets, 3)),
+        rng.normal(0, 10, (*shape, 3)),
+        rng.normal(0, 3, (*shape, 3)) * rng.integers(0, 2, (*shape, 1)),  # some still
+        rng.uniform(60, 180, headsets),
+        3.0,
+        arrow_ttc_s,
+        rng.normal(0, 0.4, shape) * rng.integers(0, 2, shape),  # some turn
+    )
+    compiled, reference = compute_batch(*args), compute_batch_numpy(*args)
+    for name in reference.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(compiled, name), getattr(reference, name), err_msg=name)

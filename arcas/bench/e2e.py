@@ -236,7 +236,10 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
 
             measure_from = time.time() + 6.0
             asyncio.run(headset_and_relay())
-            status = {s: bus.get_json(topics.status(s, "e2e"), 2.0) for s in ("lidar_ingest", "detector")}
+            status = {
+                s: bus.get_json(topics.status(s, "e2e"), 2.0)
+                for s in ("lidar_ingest", "detector", "hazards", "tcp_gateway")
+            }
             for sub in subs:
                 sub.undeclare()
             relay.join(20)
@@ -315,7 +318,21 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
             ).values()
         ),
         "incomplete_revolutions": ingest_state.get("vlp16", {}).get("incomplete_revolutions"),
+        # inside the last two stages, as each service times itself (ms): the hazards stage's update and
+        # its bus arrival -> published; the gateway's bus arrival -> frame written
+        "hazards_before_update_ms": _state(status, "hazards").get("before_update_ms"),
+        "hazards_update_ms": _state(status, "hazards").get("update_ms"),
+        "hazards_publish_ms": _state(status, "hazards").get("publish_ms"),
+        "hazards_bus_to_published_ms": _state(status, "hazards").get("bus_to_published_ms"),
+        "gateway_bus_to_socket_ms": _state(status, "tcp_gateway").get("hazard_latency_ms"),
+        "gateway_bus_to_broadcast_ms": _state(status, "tcp_gateway").get("bus_to_broadcast_ms"),
+        "gateway_broadcast_ms": _state(status, "tcp_gateway").get("broadcast_ms"),
     }
+
+
+def _state(status: dict[str, list[tuple[str, dict]]], service: str) -> dict:
+    replies = status.get(service) or []
+    return replies[0][1].get("state", {}) if replies else {}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,20 +15,26 @@ horizontal plane, where people and vehicles meet. Definitions (the paper's where
   else down); optionally also an out-of-view target beyond 3 m whose TTC is under a threshold. A
   target in view gets its world-locked box; others ``none``.
 
-``compute_batch`` does every headset × target pair of one track update in one pass of array
-operations: the stage's cost per update is then nearly independent of the number of headsets.
+``compute_batch`` does every headset × target pair of one track update in one compiled loop
+(numba); ``compute_batch_numpy`` is the same definitions as array operations, the reference the
+tests hold the loop to. A stage's update is on the wearer's latency path: with one headset and five
+targets the array operations cost about 0.14 ms of fixed overhead, the loop a few microseconds.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from shared.schemas.hazards import CUES, RISKS
 
 STANDING_MPS = 0.2
 CLOSE_M = 3.0
+MIN_TURN_RAD_S = 0.05
+ARC_TIMES_S = np.linspace(0.0, 6.0, 49)  # the risk horizon, every 0.125 s
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,129 @@ def compute_batch(
 ) -> HazardColumns:
     """wearer_p, wearer_v, forward (H, 3); targets p, v (H, M, 3); fov_deg (H,); turn_rate (H, M)
     rad/s of each target's heading (a vehicle on a curve), zero when not given."""
+    h_count, m_count = p.shape[:2]
+    f8 = np.float64
+    turn = np.zeros((h_count, m_count)) if turn_rate is None else np.ascontiguousarray(turn_rate, f8)
+    # The transcendental functions stay numpy's (its SIMD arctan2, sin and cos differ from libm's in the
+    # last bit): the bearing, and the arcs of turning targets, come from the reference code itself.
+    rx, ry = p[:, :, 0] - wearer_p[:, 0:1], p[:, :, 1] - wearer_p[:, 1:2]
+    fx, fy = forward[:, 0:1], forward[:, 1:2]
+    theta = np.ascontiguousarray(-np.degrees(np.arctan2(fx * ry - fy * rx, fx * rx + fy * ry)), f8)
+    arc = np.zeros((2, h_count, m_count))
+    if np.any(np.abs(turn) > MIN_TURN_RAD_S):
+        vx, vy = v[:, :, 0], v[:, :, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            arc[0], arc[1] = _closest_on_arc(rx, ry, wearer_v[:, 0:1], wearer_v[:, 1:2], vx, vy, turn)
+    out = np.empty((8, h_count, m_count))
+    eip = np.empty((h_count, m_count, 3))
+    codes = np.empty((4, h_count, m_count), np.int64)
+    _pairs(
+        np.ascontiguousarray(wearer_p, f8).reshape(h_count, 3),
+        np.ascontiguousarray(wearer_v, f8).reshape(h_count, 3),
+        np.ascontiguousarray(forward, f8).reshape(h_count, 3),
+        np.ascontiguousarray(p, f8).reshape(h_count, m_count, 3),
+        np.ascontiguousarray(v, f8).reshape(h_count, m_count, 3),
+        np.ascontiguousarray(fov_deg, f8).reshape(h_count),
+        float(close_m),
+        math.nan if arrow_ttc_s is None else float(arrow_ttc_s),
+        turn,
+        theta,
+        arc,
+        out,
+        eip,
+        codes,
+    )
+    distance, theta, ttc, ttc_other, closest, t_star = out[:6]
+    risk, cue, right, up = codes
+    return HazardColumns(
+        distance, theta, ttc, ttc_other, eip, closest, t_star, risk, cue, right.astype(bool), up.astype(bool)
+    )
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pairs(
+    wp, wv, fw, p, v, fov, close_m, arrow_ttc_s, turn, bearing, arc, out, eip, codes
+):  # pragma: no cover
+    """compute_batch_numpy's definitions, one pair at a time (the same operations in the same order), with
+    the bearing and the turning targets' arcs given."""
+    nan = np.nan
+    standing2 = STANDING_MPS * STANDING_MPS
+    for h in range(p.shape[0]):
+        wx, wy, wz = wp[h, 0], wp[h, 1], wp[h, 2]
+        ux, uy = wv[h, 0], wv[h, 1]
+        walking = np.hypot(ux, uy) >= STANDING_MPS
+        half = fov[h] / 2.0
+        for m in range(p.shape[1]):
+            px, py = p[h, m, 0], p[h, m, 1]
+            vx, vy = v[h, m, 0], v[h, m, 1]
+            rx, ry = px - wx, py - wy
+            distance = np.hypot(rx, ry)
+            theta = bearing[h, m]
+            det = -ux * vy + uy * vx
+            s = (-rx * vy + ry * vx) / det
+            u = (ux * ry - uy * rx) / det
+            crossing = (abs(det) > 1e-6) and (s >= 0) and (u >= 0)
+            speed2 = vx * vx + vy * vy
+            u_near = -(rx * vx + ry * vy) / speed2
+            nearest = (speed2 > standing2) and (u_near >= 0)
+            ttc = s if (walking and crossing) else nan
+            if walking:
+                ttc_other = u if crossing else nan
+                ex, ey = wx + s * ux, wy + s * uy
+            else:
+                ttc_other = u_near if nearest else nan
+                ex, ey = px + u_near * vx, py + u_near * vy
+            if np.isnan(ttc_other):
+                eip[h, m, 0] = eip[h, m, 1] = eip[h, m, 2] = nan
+            else:
+                eip[h, m, 0], eip[h, m, 1], eip[h, m, 2] = ex, ey, wz
+            wrx, wry = vx - ux, vy - uy
+            w2 = wrx * wrx + wry * wry
+            t_star = -(rx * wrx + ry * wry) / w2 if w2 > 1e-9 else 0.0
+            t_star = max(t_star, 0.0)
+            closest = np.hypot(rx + wrx * t_star, ry + wry * t_star)
+            if abs(turn[h, m]) > MIN_TURN_RAD_S:  # a turning target: along its constant-turn-rate arc
+                closest, t_star = arc[0, h, m], arc[1, h, m]
+            if closest <= 1.5 and t_star <= 3.0:
+                risk = 2
+            elif closest <= 3.0 and t_star <= 6.0:
+                risk = 1
+            else:
+                risk = 0
+            abs_theta = abs(theta)
+            out_of_view = abs_theta > half
+            active = distance <= close_m and out_of_view
+            if not np.isnan(arrow_ttc_s):
+                soonest = np.fmin(ttc, ttc_other)
+                active = active or (out_of_view and soonest < arrow_ttc_s)
+            out[0, h, m], out[1, h, m], out[2, h, m], out[3, h, m] = distance, theta, ttc, ttc_other
+            out[4, h, m], out[5, h, m] = closest, t_star
+            codes[0, h, m] = risk
+            codes[1, h, m] = 2 if active else (0 if out_of_view else 1)
+            codes[2, h, m] = theta > 0
+            codes[3, h, m] = abs_theta < 180.0 - half
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the loop now, not on the first track list a wearer waits for."""
+    one = np.zeros((1, 1, 3))
+    compute_batch(
+        np.zeros((1, 3)), np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), one, one, np.array([106.0])
+    )
+
+
+def compute_batch_numpy(
+    wearer_p: np.ndarray,
+    wearer_v: np.ndarray,
+    forward: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    fov_deg: np.ndarray,
+    close_m: float = CLOSE_M,
+    arrow_ttc_s: float | None = 4.0,
+    turn_rate: np.ndarray | None = None,
+) -> HazardColumns:
+    """``compute_batch`` as array operations: the reference definitions."""
     with np.errstate(divide="ignore", invalid="ignore"):  # undefined cases become NaN, then masks
         return _compute_batch(wearer_p, wearer_v, forward, p, v, fov_deg, close_m, arrow_ttc_s, turn_rate)
 
@@ -159,10 +288,6 @@ def _compute_batch(
     return HazardColumns(
         distance, theta, ttc, ttc_other, eip, closest, t_star, risk, cue, theta > 0, abs_theta < 180.0 - half
     )
-
-
-MIN_TURN_RAD_S = 0.05
-ARC_TIMES_S = np.linspace(0.0, 6.0, 49)  # the risk horizon, every 0.125 s
 
 
 def _closest_on_arc(

@@ -7,9 +7,12 @@ status), its ``HazardList`` on ``arcas/<site>/headsets/<id>/hazards``.
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
+from services.hazards import risk
 from services.hazards.core import HazardStage
 from services.hazards.settings import HazardsSettings
 from shared.bus import RawSample
@@ -34,11 +37,17 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
     topics = ctx.bus.topics
     settings = ctx.settings
     stage = HazardStage(settings.core())
+    risk.warm_up()
     site_out = ctx.bus.publisher(topics.hazards(), SiteHazards, priority="interactive_high", express=True)
     per_headset = ctx.bus.publishers(topics.headset_hazards, HazardList, priority="interactive_high")
     latency_ms = Timings()  # track list on the bus -> its hazards published
     update_ms = Timings()
+    before_update_ms = Timings()  # bus arrival -> the update starts: decoding and the lock
+    publish_ms = Timings()
     last_tracks_s = [0.0]
+    # Track lists are handled on the Zenoh thread that delivers them (no hop to the service loop, which
+    # handles everything else): the stage is shared under this lock.
+    lock = threading.Lock()
 
     def publish(hazards: SiteHazards | None) -> None:
         if hazards is None:
@@ -57,19 +66,31 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
                 ctx.board.count("headset_lists_published")
 
     def on_tracks(tracks: TrackList, sample: RawSample) -> None:
-        started = time.perf_counter()
-        now = time.time()
-        last_tracks_s[0] = now
-        hazards = stage.update(tracks, now)
-        update_ms.add((time.perf_counter() - started) * 1e3)
-        publish(hazards)
+        with lock:
+            started = time.perf_counter()
+            now = time.time()
+            before_update_ms.add((now - sample.received_s) * 1e3)
+            last_tracks_s[0] = now
+            hazards = stage.update(tracks, now)
+            updated = time.perf_counter()
+            update_ms.add((updated - started) * 1e3)
+            publish(hazards)
+            publish_ms.add((time.perf_counter() - updated) * 1e3)
         if hazards is not None:
             latency_ms.add((time.time() - sample.received_s) * 1e3)
 
     def idle() -> None:
-        now = time.time()
-        if now - last_tracks_s[0] > settings.idle_after_s:
-            publish(stage.update(None, now, idle=True))
+        with lock:
+            now = time.time()
+            if now - last_tracks_s[0] > settings.idle_after_s:
+                publish(stage.update(None, now, idle=True))
+
+    def locked(fn: Callable[[Any], None]) -> Callable[[Any, RawSample], None]:
+        def call(message: Any, sample: RawSample) -> None:
+            with lock:
+                fn(message)
+
+        return call
 
     def state() -> dict[str, object]:
         return {
@@ -77,12 +98,14 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
             "headsets_calibrated": sum(w.site_to_headset is not None for w in stage.wearers.values()),
             "bus_to_published_ms": latency_ms.summary(),
             "update_ms": update_ms.summary(),
+            "before_update_ms": before_update_ms.summary(),
+            "publish_ms": publish_ms.summary(),
             "core": dict(stage.counters),
         }
 
     ctx.board.add_state_provider(state)
     ctx.every(1.0 / settings.idle_hz, idle)
-    tracks = ctx.bus.subscribe(topics.tracks(), ctx.inbox, depth=4, accepts=TrackList)
+    ctx.direct(topics.tracks(), TrackList, "track_lists_received", on_tracks)
     poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=1024, accepts=HeadsetPose)
     transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64, accepts=FrameTransform)
     group_transforms = ctx.bus.subscribe(
@@ -91,14 +114,13 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
     commands = ctx.bus.subscribe(topics.group_command("*", "*"), ctx.inbox, depth=64, accepts=GroupCommand)
     shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512, accepts=SharedPose)
     return {
-        tracks: typed(ctx, TrackList, "track_lists_received", on_tracks),
-        poses: typed(ctx, HeadsetPose, "poses_received", lambda m, s: stage.on_pose(m)),
-        transforms: typed(ctx, FrameTransform, "transforms_received", lambda m, s: stage.on_transform(m)),
+        poses: typed(ctx, HeadsetPose, "poses_received", locked(stage.on_pose)),
+        transforms: typed(ctx, FrameTransform, "transforms_received", locked(stage.on_transform)),
         group_transforms: typed(
-            ctx, FrameTransform, "group_transforms_received", lambda m, s: stage.on_group_transform(m)
+            ctx, FrameTransform, "group_transforms_received", locked(stage.on_group_transform)
         ),
-        commands: typed(ctx, GroupCommand, "group_commands_received", lambda m, s: stage.on_group_command(m)),
-        shared: typed(ctx, SharedPose, "shared_poses_received", lambda m, s: stage.on_shared_pose(m)),
+        commands: typed(ctx, GroupCommand, "group_commands_received", locked(stage.on_group_command)),
+        shared: typed(ctx, SharedPose, "shared_poses_received", locked(stage.on_shared_pose)),
     }
 
 

@@ -56,7 +56,7 @@ from shared.schemas import (
     HeadsetPose,
     SiteHazards,
 )
-from shared.schemas.hazards import CUES, RISKS
+from shared.schemas.hazards import CUES, RISKS, HazardTarget
 from shared.service.timings import Timings
 
 log = logging.getLogger(__name__)
@@ -99,6 +99,20 @@ class GatewayConfig:
     # oldest failure leaves the window: a token cannot be guessed at thousands per second.
     max_auth_failures: int = 10
     auth_window_s: float = 60.0
+    # Up to this many items in one update are packed one by one, more in one array pass (the two give
+    # the same bytes; `arcas bench gateway --broadcast-only --clients 1` and 100 time both).
+    pack_one_by_one_up_to: int = 256
+
+
+@dataclass(frozen=True)
+class ItemFields:
+    """The vector fields of every item, (items, k), predicted and in each one's headset convention."""
+
+    p: np.ndarray
+    v: np.ndarray
+    size: np.ndarray
+    q: np.ndarray
+    eip: np.ndarray
 
 
 @dataclass
@@ -617,21 +631,14 @@ class Gateway:
         if not rows:
             return
         counts_all = hazards.counts.astype(np.int64)
-        all_rows = len(rows) == len(hazards.headset_ids)  # one gateway: every row is ours
-        chosen = np.array([h for _, h in rows], dtype=np.int64)
         row_of_all = np.repeat(np.arange(len(counts_all)), counts_all)
-        if all_rows:
+        if len(rows) == len(hazards.headset_ids):  # one gateway: every row is ours
             items, row_of = hazards.items, row_of_all
-        else:
+        else:  # several gateways share the headsets: only the rows of ours, in the same order
             mine = np.full(len(counts_all), -1, dtype=np.int64)
-            mine[chosen] = np.arange(len(chosen))
+            mine[[h for _, h in rows]] = np.arange(len(rows))
             pick = mine[row_of_all] >= 0
             items, row_of = hazards.items[pick], mine[row_of_all[pick]]
-        # rows are in headset_ids order, and so are their items: row_of is non-decreasing
-        order = np.argsort(chosen, kind="stable")
-        rows = [rows[k] for k in order]
-        if not all_rows:
-            row_of = np.argsort(order)[row_of]
         h_count = len(rows)
         targets = hazards.targets
         valid = np.ones(len(items), dtype=bool)
@@ -649,13 +656,11 @@ class Gateway:
         ahead = send_t - hazards.stamp_s  # predicted from the stage's time to the send time
         v = np.stack([items["vx"], items["vy"], items["vz"]], axis=1)
         p = np.stack([items["x"], items["y"], items["z"]], axis=1) + v * ahead
-        size = np.stack([items["length"], items["width"], items["height"]], axis=1)
         eip = np.stack([items["eip_x"], items["eip_y"], items["eip_z"]], axis=1)
         yaw = items["yaw"]
-        unity_rows = np.array(
-            [conn.state is not None and conn.state.convention == "unity" for conn, _ in rows]
-        )
-        unity = unity_rows[row_of][:, None]
+        unity = np.array([conn.state is not None and conn.state.convention == "unity" for conn, _ in rows])[
+            row_of
+        ][:, None]
         m = conventions.UNITY_TO_RH
         half_s, half_c = np.sin(yaw / 2), np.cos(yaw / 2)
         zeros = np.zeros_like(yaw)
@@ -664,17 +669,42 @@ class Gateway:
             np.stack([zeros, -half_s, zeros, half_c], axis=1),
             np.stack([zeros, zeros, half_s, half_c], axis=1),
         )
-        # Each field of every item as msgpack bytes at once, in protocol.ITEM_FIELDS order (wire.py).
+        fields = ItemFields(
+            np.where(unity, p @ m, p),
+            np.where(unity, v @ m, v),
+            np.stack([items["length"], items["width"], items["height"]], axis=1),
+            q,
+            np.where(unity, eip @ m, eip),
+        )
+        pack = (
+            self._items_one_by_one if len(items) <= self.config.pack_one_by_one_up_to else self._items_at_once
+        )
+        blobs = pack(items, fields, valid, row_of, h_count, targets)
+        counts = np.bincount(row_of[valid], minlength=h_count).tolist()
+        conns = [conn for conn, _ in rows]
+        self._send_items(conns, send_t, track_stamp, stale, counts, blobs, arrived_s, idle)
+        self.broadcast_ms.add((time.time() - send_t) * 1e3)
+
+    def _items_at_once(
+        self,
+        items: np.ndarray,
+        fields: ItemFields,
+        valid: np.ndarray,
+        row_of: np.ndarray,
+        rows: int,
+        targets: list[HazardTarget],
+    ) -> list[bytes]:
+        """Every field of every item as msgpack bytes at once, in protocol.ITEM_FIELDS order (wire.py)."""
         seg = wire.Segments((len(items),))
         seg.fixed(wire.item_header())
         # id, source and class: packed once per target of the update
         table, lengths = wire.byte_table([self._pack_target(t.id, t.source, t.object_class) for t in targets])
         which = items["target"]
         seg.variable(table[which], lengths[which])
-        seg.fixed(wire.float_block(np.where(unity, p @ m, p), fixarray=True))
-        seg.fixed(wire.float_block(np.where(unity, v @ m, v), fixarray=True))
-        seg.fixed(wire.float_block(size, fixarray=True))
-        seg.fixed(wire.float_block(q, fixarray=True))
+        seg.fixed(wire.float_block(fields.p, fixarray=True))
+        seg.fixed(wire.float_block(fields.v, fixarray=True))
+        seg.fixed(wire.float_block(fields.size, fixarray=True))
+        seg.fixed(wire.float_block(fields.q, fixarray=True))
         seg.fixed(
             wire.float_block(np.stack([items["distance_m"], items["bearing_deg"]], axis=1), fixarray=False)
         )
@@ -682,7 +712,7 @@ class Gateway:
         seg.nullable(wire.float_block(ttc[:, None], fixarray=False), np.isnan(ttc))
         no_other = np.isnan(ttc_other)
         seg.nullable(wire.float_block(ttc_other[:, None], fixarray=False), no_other)
-        seg.nullable(wire.float_block(np.where(unity, eip @ m, eip), fixarray=True), no_other)
+        seg.nullable(wire.float_block(fields.eip, fixarray=True), no_other)
         closest = np.stack([items["closest_dist_m"], items["closest_t_s"]], axis=1)
         seg.fixed(wire.float_block(closest, fixarray=False))
         # risk (0-2), cue (0-2), arrow side and vertical, as one code into a table of their bytes
@@ -693,11 +723,36 @@ class Gateway:
             + items["vertical_up"].astype(np.int64)
         )
         seg.variable(self._label_table[codes], self._label_lengths[codes])
-        counts = np.bincount(row_of[valid], minlength=h_count).tolist()
-        blobs = seg.row_bytes(valid, row_of, h_count)
-        conns = [conn for conn, _ in rows]
-        self._send_items(conns, send_t, track_stamp, stale, counts, blobs, arrived_s, idle)
-        self.broadcast_ms.add((time.time() - send_t) * 1e3)
+        return seg.row_bytes(valid, row_of, rows)
+
+    def _items_one_by_one(
+        self,
+        items: np.ndarray,
+        fields: ItemFields,
+        valid: np.ndarray,
+        row_of: np.ndarray,
+        rows: int,
+        targets: list[HazardTarget],
+    ) -> list[bytes]:
+        """The same bytes item by item: for a few items the array pass's fixed cost is most of it."""
+        pack = self._packer.pack
+        out: list[list[bytes]] = [[] for _ in range(rows)]
+        p, v, size, q, eip = (a.tolist() for a in (fields.p, fields.v, fields.size, fields.q, fields.eip))
+        for k, (r, keep, row) in enumerate(zip(items.tolist(), valid.tolist(), row_of.tolist(), strict=True)):
+            if not keep:
+                continue
+            target = targets[r[0]]
+            ttc, ttc_other, risk, cue, right, up = r[13], r[14], r[20], r[21], r[22], r[23]
+            arrow = cue == 2
+            item = [
+                target.id, target.source, target.object_class, p[k], v[k], size[k], q[k], r[11], r[12],
+                None if ttc != ttc else ttc, None if ttc_other != ttc_other else ttc_other,
+                None if ttc_other != ttc_other else eip[k], r[18], r[19], RISKS[risk], CUES[cue],
+                ("right" if right else "left") if arrow else None,
+                ("up" if up else "down") if arrow else None,
+            ]  # fmt: skip
+            out[row].append(pack(item))
+        return [b"".join(blobs) for blobs in out]
 
     def _send_items(
         self,

@@ -135,12 +135,10 @@ def setup(ctx: ServiceContext[TcpGatewaySettings]) -> dict[str, Handler]:
         }
 
     ctx.board.add_state_provider(state)
-    hazards = ctx.bus.subscribe(topics.hazards(), ctx.inbox, depth=4, accepts=SiteHazards)
+    # Hazards go from the Zenoh thread straight to the headset server's loop: one thread hop, not two.
+    ctx.direct(topics.hazards(), SiteHazards, "hazard_updates_received", on_hazards)
     transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64, accepts=FrameTransform)
-    return {
-        hazards: typed(ctx, SiteHazards, "hazard_updates_received", on_hazards),
-        transforms: typed(ctx, FrameTransform, "transforms_received", on_transform),
-    }
+    return {transforms: typed(ctx, FrameTransform, "transforms_received", on_transform)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

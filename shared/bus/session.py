@@ -171,6 +171,21 @@ class Bus:
         self._stack.callback(sub.undeclare)
         return name
 
+    def subscribe_direct(self, key: str, handler: Callable[[RawSample], None], max_bytes: int) -> None:
+        """Call ``handler`` on the Zenoh thread that delivers each sample on ``key``, with no queue and no
+        thread hop in between (each hop costs a wake-up: about 0.4 ms on a busy 2-core box). For the one
+        input on a stage's latency path, whose handler is short, never blocks and never raises;
+        samples over ``max_bytes`` are dropped before they are copied."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            payload = sample.payload
+            if len(payload) > max_bytes:
+                return
+            handler(RawSample(key, str(sample.key_expr), payload.to_bytes(), time.time()))
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._stack.callback(sub.undeclare)
+
     def declare_alive(self, service: str, instance: str) -> None:
         token = self.session.liveliness().declare_token(self.topics.alive(service, instance))
         self._stack.callback(token.undeclare)

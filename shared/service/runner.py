@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any, Generic, TypeVar
 
-from shared.bus import Bus, Inbox, RawSample, StatusBoard, open_bus
+from shared.bus import Bus, Inbox, RawSample, StatusBoard, decode_or_count, open_bus
 from shared.errors import ArcasError, ConfigError
+from shared.schemas import Message
 from shared.service.settings import ServiceSettings, load_settings
 from shared.service.watchdog import Watchdog
 
@@ -48,6 +49,28 @@ class ServiceContext(Generic[S]):
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn`` on the service loop about every ``period_s`` seconds."""
         self.tickers.append((period_s, fn))
+
+    def direct(
+        self, key: str, expected: type[Message], counter: str, then: Callable[[Any, RawSample], None]
+    ) -> None:
+        """Decode ``expected`` on ``key`` and call ``then`` on the Zenoh thread that delivered it, not on the
+        service loop: the latency path of a stage. ``then`` must be short; share state with the loop's
+        handlers under a lock. Rejections and failures are counted like the loop's."""
+        board = self.board
+
+        def handle(sample: RawSample) -> None:
+            try:
+                message = decode_or_count(sample, expected, board)
+                if message is None:
+                    return
+                board.count(counter)
+                then(message, sample)
+            except Exception as exc:  # never into Zenoh's thread
+                board.count("handler_errors")
+                board.error(f"{sample.key}: {type(exc).__name__}: {exc}")
+                log.exception("handler for %s failed; continuing", sample.key)
+
+        self.bus.subscribe_direct(key, handle, expected.wire_limits.max_bytes)
 
     def on_shutdown(self, fn: Callable[[], None]) -> None:
         """Call ``fn`` once the loop has stopped, before the session closes (join your threads here)."""
