@@ -115,3 +115,25 @@ def test_closing_the_bus_leaves_no_zenoh_threads_blocking_exit(bus_settings: Bus
         bus.serve_status(StatusBoard("x", "0"))
         bus.subscribe(Topics(bus_settings.site).tracks(), Inbox())
     assert wait_until(lambda: threading.active_count() <= before, 3.0)
+
+
+def test_a_thinned_subscription_takes_one_sample_per_key_per_interval(bus_settings: BusSettings) -> None:
+    """72 Hz on each of two keys, thinned to 25 ms: about 40 a second of each, neither key starving."""
+    topics = Topics(bus_settings.site)
+    inbox = Inbox()
+    with open_bus(bus_settings) as sub, open_bus(bus_settings) as pub:
+        name = sub.subscribe(topics.tracks() + "/*", inbox, depth=1000, min_interval_s=0.025)
+        publishers = [pub.publisher(topics.tracks() + f"/{k}", TrackList) for k in ("a", "b")]
+        time.sleep(0.5)
+        start = time.monotonic()
+        while time.monotonic() - start < 2.0:
+            for p in publishers:
+                p.put(TrackList(stamp_s=time.time(), frame_id="site", tracks=[]))
+            time.sleep(1 / 72)
+        time.sleep(0.3)
+        keys = []
+        while (sample := inbox.get(0.1)) is not None:
+            assert sample.subscription == name
+            keys.append(sample.key.rsplit("/", 1)[1])
+    for k in ("a", "b"):
+        assert 60 <= keys.count(k) <= 90, keys.count(k)  # 2 s at 40 Hz, not 144 at 72 Hz

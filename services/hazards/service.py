@@ -106,7 +106,15 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
     ctx.board.add_state_provider(state)
     ctx.every(1.0 / settings.idle_hz, idle)
     ctx.direct(topics.tracks(), TrackList, "track_lists_received", on_tracks)
-    poses = ctx.bus.subscribe(topics.headset_pose("*"), ctx.inbox, depth=1024, accepts=HeadsetPose)
+    # 40 of each headset's 72 poses a second are plenty for its place and its velocity over 0.2 s, and
+    # every pose of 100 headsets costs the stage's loop more than its updates do.
+    poses = ctx.bus.subscribe(
+        topics.headset_pose("*"),
+        ctx.inbox,
+        depth=1024,
+        accepts=HeadsetPose,
+        min_interval_s=settings.pose_interval_s,
+    )
     transforms = ctx.bus.subscribe(topics.headset_transform("*"), ctx.inbox, depth=64, accepts=FrameTransform)
     group_transforms = ctx.bus.subscribe(
         topics.group_transform("*", "*"), ctx.inbox, depth=64, accepts=FrameTransform

@@ -26,6 +26,11 @@ class HazardsSettings(ServiceSettings):
         default=20.0, gt=0, le=100, description="rate of hazards while no track list comes (teammates, stale)"
     )
     idle_after_s: float = Field(default=0.15, gt=0, description="no track list for this long: the idle rate")
+    pose_interval_s: float = Field(
+        default=0.025,
+        ge=0,
+        description="a headset's poses closer together than this are skipped (0: take all)",
+    )
     pose_stale_s: float = Field(
         default=1.0, gt=0, description="a headset without a pose this recent has no rows"
     )

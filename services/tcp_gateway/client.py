@@ -229,7 +229,9 @@ class HeadsetClient:
             self.stats.hazard_frames += 1
             if self.keep_latency:
                 self.stats.receive_latency_ms.append((now - message["t"]) * 1e3)
-            if not self.decode_items:
+            if not self.decode_items:  # the items stay arrays, in welcome.hazard_fields order
+                if self.on_hazards is not None:
+                    self.on_hazards(message)
                 return
             fields = (self.stats.welcome or {}).get("hazard_fields", ITEM_FIELDS)
             message["items"] = [dict(zip(fields, item, strict=True)) for item in message["items"]]

@@ -151,20 +151,32 @@ class Bus:
         name: str | None = None,
         depth: int = 16,
         accepts: type[Message] | None = None,
+        min_interval_s: float | None = None,
     ) -> str:
         """Route samples on ``key`` into ``inbox`` under ``name`` (default: the key). Returns the name.
 
         With ``accepts`` (the message type the key carries) a sample over that type's byte limit is
-        refused before it is copied, and the queue holds at most ``depth`` such samples' bytes."""
+        refused before it is copied, and the queue holds at most ``depth`` such samples' bytes. With
+        ``min_interval_s`` a sample that comes sooner than that after the last one taken on the same key
+        is skipped before it is copied or decoded (a consumer that needs 40 of a headset's 72 poses a
+        second)."""
         name = name or key
         max_sample = accepts.wire_limits.max_bytes if accepts is not None else None
         inbox.add_queue(name, depth, None if max_sample is None else depth * max_sample, max_sample)
+        taken: dict[str, float] = {}  # key -> when its last sample was taken
 
         def on_sample(sample: zenoh.Sample) -> None:
             # Runs on a Zenoh thread: copy out and hand off, nothing else.
             payload = sample.payload
             if not inbox.accepts(name, len(payload)):
                 return
+            if min_interval_s is not None:
+                at, where = time.monotonic(), str(sample.key_expr)
+                if at - taken.get(where, -1e9) < min_interval_s:
+                    return
+                if len(taken) >= 4096 and where not in taken:
+                    taken.pop(next(iter(taken)))  # bounded: the first key seen goes
+                taken[where] = at
             inbox.push(RawSample(name, str(sample.key_expr), payload.to_bytes(), time.time()))
 
         sub = self.session.declare_subscriber(key, on_sample)
