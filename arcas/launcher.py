@@ -27,6 +27,7 @@ from arcas.paths import default_router_config
 from arcas.supervisor import Child, Supervisor
 from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
+from shared.bus.settings import secure
 from shared.errors import ArcasError
 from shared.topics import DEFAULT_SITE
 
@@ -155,6 +156,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="headset TCP port of tcp_gateway (default: %(default)s)",
     )
     parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="run the bus with mutual TLS and access control: the router and every service with its "
+        "certificate from DIR (arcas certs init DIR); the router then listens on tls/ (default "
+        "tls/127.0.0.1:7447)",
+    )
+    parser.add_argument(
         "--gateway-tls",
         type=Path,
         metavar="DIR",
@@ -220,6 +229,7 @@ def child_commands(
 ) -> list[tuple[str, list[str], dict[str, str]]]:
     commands: list[tuple[str, list[str], dict[str, str]]] = []
     state_dir = state_dir or args.state_dir or default_state_dir(args.site)
+    listen = bus_endpoint(args)
     ingest_env, simulator = lidar_wiring(args.lidar)
     gateway_env, simulator, simulator_env = headset_wiring(args, simulator, state_dir)
     service_env = {
@@ -240,13 +250,15 @@ def child_commands(
             "arcas",
             "router",
             "--listen",
-            args.listen,
+            listen,
             "--site",
             args.site,
             "--log-level",
             args.log_level,
         ]
-        if args.router_config is not None:
+        if args.secure is not None:
+            router += ["--secure", str(args.secure)]  # with its own config, mutual TLS and access control
+        elif args.router_config is not None:
             router += ["--config", str(args.router_config)]
         commands.append(("router", router, {}))
     for name in args.services:
@@ -257,7 +269,7 @@ def child_commands(
             "--bus.site",
             args.site,
             "--bus.connect",
-            args.listen,
+            listen,
             "--instance",
             "0",
             "--log_level",
@@ -271,16 +283,26 @@ def child_commands(
             argv += ["--bus.config_file", str(args.zenoh_config)]
         if args.watchdog > 0:
             argv += ["--watchdog_s", str(args.watchdog)]
+        if args.secure is not None:
+            for field, path in secure(args.secure, name).items():
+                argv += [f"--bus.{field}", str(path)]
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))
     return commands
 
 
+def bus_endpoint(args: argparse.Namespace) -> str:
+    """Where the router listens and services connect: ``--listen``, on tls/ with ``--secure``."""
+    if args.secure is not None and args.listen.startswith("tcp/"):
+        return "tls/" + args.listen.removeprefix("tcp/")
+    return str(args.listen)
+
+
 def _tcp_host_port(endpoint: str) -> tuple[str, int] | None:
     proto, _, address = endpoint.partition("/")
     host, _, port = address.rpartition(":")
-    if proto != "tcp" or not port.isdigit():
+    if proto not in ("tcp", "tls") or not port.isdigit():
         return None
     return host.strip("[]") or "127.0.0.1", int(port)
 
@@ -393,17 +415,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, command, env in commands:
         supervisor.add(name, command, env)
 
-    say(f"starting {', '.join(n for n, _, _ in commands)} on {args.listen} (site {args.site}); Ctrl-C stops")
+    listen = bus_endpoint(args)
+    say(f"starting {', '.join(n for n, _, _ in commands)} on {listen} (site {args.site}); Ctrl-C stops")
     try:
         if not args.no_router:
             supervisor.start(supervisor.children[0])
-            if not wait_for_port(args.listen, 10.0):
-                say(f"router is not listening on {args.listen} after 10 s")
+            if not wait_for_port(listen, 10.0):
+                say(f"router is not listening on {listen} after 10 s")
         for child in supervisor.children:
             if child.process is None:
                 supervisor.start(child)
         expected_names = [name for name, _, _ in commands if name != "simulator"]  # not on the bus
-        bus_settings = BusSettings(site=args.site, connect=[args.listen], config_file=args.zenoh_config)
+        tls = secure(args.secure, "operator")
+        bus_settings = BusSettings(site=args.site, connect=[listen], config_file=args.zenoh_config, **tls)
         view = threading.Thread(
             target=show_the_bus,
             args=(bus_settings, expected_names, headset_log, live, stop, say, started),

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from arcas.paths import default_router_config
 from shared.bus import BusSettings, StatusBoard, open_bus
+from shared.bus.settings import secure
 from shared.errors import ArcasError
 from shared.service.runner import configure_logging
 from shared.service.watchdog import Watchdog
@@ -49,6 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         help="another router to link with, e.g. tcp/10.0.0.2:7447 (repeatable)",
     )
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="mutual TLS and access control (config/zenoh-router-secure.json5) with the certificates of "
+        "`arcas certs init DIR`; endpoints are then tls/HOST:PORT",
+    )
     parser.add_argument("--site", default=DEFAULT_SITE, help="site id for the router's own alive/status keys")
     parser.add_argument("--instance", default="0", help="instance id for the router's own alive/status keys")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
@@ -56,8 +64,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def router_settings(args: argparse.Namespace) -> BusSettings:
+    if args.secure is None:
+        return BusSettings(
+            site=args.site,
+            mode="router",
+            connect=args.connect,
+            listen=args.listen or [],
+            config_file=args.config,
+        )
+    config = args.config if args.config != default_router_config() else default_router_config(secure=True)
     return BusSettings(
-        site=args.site, mode="router", connect=args.connect, listen=args.listen or [], config_file=args.config
+        site=args.site,
+        mode="router",
+        connect=args.connect,
+        listen=args.listen or [],
+        config_file=config,
+        **secure(args.secure, "router"),
     )
 
 

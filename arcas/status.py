@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from shared.bus import DEFAULT_ROUTER_ENDPOINT, BusSettings, open_bus
+from shared.bus.settings import secure
 from shared.errors import ArcasError
 from shared.topics import DEFAULT_SITE, Topics, parse_alive_key
 
@@ -76,6 +77,22 @@ def add_site_options(parser: argparse.ArgumentParser) -> None:
         metavar="FILE.json5",
         help="Zenoh JSON5 config of the session (TLS, credentials), as the services' bus.config_file",
     )
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="a secure bus: mutual TLS as `operator` with the certificates of `arcas certs init DIR` "
+        "(the router's endpoint is then tls/HOST:PORT; default tls/127.0.0.1:7447)",
+    )
+
+
+def site_settings(args: argparse.Namespace, **extra: Any) -> BusSettings:
+    """The bus settings of a tool from ``add_site_options``'s flags (``operator`` on a secure bus)."""
+    tls = secure(args.secure, "operator")
+    default = DEFAULT_ROUTER_ENDPOINT.replace("tcp/", "tls/") if tls else DEFAULT_ROUTER_ENDPOINT
+    return BusSettings(
+        site=args.site, connect=args.connect or [default], config_file=args.zenoh_config, **tls, **extra
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,12 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        settings = BusSettings(
-            site=args.site,
-            connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
-            config_file=args.zenoh_config,
-            connect_timeout_ms=int(args.timeout * 1000),
-            exit_on_connect_failure=True,
+        settings = site_settings(
+            args, connect_timeout_ms=int(args.timeout * 1000), exit_on_connect_failure=True
         )
         report = collect(settings, args.timeout)
     except (ArcasError, ValueError) as exc:  # ValueError: settings pydantic refused (a missing file)

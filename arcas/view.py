@@ -16,9 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from arcas.live_view import watch
-from arcas.status import add_site_options
+from arcas.status import add_site_options, site_settings
 from services import SERVICE_NAMES
-from shared.bus import DEFAULT_ROUTER_ENDPOINT, BusSettings, open_bus
+from shared.bus import open_bus
 from shared.errors import ArcasError
 
 
@@ -64,10 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[{time.monotonic() - started:6.1f}s] {text}", flush=True)
 
     live = args.view == "live" or (args.view == "auto" and sys.stdout.isatty())
-    settings = BusSettings(
-        site=args.site,
-        connect=args.connect or [DEFAULT_ROUTER_ENDPOINT],
-        config_file=args.zenoh_config,
+    settings = site_settings(
+        args,
         connect_timeout_ms=int(args.connect_timeout * 1000),
         exit_on_connect_failure=True,  # a clear error, not a silent wait for a router that is not there
     )

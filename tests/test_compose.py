@@ -119,3 +119,33 @@ def test_the_demo_runs_as_under_arcas_up() -> None:
     assert calibration.startswith(state)
     for name in ("simulator", "view", "calibration"):
         assert any(v.endswith(f":{state}") for v in services[name]["volumes"]), name
+
+
+SECURE = REPO / "docker-compose.secure.yml"
+
+
+def test_the_secure_override_validates_and_gives_every_service_its_own_certificate() -> None:
+    tool = shutil.which("docker-compose")
+    if tool is not None:
+        result = subprocess.run(
+            [tool, "-f", str(COMPOSE), "-f", str(SECURE), "config", "-q"],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+        )
+        assert result.returncode == 0, result.stderr
+    elif os.environ.get("CI"):
+        pytest.fail("docker-compose must be installed in CI (.ci/run installs Debian's package)")
+    secure = yaml.safe_load(SECURE.read_text())
+    services = secure["services"]
+    for name in SERVICE_NAMES:
+        env = services[name]["environment"]
+        prefix = f"ARCAS_{name.upper()}__BUS__"
+        assert "tls/router:7447" in env[f"{prefix}CONNECT"], name
+        assert env[f"{prefix}TLS_CERT"] == f"/run/secrets/{name}.pem", name  # its own identity, no other
+        assert set(services[name]["secrets"]) == {"ca.pem", f"{name}.pem", f"{name}.key"}, name
+    assert set(services["view"]["secrets"]) == {"ca.pem", "operator.pem", "operator.key"}
+    router = services["router"]
+    assert "/etc/arcas/zenoh-router-secure.json5" in router["command"]
+    assert (REPO / router["volumes"][0].split(":")[0]).is_file()
+    assert all(entry["file"].startswith("./certs/") for entry in secure["secrets"].values())

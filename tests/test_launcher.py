@@ -126,15 +126,24 @@ def test_unknown_command_exits_2(processes: Processes) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("secure", [False, True], ids=["plain", "secure"])
 def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
-    processes: Processes, tmp_path: Path
+    processes: Processes, tmp_path: Path, secure: bool
 ) -> None:
+    """``arcas up``, and ``arcas up --secure DIR``: the same demo on a bus with mutual TLS and access
+    control (every service with its own certificate, the view as ``operator``)."""
     import threading
 
+    from arcas.certs import init
+
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    extra = []
+    if secure:
+        init(tmp_path / "certs", ["127.0.0.1"])
+        extra = ["--secure", str(tmp_path / "certs")]
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "demotest", "--state-dir", str(tmp_path),
-        "--gateway-port", str(free_port()), "--view", "lines",
+        "--gateway-port", str(free_port()), "--view", "lines", *extra,
     )  # fmt: skip
     lines: list[str] = []
 
@@ -156,6 +165,8 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
     calibrated = next(line for line in lines if "pedestrian: calibrated (rmse" in line)
     rmse = float(calibrated.split("rmse ")[1].split(" m")[0])
     assert rmse < 0.15
+    if secure:
+        assert shown(f"on tls/{endpoint.removeprefix('tcp/')}")
     launcher.send_signal(signal.SIGINT)
     assert launcher.wait(20) == 0
     assert (tmp_path / "calibration").is_dir() and list((tmp_path / "calibration").glob("pedestrian__*.json"))

@@ -13,6 +13,10 @@ hazards stage's ``SiteHazards`` on the bus).
 The baseline, in the same run, is a plain relay over the same path: the raw packet batches that
 lidar_ingest puts on the bus, forwarded by a process that only frames them onto a TCP socket to a
 reader here (UDP → ingest → bus → relay → TCP, no detection, tracking or hazard work).
+
+``--secure``: the same on the secure bus (``arcas up --secure``): mutual TLS to the router and its
+access control, every process with its own certificate (this one reads as ``operator`` and puts the
+bench headset's calibration as ``calibration``; the relay reads as ``operator``).
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ import zenoh
 
 from arcas.loopback import free_port, zenoh_config
 from shared.bus import BusSettings, open_bus
+from shared.bus import zenoh_config as bus_config
+from shared.bus.settings import secure
 from shared.schemas import DetectionList, PacketBatch, PointCloud, SiteHazards, TrackList, decode
 from shared.topics import Topics
 
@@ -58,9 +64,15 @@ def _scene_at(rate_hz: float, directory: Path) -> Path:
     return path
 
 
-def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float) -> None:
+def _client_config(endpoint: str, certs: Path | None, who: str) -> zenoh.Config:
+    if certs is None:
+        return zenoh_config("client", endpoint)
+    return bus_config(BusSettings(site=SITE, connect=[endpoint], **secure(certs, who)))
+
+
+def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float, certs: Path | None = None) -> None:
     """Baseline process: packet batches from the bus, framed onto one TCP socket."""
-    conf = zenoh_config("client", endpoint)
+    conf = _client_config(endpoint, certs, "operator")
     server = socket.create_server(("127.0.0.1", port))
     conn, _ = server.accept()
     lock = threading.Lock()
@@ -79,20 +91,45 @@ def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float) -> None:
     server.close()
 
 
-def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object]:
+def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = False) -> dict[str, object]:
+    from arcas.certs import init
+    from arcas.paths import default_router_config
     from services.calibration.core import site_transform_message
     from services.tcp_gateway.client import HeadsetClient
     from shared.alignment import RigidTransform
     from shared.schemas import FrameTransform, TransformQuality
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    tmp = Path(tempfile.mkdtemp(prefix="arcas-e2e-"))
+    certs = None
+    if secure_bus:
+        certs = tmp / "certs"
+        init(certs, ["127.0.0.1"])
+    endpoint = f"{'tls' if certs else 'tcp'}/127.0.0.1:{free_port()}"
     udp_ports = [free_port(socket.SOCK_DGRAM) for _ in range(streams)]
     sensor_ids = ["vlp16", *(f"vlp16_{k}" for k in range(1, streams))]  # stream 0 is the one timed
     gw_port = free_port()
     relay_port = free_port()
-    router = zenoh.open(zenoh_config("router", endpoint))
+    if certs is None:
+        router = zenoh.open(zenoh_config("router", endpoint))
+    else:
+        secure_router = default_router_config(secure=True)
+        router_settings = BusSettings(
+            site=SITE,
+            mode="router",
+            listen=[endpoint],
+            connect=[],
+            config_file=secure_router,
+            **secure(certs, "router"),
+        )
+        router = zenoh.open(bus_config(router_settings))
     topics = Topics(SITE)
     common = ["--bus.site", SITE, "--bus.connect", endpoint, "--instance", "e2e", "--log_level", "WARNING"]
+
+    def identity(service: str) -> list[str]:
+        return [
+            arg for field, path in secure(certs, service).items() for arg in (f"--bus.{field}", str(path))
+        ]
+
     sources = zip(sensor_ids, udp_ports, strict=True)
     sensors = json.dumps([{"id": sid, "source": f"udp://127.0.0.1:{port}"} for sid, port in sources])
     stamps_by_sensor: dict[str, list[float]] = {sid: [] for sid in sensor_ids}
@@ -101,7 +138,6 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
     def start(argv: list[str], env: dict[str, str] | None = None) -> None:
         procs.append(subprocess.Popen(argv, env={**os.environ, **(env or {})}, start_new_session=True))
 
-    tmp = Path(tempfile.mkdtemp(prefix="arcas-e2e-"))
     clouds: dict[float, tuple[float, float]] = {}  # stamp -> (end_stamp, arrived)
     detections: dict[float, float] = {}
     tracks: list[tuple[float, float]] = []  # (track stamp, arrived)
@@ -111,15 +147,19 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
     lock = threading.Lock()
     try:
         py = [sys.executable, "-m"]
-        start([*py, "services.lidar_ingest", *common], {"ARCAS_LIDAR_INGEST__SENSORS": sensors})
-        start([*py, "services.detector", *common, "--learn_s", "2"])
-        start([*py, "services.tracker", *common])
-        start([*py, "services.hazards", *common])
+        start(
+            [*py, "services.lidar_ingest", *common, *identity("lidar_ingest")],
+            {"ARCAS_LIDAR_INGEST__SENSORS": sensors},
+        )
+        start([*py, "services.detector", *common, *identity("detector"), "--learn_s", "2"])
+        start([*py, "services.tracker", *common, *identity("tracker")])
+        start([*py, "services.hazards", *common, *identity("hazards")])
         start(
             [
                 *py,
                 "services.tcp_gateway",
                 *common,
+                *identity("tcp_gateway"),
                 "--port",
                 str(gw_port),
                 "--host",
@@ -128,7 +168,12 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
                 "--allow_plaintext",
             ]
         )
-        with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
+        with (
+            open_bus(BusSettings(site=SITE, connect=[endpoint], **secure(certs, "operator"))) as bus,
+            open_bus(
+                BusSettings(site=SITE, connect=[endpoint], **secure(certs, "calibration"))
+            ) as calibration,
+        ):
             deadline = time.monotonic() + 40
             for service in ("lidar_ingest", "detector", "tracker", "hazards", "tcp_gateway"):
                 while not bus.alive_keys(topics.alive(service, "e2e"), 1.0):
@@ -170,7 +215,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
                 bus.session.declare_subscriber(topics.tracks(), on_tracks),
             ]
             relay = mp.get_context("spawn").Process(
-                target=_relay, args=(endpoint, relay_port, "vlp16", duration_s + 12.0)
+                target=_relay, args=(endpoint, relay_port, "vlp16", duration_s + 12.0, certs)
             )
             relay.start()
             scene = _scene_at(rate_hz, tmp)
@@ -206,7 +251,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
                 client.keep_latency = False
                 await client.connect("127.0.0.1", gw_port)
                 quality = TransformQuality(rmse_m=0.0, samples=0, path_length_m=0.0, mode="4dof")
-                bus.publisher(topics.headset_transform("bench"), FrameTransform).put(
+                calibration.publisher(topics.headset_transform("bench"), FrameTransform).put(
                     site_transform_message(
                         "bench",
                         RigidTransform.identity(),
@@ -300,6 +345,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1) -> dict[str, object
         "sensors", {}
     )
     return {
+        "secure": secure_bus,
         "rate_hz": rate_hz,
         "duration_s": duration_s,
         "p50_ms": pct(total, 50),
@@ -352,8 +398,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="the stages on two edge boxes joined by a lossy link (root; see arcas.bench.two_boxes)",
     )
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="on the secure bus: mutual TLS and access control (arcas up --secure)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.rate, args.duration, args.streams)
+    result = run(args.rate, args.duration, args.streams, args.secure)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0

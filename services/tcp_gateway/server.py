@@ -95,10 +95,13 @@ class GatewayConfig:
     tokens_file: Path | None = None  # hashed tokens (tokens.py), reread when the file changes
     auth_failure_delay_s: float = 0.5  # every failed hello is answered after this, whatever failed
     max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects
-    # An address that failed authentication this often within auth_window_s is refused until the
-    # oldest failure leaves the window: a token cannot be guessed at thousands per second.
+    # An address that failed authentication max_auth_failures times is refused for auth_backoff_s,
+    # doubled at each further failure up to auth_backoff_max_s; auth_window_s of quiet forgets it. A
+    # token cannot be guessed at thousands per second, nor at ten a minute for long.
     max_auth_failures: int = 10
     auth_window_s: float = 60.0
+    auth_backoff_s: float = 1.0
+    auth_backoff_max_s: float = 300.0
     # Up to this many items in one update are packed one by one, more in one array pass (the two give
     # the same bytes; `arcas bench gateway --broadcast-only --clients 1` and 100 time both).
     pack_one_by_one_up_to: int = 256
@@ -208,7 +211,8 @@ class Gateway:
         self._label_table, self._label_lengths = wire.byte_table(labels)
         self.last_hazards: SiteHazards | None = None
         self.per_address: dict[str, int] = {}
-        self.auth_failures: dict[str, deque[float]] = {}  # by address, bounded (see _auth_failed)
+        # by address: (failures, last failure, refused until), bounded (see _auth_failed)
+        self.auth_failures: dict[str, tuple[int, float, float]] = {}
         self.token_file = TokenFile(config.tokens_file) if config.tokens_file is not None else None
         self.open_connections = 0
         self.server: asyncio.AbstractServer | None = None
@@ -277,19 +281,30 @@ class Gateway:
         return conn
 
     def _throttled(self, address: str) -> bool:
-        failures = self.auth_failures.get(address)
-        if not failures:
+        entry = self.auth_failures.get(address)
+        if entry is None:
             return False
-        while failures and time.monotonic() - failures[0] > self.config.auth_window_s:
-            failures.popleft()
-        return len(failures) >= self.config.max_auth_failures
+        _, last, until = entry
+        now = time.monotonic()
+        if now - max(last, until) > self.config.auth_window_s:
+            del self.auth_failures[address]  # quiet long enough: forgotten
+            return False
+        return now < until
 
     def _auth_failed(self, address: str) -> None:
         if address not in self.auth_failures and len(self.auth_failures) >= 4096:
             self.auth_failures.pop(next(iter(self.auth_failures)))  # the oldest address: memory stays bounded
-        self.auth_failures.setdefault(address, deque(maxlen=self.config.max_auth_failures)).append(
-            time.monotonic()
-        )
+        now = time.monotonic()
+        failures, last, until = self.auth_failures.get(address, (0, now, 0.0))
+        if now - max(last, until) > self.config.auth_window_s:
+            failures = 0
+        failures += 1
+        over = failures - self.config.max_auth_failures
+        if over >= 0:  # refused from now, for a time that doubles with each further failure
+            wait = min(self.config.auth_backoff_max_s, self.config.auth_backoff_s * 2.0**over)
+            until = now + wait
+        self.auth_failures[address] = (failures, now, until)
+        self.board.set_state(auth_addresses_refused=sum(u > now for _, _, u in self.auth_failures.values()))
 
     def _refuse(self, conn: Connection, reason: str, detail: str) -> Connection:
         """Over a connection cap: counted, and cut at once (sent nothing, nothing kept)."""

@@ -68,6 +68,8 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         max_data_age_s=settings.max_data_age_s,
         max_connections=settings.max_connections,
         max_auth_failures=settings.max_auth_failures,
+        auth_backoff_s=settings.auth_backoff_s,
+        auth_backoff_max_s=settings.auth_backoff_max_s,
         max_connections_per_address=settings.max_connections_per_address,
         silence_timeout_s=settings.silence_timeout_s,
         tokens=dict(settings.tokens),

@@ -45,6 +45,12 @@ class TcpGatewaySettings(ServiceSettings):
     max_auth_failures: int = Field(
         default=10, ge=1, description="failed hellos from one address within a minute before it is refused"
     )
+    auth_backoff_s: float = Field(
+        default=1.0,
+        gt=0,
+        description="an address over max_auth_failures is refused this long, doubled per failure",
+    )
+    auth_backoff_max_s: float = Field(default=300.0, gt=0, description="the longest an address is refused")
     max_connections: int = Field(default=1024, ge=1, description="open headset connections, in total")
     max_connections_per_address: int = Field(
         default=64, ge=1, description="open headset connections from one IP address (raise it behind a NAT)"

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypedDict
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from shared.errors import ConfigError
 from shared.topics import DEFAULT_SITE, check_chunk
@@ -41,18 +41,54 @@ class BusSettings(BaseModel):
     )
     exit_on_connect_failure: bool = Field(default=False)
     retry: RetrySettings = Field(default_factory=RetrySettings)
+    tls_ca: Path | None = Field(
+        default=None, description="site CA (PEM): the peer's certificate must be signed by it"
+    )
+    tls_cert: Path | None = Field(
+        default=None,
+        description="this process's certificate (PEM) for mutual TLS; its common name is who it is",
+    )
+    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
 
     @field_validator("site")
     @classmethod
     def _site_is_a_key_chunk(cls, site: str) -> str:
         return check_chunk(site, "site id")
 
-    @field_validator("config_file")
+    @field_validator("config_file", "tls_ca", "tls_cert", "tls_key")
     @classmethod
-    def _config_exists(cls, path: Path | None) -> Path | None:
+    def _file_exists(cls, path: Path | None) -> Path | None:
         if path is not None and not path.is_file():
-            raise ValueError(f"Zenoh config file {path} does not exist")
+            raise ValueError(f"{path} does not exist")
         return path
+
+    @model_validator(mode="after")
+    def _tls_whole(self) -> BusSettings:
+        given = [p is not None for p in (self.tls_ca, self.tls_cert, self.tls_key)]
+        if any(given) and not all(given):
+            raise ValueError("mutual TLS needs tls_ca, tls_cert and tls_key together")
+        if all(given):
+            plain = [e for e in (*self.connect, *self.listen) if not e.startswith("tls/")]
+            if plain:
+                raise ValueError(f"with TLS every endpoint is tls/HOST:PORT, not {plain}")
+        return self
+
+
+class TlsFiles(TypedDict, total=False):
+    tls_ca: Path
+    tls_cert: Path
+    tls_key: Path
+
+
+def secure(directory: Path | None, who: str) -> TlsFiles:
+    """The TLS settings of ``who`` from a directory made by ``arcas certs init`` (none without one)."""
+    if directory is None:
+        return {}
+    return {
+        "tls_ca": directory / "ca.pem",
+        "tls_cert": directory / f"{who}.pem",
+        "tls_key": directory / f"{who}.key",
+    }
 
 
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
@@ -69,6 +105,12 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         values["connect/endpoints"] = settings.connect
     if settings.listen:
         values["listen/endpoints"] = settings.listen
+    if settings.tls_ca is not None and settings.tls_cert is not None and settings.tls_key is not None:
+        side = "listen" if settings.mode == "router" else "connect"
+        values["transport/link/tls/root_ca_certificate"] = str(settings.tls_ca)
+        values[f"transport/link/tls/{side}_certificate"] = str(settings.tls_cert)
+        values[f"transport/link/tls/{side}_private_key"] = str(settings.tls_key)
+        values["transport/link/tls/enable_mtls"] = True
     if settings.mode != "router":
         values["connect/timeout_ms"] = settings.connect_timeout_ms
         values["connect/exit_on_failure"] = settings.exit_on_connect_failure

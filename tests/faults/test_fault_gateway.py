@@ -220,3 +220,33 @@ def test_a_hello_whose_version_is_a_boolean_is_refused() -> None:
         assert (await read_until(reader, "error"))["code"] == "bad_field"
 
     assert run_gateway(test).rejected("bad_field") == 1
+
+
+def test_failed_hellos_back_off_exponentially_per_address_and_other_addresses_are_unaffected() -> None:
+    """20 wrong tokens in a row from one address: after the third it is refused for 0.2 s, then 0.4,
+    0.8...; meanwhile another address gets in at once with the right token."""
+
+    async def attempt(port: int, token: str, source: str = "127.0.0.1") -> str:
+        reader, writer = await asyncio.open_connection("127.0.0.1", port, local_addr=(source, 0))
+        writer.write(hello("hs1", token))
+        try:
+            frame = await read_frame(reader, timeout=2.0)
+        except (asyncio.IncompleteReadError, ConnectionError):
+            return "refused"  # cut before it could guess: sent nothing
+        finally:
+            writer.close()
+        return frame.get("code", frame["type"])
+
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        answers = [await attempt(port, f"guess{k}") for k in range(20)]
+        assert answers[:3] == ["auth_failed"] * 3 and set(answers[3:]) == {"refused"}  # no waiting: refused
+        assert await attempt(port, "secret", source="127.0.0.2") == "welcome"
+        await asyncio.sleep(0.25)  # the first back-off (0.2 s) is over: one more guess is heard...
+        assert await attempt(port, "guess") == "auth_failed"
+        await asyncio.sleep(0.25)  # ...and the next back-off is twice as long
+        assert await attempt(port, "secret") == "refused"
+        await asyncio.sleep(0.25)
+        assert await attempt(port, "secret") == "welcome"
+
+    board = run_gateway(test, max_auth_failures=3, auth_backoff_s=0.2, auth_failure_delay_s=0.0)
+    assert board.rejected("auth_failed") == 4 and board.rejected("auth_throttled") == 18
