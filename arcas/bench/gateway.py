@@ -43,8 +43,8 @@ from shared.topics import Topics
 SITE = "benchgw"
 
 
-def _clients(port: int, n: int, duration_s: float, out_path: str) -> None:
-    """Client process: n reference headsets for duration_s, then what they saw."""
+def _clients(port: int, n: int, duration_s: float, out_path: str, ca: str | None = None) -> None:
+    """Client process: n reference headsets for duration_s, then what they saw (over TLS with ``ca``)."""
     from services.tcp_gateway.client import HeadsetClient
 
     def standing(i: int):
@@ -68,7 +68,16 @@ def _clients(port: int, n: int, duration_s: float, out_path: str) -> None:
 
     async def main() -> dict[str, object]:
         clients = [
-            timed(HeadsetClient(f"h{i:03d}", standing(i), seed=i, convention="unity", decode_items=False))
+            timed(
+                HeadsetClient(
+                    f"h{i:03d}",
+                    standing(i),
+                    seed=i,
+                    convention="unity",
+                    decode_items=False,
+                    ca_file=None if ca is None else Path(ca),
+                )
+            )
             for i in range(n)
         ]
         for c in clients:
@@ -227,9 +236,19 @@ def _transform(headset: str) -> FrameTransform:
 
 
 def run(
-    clients: int, duration_s: float, rate_hz: float, targets: int, gateways: int = 1
+    clients: int, duration_s: float, rate_hz: float, targets: int, gateways: int = 1, tls: bool = False
 ) -> dict[str, object]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    certs = Path(tempfile.mkdtemp(prefix="arcas-gw-")) / "certs"
+    if tls:  # headsets over TLS 1.3, as on a street; otherwise plain TCP, as in the demo
+        from arcas.certs import init
+
+        init(certs, ["127.0.0.1"])
+    transport = (
+        ["--tls_cert", str(certs / "gateway.pem"), "--tls_key", str(certs / "gateway.key")]
+        if tls
+        else ["--allow_plaintext"]
+    )
     port = free_port()
     router = zenoh.open(zenoh_config("router", endpoint))
     # With --gateways N, N processes share the port (SO_REUSEPORT) and the kernel spreads the headsets.
@@ -250,7 +269,7 @@ def run(
                 "--host",
                 "127.0.0.1",
                 "--open_access",
-                "--allow_plaintext",
+                *transport,
                 "--max_connections_per_address",
                 "1000",  # every simulated headset is on 127.0.0.1
                 *(["--reuse_port"] if gateways > 1 else []),
@@ -270,7 +289,7 @@ def run(
     )  # fmt: skip
     topics = Topics(SITE)
     result: dict[str, object] = {
-        "clients": clients, "duration_s": duration_s, "rate_hz": rate_hz, "gateways": gateways
+        "clients": clients, "duration_s": duration_s, "rate_hz": rate_hz, "gateways": gateways, "tls": tls
     }  # fmt: skip
     try:
         with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
@@ -285,7 +304,8 @@ def run(
             with tempfile.TemporaryDirectory() as tmp:
                 out_path = str(Path(tmp) / "clients.json")
                 proc = mp.get_context("spawn").Process(
-                    target=_clients, args=(port, clients, duration_s + 3.0, out_path)
+                    target=_clients,
+                    args=(port, clients, duration_s + 3.0, out_path, str(certs / "ca.pem") if tls else None),
                 )
                 proc.start()
                 time.sleep(2.0)  # clients connect
@@ -490,12 +510,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--broadcast-only", action="store_true", help="time the hazard work alone, in one process, no sockets"
     )
+    parser.add_argument(
+        "--tls", action="store_true", help="headsets over TLS 1.3 (the relay stays plain TCP)"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.broadcast_only:
         result = broadcast_only(args.clients, args.targets)
     else:
-        result = run(args.clients, args.duration, args.rate, args.targets, args.gateways)
+        result = run(args.clients, args.duration, args.rate, args.targets, args.gateways, args.tls)
     if args.json:
         print(json.dumps(result))
     else:
