@@ -764,23 +764,27 @@ def test_hazard_bytes_built_with_numpy_are_what_msgpack_packs_for_the_list_form(
 
 
 def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses() -> None:
-    from services.hazards.core import VELOCITY_WINDOW_S, Wearer
+    from services.hazards.core import VELOCITY_WINDOW_S
+    from shared.schemas import HeadsetPose
 
     stage = HazardStage()
-    state = Wearer("hs1")
     now = time.time()
     start = now - 200 / 72
     for k in range(200):  # 72 Hz, walking +x at 1.2 m/s, then stopping for the last 0.1 s
         t = start + k / 72
         x = 1.2 * (min(t, now - 0.1) - start)
-        state.add_pose(t, (x, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
+        stage.on_pose(
+            HeadsetPose(
+                stamp_s=t, frame_id="hs1", headset_id="hs1", position_m=(x, 0.0, 1.6),
+                orientation_xyzw=(0.0, 0.0, 0.0, 1.0), slam_session_id="s1", device_stamp_s=t,
+            )
+        )  # fmt: skip
+    state = stage.wearers["hs1"]
     span = state.poses[-1][0] - state.poses[0][0]
     assert VELOCITY_WINDOW_S <= span < VELOCITY_WINDOW_S + 1.5 / 72  # bounded by time, not by count
-    wearer = stage._motion(state, now)
-    assert wearer is not None
-    _, (vx, vy, _), forward = wearer
+    vx, vy, _ = stage.rows.velocity[state.slot]
     # the mean velocity over the window: walking until 0.1 s ago, standing since
     t_last = state.poses[-1][0]
     walked = (now - 0.1) - (t_last - span)
     assert vx == pytest.approx(1.2 * walked / span, rel=1e-4) and vy == 0.0  # epoch stamps: ~1e-7 s
-    assert forward == pytest.approx((1.0, 0.0, 0.0))
+    assert tuple(stage.rows.forward[state.slot]) == pytest.approx((1.0, 0.0, 0.0))

@@ -59,6 +59,7 @@ class Wearer:
     group_frame: str | None = None
     member_to_group: RigidTransform | None = None
     last_heard_s: float = 0.0
+    slot: int = -1  # its row in the stage's arrays
     # The newest poses back to the newest one at least VELOCITY_WINDOW_S older: the wearer's velocity
     # is the difference of the ends, read in O(1) per update.
     poses: deque[tuple[float, Vec3, tuple[float, float, float, float]]] = field(
@@ -72,10 +73,67 @@ class Wearer:
             poses.popleft()
 
 
+class WearerRows:
+    """Every wearer's newest motion and calibration as arrays, one row each, kept as poses and transforms
+    arrive: an update reads the fresh rows without a Python loop over the headsets."""
+
+    def __init__(self, capacity: int) -> None:
+        self.pose_t = np.full(capacity, -np.inf)  # stamp of the newest pose; -inf: no pose, or a free row
+        self.position = np.zeros((capacity, 3))
+        self.velocity = np.zeros((capacity, 3))
+        self.forward = np.zeros((capacity, 3))
+        self.fov_deg = np.full(capacity, 106.0)
+        self.rotation = np.tile(np.eye(3), (capacity, 1, 1))  # site -> headset; identity if uncalibrated
+        self.translation = np.zeros((capacity, 3))
+        self.calibrated = np.zeros(capacity, dtype=bool)
+        self.ego = np.full(capacity, -1, dtype=np.int64)
+        self.owner: list[Wearer | None] = [None] * capacity
+        self.free = list(range(capacity - 1, -1, -1))
+
+    def take(self, wearer: Wearer) -> None:
+        wearer.slot = self.free.pop()
+        self.owner[wearer.slot] = wearer
+
+    def release(self, wearer: Wearer) -> None:
+        k = wearer.slot
+        self.pose_t[k], self.calibrated[k], self.ego[k] = -np.inf, False, -1
+        self.rotation[k], self.translation[k] = np.eye(3), 0.0
+        self.owner[k] = None
+        self.free.append(k)
+
+    def moved(self, wearer: Wearer) -> None:
+        """Its velocity over the last 0.2 s of poses and its forward axis, from its newest poses."""
+        t1, p1, q1 = wearer.poses[-1]
+        t0, p0, _ = wearer.poses[0]
+        vx = vy = vz = 0.0
+        if t1 - t0 > 0.05:
+            dt = t1 - t0
+            vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
+        x, y, z, w = q1
+        k = wearer.slot
+        self.pose_t[k] = t1
+        self.position[k] = p1
+        self.velocity[k] = (vx, vy, vz)
+        self.forward[k] = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
+        self.fov_deg[k] = wearer.fov_deg
+
+    def placed(self, wearer: Wearer) -> None:
+        k = wearer.slot
+        if wearer.site_to_headset is None:
+            self.calibrated[k], self.ego[k] = False, -1
+            self.rotation[k], self.translation[k] = np.eye(3), 0.0
+        else:
+            self.calibrated[k] = True
+            self.ego[k] = -1 if wearer.ego_track_id is None else wearer.ego_track_id
+            self.rotation[k] = wearer.site_to_headset.rotation
+            self.translation[k] = wearer.site_to_headset.translation
+
+
 class HazardStage:
     def __init__(self, config: HazardConfig | None = None) -> None:
         self.config = config or HazardConfig()
         self.wearers: dict[str, Wearer] = {}
+        self.rows = WearerRows(self.config.max_headsets)
         self.teammates: dict[tuple[str, str], SharedPose] = {}
         self.turn_rates = TurnRates()
         # A teammate's heading rate, from its shared poses (a driver with a headset on a curve): each its
@@ -92,8 +150,10 @@ class HazardStage:
             if len(self.wearers) >= self.config.max_headsets:
                 oldest = min(self.wearers.values(), key=lambda w: w.last_heard_s)
                 del self.wearers[oldest.headset_id]
+                self.rows.release(oldest)
                 self.counters["headsets_forgotten"] += 1
             wearer = self.wearers[headset_id] = Wearer(headset_id)
+            self.rows.take(wearer)
         return wearer
 
     def on_pose(self, pose: HeadsetPose) -> None:
@@ -101,6 +161,7 @@ class HazardStage:
         wearer.fov_deg = pose.fov_deg
         wearer.last_heard_s = max(wearer.last_heard_s, pose.stamp_s)
         wearer.add_pose(pose.stamp_s, pose.position_m, pose.orientation_xyzw)
+        self.rows.moved(wearer)
 
     def on_transform(self, transform: FrameTransform) -> None:
         """Calibration's site -> headset transform; only a calibrated (or drifting) one places targets."""
@@ -113,6 +174,7 @@ class HazardStage:
             wearer.site_to_headset = None
         quality = transform.quality
         wearer.ego_track_id = quality.ego_track_id if quality is not None else None
+        self.rows.placed(wearer)
 
     def on_group_transform(self, transform: FrameTransform) -> None:
         """multi_headset_sync's member -> group frame transform."""
@@ -166,6 +228,7 @@ class HazardStage:
         back = tuple(p - v * VELOCITY_WINDOW_S for p, v in zip(position, velocity, strict=True))
         wearer.add_pose(t - VELOCITY_WINDOW_S, back, q)  # type: ignore[arg-type]
         wearer.add_pose(t, position, q)
+        self.rows.moved(wearer)
 
     # --- one update ---------------------------------------------------------------------------------
 
@@ -183,11 +246,9 @@ class HazardStage:
         stale = data_age_s is None or not -limit <= data_age_s <= limit
         if stale and not idle and data_age_s is not None:
             self.counters["stale_track_lists"] += 1
-        live: list[tuple[Wearer, tuple[Vec3, Vec3, Vec3]]] = []
-        for wearer in self.wearers.values():
-            motion = self._motion(wearer, now)
-            if motion is not None:
-                live.append((wearer, motion))
+        rows = self.rows
+        fresh = np.flatnonzero(now - rows.pose_t <= self.config.pose_stale_s)  # in row order
+        live = [rows.owner[k] for k in fresh]
         # A tentative track is one or two hits of maybe nothing, with no velocity yet: not a hazard.
         targets = [] if stale else [tr for tr in tracks.tracks if tr.state != "tentative"]
         rates = self._turn_rates(tracks, targets, idle)
@@ -200,23 +261,12 @@ class HazardStage:
         site_yaw = np.array([tr.box.yaw_rad for tr in targets], dtype=np.float64)
 
         h_count = len(live)
-        rotations = np.empty((h_count, 3, 3))
-        translations = np.zeros((h_count, 3))
-        calibrated = np.zeros(h_count, dtype=bool)
-        ego = np.full(h_count, -1)
-        for h, (wearer, _) in enumerate(live):
-            if wearer.site_to_headset is not None:
-                rotations[h] = wearer.site_to_headset.rotation
-                translations[h] = wearer.site_to_headset.translation
-                calibrated[h] = True
-                ego[h] = -1 if wearer.ego_track_id is None else wearer.ego_track_id
-            else:
-                rotations[h] = np.eye(3)
-        wearer_p = np.array([m[0] for _, m in live])
-        wearer_v = np.array([m[1] for _, m in live])
-        forward = np.array([m[2] for _, m in live])
+        rotations, translations = rows.rotation[fresh], rows.translation[fresh]
+        calibrated, ego = rows.calibrated[fresh], rows.ego[fresh]
+        wearer_v, forward = rows.velocity[fresh], rows.forward[fresh]
+        wearer_p = rows.position[fresh] + wearer_v * (now - rows.pose_t[fresh])[:, None]  # predicted to now
         team_rates = self._teammate_rates(now)
-        teams = [self._teammates_for(wearer, now, team_rates) for wearer, _ in live]
+        teams = [self._teammates_for(wearer, now, team_rates) for wearer in live]  # type: ignore[arg-type]
         m_count = n + max((len(t) for t in teams), default=0)
         turn = np.zeros((h_count, m_count))
         turn[:, :n] = rates[None, :]
@@ -225,8 +275,9 @@ class HazardStage:
         yaw = np.zeros((h_count, m_count))
         valid = np.zeros((h_count, m_count), dtype=bool)
         if n:
-            p[:, :n] = np.einsum("hij,nj->hni", rotations, site_p) + translations[:, None, :]
-            v[:, :n] = np.einsum("hij,nj->hni", rotations, site_v)
+            to_headset = rotations.transpose(0, 2, 1)  # row vectors: p_headset = p_site Rᵀ + t
+            p[:, :n] = site_p @ to_headset + translations[:, None, :]
+            v[:, :n] = site_v @ to_headset
             yaw[:, :n] = site_yaw[None] + np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])[:, None]
             track_ids = np.array([tr.track_id for tr in targets])
             # The wearer's own track is left out by id, and by place while its id is not known.
@@ -255,7 +306,7 @@ class HazardStage:
                         HazardTarget.model_construct(id=hid, source="teammate", object_class="pedestrian")
                     )
                 which[h, n + k] = teammate_rows[hid]
-        fov = np.array([wearer.fov_deg for wearer, _ in live])
+        fov = rows.fov_deg[fresh]
         cue = self.config.cue
         cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
 
@@ -286,7 +337,7 @@ class HazardStage:
             data_age_s=data_age_s,
             stale=stale,
             idle=idle,
-            headset_ids=[wearer.headset_id for wearer, _ in live],
+            headset_ids=[wearer.headset_id for wearer in live],  # type: ignore[union-attr]
             counts=valid.sum(axis=1).astype(np.int32),
             targets=table,
             items=items,
@@ -302,25 +353,6 @@ class HazardStage:
         velocities = np.array([tr.velocity_mps for tr in targets], dtype=np.float64)
         ages = np.array([tr.age_s for tr in targets])
         return self.turn_rates.update(ids, tracks.stamp_s, velocities, ages)
-
-    def _motion(self, wearer: Wearer, t: float) -> tuple[Vec3, Vec3, Vec3] | None:
-        """Wearer position (predicted to ``t``), velocity over the last 0.2 s, and forward axis."""
-        poses = wearer.poses
-        if not poses or t - poses[-1][0] > self.config.pose_stale_s:
-            return None
-        t1, p1, q1 = poses[-1]
-        t0, p0, _ = poses[0]
-        vx = vy = vz = 0.0
-        if t1 - t0 > 0.05:
-            dt = t1 - t0
-            vx, vy, vz = (p1[0] - p0[0]) / dt, (p1[1] - p0[1]) / dt, (p1[2] - p0[2]) / dt
-        x, y, z, w = q1
-        ahead = t - t1
-        return (
-            (p1[0] + vx * ahead, p1[1] + vy * ahead, p1[2] + vz * ahead),
-            (vx, vy, vz),
-            (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)),
-        )
 
     def _teammate_rates(self, now: float) -> dict[tuple[str, str], float]:
         """Each fresh teammate's turn rate, stepped with each newer shared pose (the group frame's z is
