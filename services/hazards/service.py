@@ -93,21 +93,25 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
         return call
 
     def state() -> dict[str, object]:
+        with lock:  # the status thread reads what the Zenoh thread and the loop change
+            headsets = len(stage.wearers)
+            calibrated = sum(w.site_to_headset is not None for w in stage.wearers.values())
+            counters = dict(stage.counters)
         return {
-            "headsets": len(stage.wearers),
-            "headsets_calibrated": sum(w.site_to_headset is not None for w in stage.wearers.values()),
+            "headsets": headsets,
+            "headsets_calibrated": calibrated,
             "bus_to_published_ms": latency_ms.summary(),
             "update_ms": update_ms.summary(),
             "before_update_ms": before_update_ms.summary(),
             "publish_ms": publish_ms.summary(),
-            "core": dict(stage.counters),
+            "core": counters,
         }
 
     ctx.board.add_state_provider(state)
     ctx.every(1.0 / settings.idle_hz, idle)
     ctx.direct(topics.tracks(), TrackList, "track_lists_received", on_tracks)
-    # 40 of each headset's 72 poses a second are plenty for its place and its velocity over 0.2 s, and
-    # every pose of 100 headsets costs the stage's loop more than its updates do.
+    # 40 of each headset's 72 poses a second are plenty for its place and its velocity over 0.2 s; the
+    # others are skipped before they are copied or decoded (7,200 a second with 100 headsets).
     poses = ctx.bus.subscribe(
         topics.headset_pose("*"),
         ctx.inbox,
