@@ -15,7 +15,7 @@ from arcas.supervisor import BACKOFF_INITIAL_S, BACKOFF_MAX_S, STABLE_AFTER_S, n
 from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
 from shared.topics import Topics, parse_alive_key
-from tests.conftest import Processes, free_port, wait_until
+from tests.conftest import REPO, Processes, free_port, wait_until
 
 EXPECTED = {"router", *SERVICE_NAMES}
 
@@ -292,3 +292,17 @@ def test_the_old_detect_name_still_works_with_a_warning(capsys: pytest.CaptureFi
 
     assert cli.resolve("detect") is cli.resolve("detect-capture")
     assert "now 'detect-capture'" in capsys.readouterr().err
+
+
+def test_the_readme_command_table_has_every_command_of_arcas_help_and_no_other() -> None:
+    """The "Running" table of the README and `arcas --help` come from different places: they must agree."""
+    import re
+
+    from arcas import cli
+
+    text = (REPO / "README.md").read_text()
+    table = text.split("## Running", 1)[1].split("\n\n", 2)[1]  # the table after the heading
+    named = set(re.findall(r"`arcas ([a-z][a-z_\-]*)", table))
+    commands = {name.replace("_", "-") for name in cli.COMMANDS}
+    assert commands <= named, f"missing from the README: {sorted(commands - named)}"
+    assert all(cli.resolve(name) is not None for name in named), named  # no row names a command that is gone
