@@ -21,11 +21,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("arcas.sim", "a scene as real Velodyne packets (pcap, UDP, the bus) with ground truth"),
     "decode": ("arcas.decode", "a Velodyne capture decoded into revolutions"),
     "detect_capture": ("arcas.detect_capture", "the detector over a Velodyne capture, a line per revolution"),
+    "track": ("arcas.track", "the tracker offline on anyone's detections (KITTI or CSV files)"),
     "bench": ("arcas.bench", "benchmarks against a baseline measured in the same run"),
     "eval_detection": ("arcas.eval_detection", "detection quality on simulated scenes"),
     "eval_tracking": ("arcas.eval_tracking", "tracking quality (CLEAR MOT) on simulated scenes"),
     "eval_calibration": ("arcas.eval_calibration", "calibration and group-sync errors on seeded walks"),
     "eval_ttc": ("arcas.eval_ttc", "the paper's Table I in simulation"),
+    "eval_kitti": ("arcas.eval_kitti", "KITTI 3D MOT scores of tracking results against labels"),
 }
 
 

@@ -4,7 +4,8 @@
     ├── ConfigError          a setting or config file is wrong (message says which and how to fix it)
     ├── SchemaError          a message payload cannot be decoded or does not validate
     │   └── UnknownMessageType
-    └── BusError             the Zenoh session cannot be opened or used
+    ├── BusError             the Zenoh session cannot be opened or used
+    └── DataFileError        a data file (detections, labels, calibration) is malformed: file, line, field
 
 Services catch ``SchemaError`` at the bus boundary, count it by reason and go on.
 """
@@ -37,3 +38,14 @@ class UnknownMessageType(SchemaError):
 
 class BusError(ArcasError):
     """The Zenoh session could not be opened or a declaration failed."""
+
+
+class DataFileError(ArcasError):
+    """A data file read by a tool is malformed. The message names the file, the line and the field."""
+
+    def __init__(self, path: object, line: int | None, detail: str) -> None:
+        where = f"{path}:{line}" if line is not None else f"{path}"
+        super().__init__(f"{where}: {detail}")
+        self.path = path
+        self.line = line
+        self.detail = detail

@@ -59,7 +59,7 @@ def test_encoder_builds_a_real_message() -> None:
         json.dumps(
             {
                 "msg_type": "perception.TrackList",
-                "schema_version": 1,
+                "schema_version": TrackList.schema_version,
                 "stamp_s": 3.0,
                 "frame_id": "site",
                 "tracks": [],

@@ -13,7 +13,7 @@ import pytest
 from services.detector.background import BackgroundSettings, RangeImageBackground
 from services.detector.boxes import classify, fit_box, rectangle_yaw
 from services.detector.clustering import cluster
-from services.detector.core import Detector, DetectorSettingsCore
+from services.detector.core import Detector, DetectorSettingsCore, detection_score
 from services.detector.evaluation import evaluate_seed
 from services.lidar_ingest.offline import decode_capture
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
@@ -141,6 +141,11 @@ def test_a_car_at_30_m_is_one_object_and_a_pedestrian_at_35_m_is_found() -> None
         ped = [x for x in d.detections if x.box.center_m[0] < -20]
         assert len(car) == 1 and car[0].object_class == "car"
         assert len(ped) == 1 and 3 <= ped[0].num_points <= 40
+        # the score: the class fit times the evidence of the points, so the near car is surer than the far
+        # pedestrian's few points
+        for x in (car[0], ped[0]):
+            assert x.score == pytest.approx(detection_score(x.num_points, x.class_confidence))
+        assert 0 < ped[0].score < car[0].score <= 1
 
 
 def test_clustering_joins_within_the_range_adaptive_radius() -> None:

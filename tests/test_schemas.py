@@ -352,7 +352,7 @@ def test_bad_payload_gives_a_reasoned_error(payload: bytes, reason: str) -> None
 
 
 def test_unknown_type_lists_known_types() -> None:
-    with pytest.raises(UnknownMessageType, match=r"perception\.TrackList v1"):
+    with pytest.raises(UnknownMessageType, match=rf"perception\.TrackList v{TrackList.schema_version}"):
         decode(msgpack.packb({"msg_type": "x", "schema_version": 1}))
 
 

@@ -46,6 +46,16 @@ def rotation(pose: Pose) -> np.ndarray:
     )
 
 
+POINTS_FOR_EVIDENCE = 10.0
+
+
+def detection_score(num_points: int, class_confidence: float) -> float:
+    """How sure a detection is an object, 0 to 1: the class fit (a shape no road user has scores low) times
+    the evidence of its points, which saturates (1 − e^(−n / 10)): three points may be a leaf or a
+    reflection, thirty are a body."""
+    return float(class_confidence * (1.0 - np.exp(-num_points / POINTS_FOR_EVIDENCE)))
+
+
 @dataclass(frozen=True)
 class DetectorSettingsCore:
     max_targets: int = 32
@@ -244,6 +254,7 @@ class Detector:
                         num_points=len(member),
                         object_class=box.object_class,  # type: ignore[arg-type]
                         class_confidence=box.confidence,
+                        score=detection_score(len(member), box.confidence),
                         sensor_id=cloud.sensor_id,
                         time_offset_s=float(times[member].mean()),
                     ),

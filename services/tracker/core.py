@@ -98,6 +98,10 @@ class TrackerSettingsCore:
     heading_min_speed_mps: float = 1.5  # slower, the course is too uncertain to pick the box's axis by
     heading_max_gap_rad: float = 0.45  # the box axis nearest the course must be this near it
     heading_gate_chi2: float = 6.63  # 99 % of χ² with one degree of freedom: beyond, a bad box, not a turn
+    # a published box's yaw is the course of a track moving faster than this, else its last detection's
+    # (a fixed sensor sees true motion; from a moving one the course is relative and says nothing of the
+    # body's heading: KITTI sets it infinite)
+    course_heading_min_speed_mps: float = 0.5
 
     def paper_filter(self) -> TrackerSettingsCore:
         """These settings with the paper's constant-velocity filter alone (neither addition)."""
@@ -131,9 +135,10 @@ class _Measured:
     weight: np.ndarray  # its class vote
     size: np.ndarray  # (D, 3) box size
     yaw: np.ndarray
+    score: np.ndarray  # the detector's score
 
     def take(self, rows: np.ndarray) -> _Measured:
-        return _Measured(self.cls[rows], self.weight[rows], self.size[rows], self.yaw[rows])
+        return _Measured(self.cls[rows], self.weight[rows], self.size[rows], self.yaw[rows], self.score[rows])
 
 
 class Tracker:
@@ -166,6 +171,7 @@ class Tracker:
         self.bias = np.empty((0, 3))  # fading average of the innovations
         self.manoeuvring = np.empty(0, bool)
         self.yaw = np.empty(0)
+        self.score_sum = np.empty(0)  # of its detections' scores (its score: over hits)
         self._next_id = 1
         self.now_s = 0.0
 
@@ -203,8 +209,10 @@ class Tracker:
         values: list[float] = []
         for d in dets:
             box = d.box
-            values.extend((d.time_offset_s, *box.center_m, *box.size_m, box.yaw_rad, d.class_confidence))
-        rows = np.fromiter(values, np.float64, len(values)).reshape(-1, 9)
+            values.extend(
+                (d.time_offset_s, *box.center_m, *box.size_m, box.yaw_rad, d.class_confidence, d.score)
+            )
+        rows = np.fromiter(values, np.float64, len(values)).reshape(-1, 10)
         t_det = detections.stamp_s + rows[:, 0]
         z = rows[:, 1:4]
         measured = _Measured(
@@ -212,6 +220,7 @@ class Tracker:
             np.maximum(rows[:, 8], 0.05),
             rows[:, 4:7],
             rows[:, 7],
+            rows[:, 9],
         )
         t_ref = float(t_det.mean()) if dets else detections.stamp_s + 0.05
         self.now_s = max(self.now_s, t_ref)
@@ -334,6 +343,7 @@ class Tracker:
         for name in ("t", "last_hit_s", "recent_hits", "size", "seen_length", "yaw"):
             getattr(self, name)[keep] = getattr(self, name)[taken]
         self.hits[keep] += self.hits[taken]
+        self.score_sum[keep] += self.score_sum[taken]
         self.misses[keep] = 0
         self.votes[keep] += self.votes[taken]
         self.cls[keep] = self.votes[keep].argmax(axis=1)
@@ -374,6 +384,7 @@ class Tracker:
         self.size[rows] = 0.8 * self.size[rows] + 0.2 * size
         self.seen_length[rows] = size[:, 0]
         self.yaw[rows] = yaw
+        self.score_sum[rows] += det.score
 
     def _birth(self, det: _Measured, z: np.ndarray, t: np.ndarray) -> None:
         m = len(t)
@@ -404,6 +415,7 @@ class Tracker:
         self.bias = np.concatenate([self.bias, np.zeros((m, 3))])
         self.manoeuvring = np.concatenate([self.manoeuvring, np.zeros(m, bool)])
         self.yaw = np.concatenate([self.yaw, yaw])
+        self.score_sum = np.concatenate([self.score_sum, det.score])
 
     def _prune(self, now: float) -> None:
         s = self.settings
@@ -420,7 +432,7 @@ class Tracker:
         """Only the rows where ``keep`` is true stay."""
         for name in (
             "ids", "x", "p", "t", "born_s", "last_hit_s", "hits", "misses", "confirmed", "recent_hits",
-            "votes", "cls", "size", "seen_length", "yaw", "bias", "manoeuvring",
+            "votes", "cls", "size", "seen_length", "yaw", "bias", "manoeuvring", "score_sum",
         ):  # fmt: skip
             setattr(self, name, getattr(self, name)[keep])
 
@@ -472,11 +484,12 @@ class Tracker:
         if not len(self.ids):
             return []
         xs, ps = kalman.predict(self.x, self.p, stamp_s - self.t, self._lam[self.cls], self._mu_now())
-        moving = np.hypot(xs[:, 3], xs[:, 4]) > 0.5
+        moving = np.hypot(xs[:, 3], xs[:, 4]) > self.settings.course_heading_min_speed_mps
         yaws = np.where(moving, np.arctan2(xs[:, 4], xs[:, 3]), self.yaw).tolist()
         total = self.votes.sum(axis=1)
         best = self.votes[np.arange(len(self.ids)), self.cls]
         confidence = np.divide(best, total, out=np.zeros_like(total), where=total > 0).tolist()
+        scores = (self.score_sum / np.maximum(self.hits, 1)).tolist()
         ages = np.maximum(0.0, self.now_s - self.born_s).tolist()
         states = self._states().tolist()
         ids, classes, hits, misses = (
@@ -495,6 +508,7 @@ class Tracker:
                     "state": states[i],
                     "object_class": CLASSES[classes[i]],
                     "class_confidence": confidence[i],
+                    "score": scores[i],
                     "position_m": position,
                     "velocity_mps": (x[3], x[4], x[5]),
                     "covariance": covariances[i],

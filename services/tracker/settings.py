@@ -39,6 +39,15 @@ class FilterNoise(BaseModel):
     unknown: ClassNoise = _noise("unknown")
 
 
+class ClassSpeeds(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    pedestrian: float = Field(default=_CORE.initial_velocity_sd_mps["pedestrian"], gt=0)
+    cyclist: float = Field(default=_CORE.initial_velocity_sd_mps["cyclist"], gt=0)
+    car: float = Field(default=_CORE.initial_velocity_sd_mps["car"], gt=0)
+    unknown: float = Field(default=_CORE.initial_velocity_sd_mps["unknown"], gt=0)
+
+
 class TrackerSettings(ServiceSettings):
     """tracker: the Kalman multi-target tracker that fuses detections into site-frame tracks."""
 
@@ -60,6 +69,17 @@ class TrackerSettings(ServiceSettings):
         default=False,
         description="the paper's constant-velocity filter alone: no heading constraint, no manoeuvre gain",
     )
+    initial_velocity_sd_mps: ClassSpeeds = Field(
+        default=ClassSpeeds(),
+        description="a new track's velocity spread per class: its second detection must fall in the gate "
+        "this opens, so it caps the speed at which anything can be confirmed",
+    )
+    course_heading_min_speed_mps: float = Field(
+        default=_CORE.course_heading_min_speed_mps,
+        gt=0,
+        description="a box's published yaw is the track's course above this speed, else its detection's "
+        "(.inf: always the detection's, for a sensor that moves)",
+    )
 
     def core(self) -> TrackerSettingsCore:
         noise = {kind: NoiseSettings(**getattr(self.noise, kind).model_dump()) for kind in DEFAULT_NOISE}
@@ -70,5 +90,7 @@ class TrackerSettings(ServiceSettings):
             confirm_window_s=self.confirm_window_s,
             coast_after_s=self.coast_after_s,
             max_coast_s=self.max_coast_s,
+            initial_velocity_sd_mps=self.initial_velocity_sd_mps.model_dump(),
+            course_heading_min_speed_mps=self.course_heading_min_speed_mps,
         )
         return core.paper_filter() if self.paper_filter else core

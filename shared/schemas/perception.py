@@ -32,6 +32,13 @@ class Detection(BaseModel):
     num_points: int = Field(ge=0)
     object_class: ObjectClass = "unknown"
     class_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
+    score: float = Field(
+        default=1.0,
+        allow_inf_nan=False,
+        description="how sure the detector is that this is an object at all, higher is surer, on the "
+        "detector's own scale (ours: 0 to 1; a learned detector's logit may be negative); a track's score "
+        "is its mean",
+    )
     sensor_id: Id
     time_offset_s: float = Field(
         default=0.0, description="mean firing time of its points after the list's stamp_s"
@@ -42,7 +49,7 @@ class DetectionList(Message):
     """Every object found in one revolution. ``stamp_s`` is the cloud's, ``frame_id`` is ``"site"``."""
 
     msg_type = "perception.DetectionList"
-    schema_version = 1
+    schema_version = 2  # 2: Detection.score
     # 2,000 detections (4 maps and arrays each, about 200 bytes), far above the detector's max_targets
     wire_limits = WireLimits(max_bytes=1024 * 1024, max_containers=8_192)
 
@@ -61,6 +68,7 @@ class Track(BaseModel):
     state: TrackState
     object_class: ObjectClass = "unknown"
     class_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
+    score: float = Field(default=0.0, allow_inf_nan=False, description="the mean score of its detections")
     position_m: Vec3
     velocity_mps: Vec3
     covariance: Array(np.float64, (6, 6)) = Field(  # type: ignore[valid-type]
@@ -77,7 +85,7 @@ class TrackList(Message):
     updated states describe (the detections' mean firing time), which is what predictions start from."""
 
     msg_type = "perception.TrackList"
-    schema_version = 1
+    schema_version = 2  # 2: Track.score
     wire_limits = WireLimits(max_bytes=2 * 1024 * 1024, max_containers=16_384)  # 2,000 tracks (8 each)
 
     tracks: list[Track]

@@ -18,7 +18,12 @@ from tests.test_gateway import tracks_at
 def _empty_arrays(n: int) -> bytes:
     """A valid TrackList header whose tracks are ``n`` empty arrays: 1 byte each on the wire."""
     head = msgpack.packb(
-        {"msg_type": "perception.TrackList", "schema_version": 1, "stamp_s": 1.0, "frame_id": "site"}
+        {
+            "msg_type": "perception.TrackList",
+            "schema_version": TrackList.schema_version,
+            "stamp_s": 1.0,
+            "frame_id": "site",
+        }
     )
     return (
         bytes([head[0] + 1])
@@ -58,7 +63,12 @@ def test_many_small_objects_within_the_byte_limit_are_refused_with_little_memory
 
 def test_nested_arrays_each_short_enough_are_stopped_by_the_container_count() -> None:
     head = msgpack.packb(
-        {"msg_type": "perception.TrackList", "schema_version": 1, "stamp_s": 1.0, "frame_id": "site"}
+        {
+            "msg_type": "perception.TrackList",
+            "schema_version": TrackList.schema_version,
+            "stamp_s": 1.0,
+            "frame_id": "site",
+        }
     )
     inner = b"\xdc" + (4000).to_bytes(2, "big") + b"\x90" * 4000  # 4,000 empty arrays: each under max_len
     payload = bytes([head[0] + 1]) + head[1:] + msgpack.packb("tracks") + b"\xdc" + (375).to_bytes(2, "big")
