@@ -4,19 +4,25 @@
                 [--classes Car,Pedestrian,Cyclist] [--config FILE.yaml] [--json]
     arcas track --format csv --detections FILE.csv --out FILE.csv [--config FILE.yaml] [--json]
 
-KITTI: ``DIR/<Class>/<seq>.txt`` in the PointRCNN/AB3DMOT CSV layout, ``--calib DIR/<seq>.txt``; writes
-``OUT/<seq>.txt`` in KITTI tracking results format with a score, camera frame, one tracker per class
-(see ``evaluation.kitti.track`` for what is written and the score). CSV: ``t_s,class,score,x,y,z,length,
-width,height,yaw`` in the site frame (metres, radians; class pedestrian, cyclist, car or unknown), one
-detection list per distinct ``t_s``; writes every track after each list (``arcas.track_csv``).
+KITTI: ``DIR/<Class>/<seq>.txt`` in the PointRCNN/AB3DMOT CSV layout, ``--calib DIR/<seq>.txt``;
+writes ``OUT/<seq>.txt`` in KITTI tracking results format with a score, camera frame, one tracker per
+class (``evaluation.kitti.track`` says what is written and the score). ``--format kitti-labels``: the
+label files themselves as detections (score 1): what the tracker does with perfect detections.
+``--baseline`` (KITTI): the reference tracker of ``evaluation.kitti.baseline`` instead, the yardstick
+of the README's KITTI table.
 
-``--config``: the tracker service's settings file (``config/tracker-kitti.yaml`` is the one for KITTI).
-Prints ``frames``, ``seconds`` and ``frames_per_s`` (``--json``: as one JSON object).
+CSV: ``t_s,class,score,x,y,z,length,width,height,yaw`` in the site frame (metres, radians; class
+pedestrian, cyclist, car or unknown), one detection list per distinct ``t_s``; writes every track
+after each list (``arcas.track_csv``).
+
+``--config``: the tracker service's settings file (``config/tracker-kitti.yaml`` is KITTI's). Prints
+``frames``, ``seconds`` and ``frames_per_s`` (``--json``: as one JSON object).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -25,24 +31,30 @@ from pathlib import Path
 
 import numpy as np
 
+from arcas.track_csv import track_csv
+from evaluation.kitti.baseline import baseline_sequence
+from evaluation.kitti.files import CLASSES, Objects, read_labels, read_pointrcnn, write_results
+from evaluation.kitti.frames import Calibration
+from evaluation.kitti.track import track_sequence
 from services.tracker.core import TrackerSettingsCore
+from services.tracker.settings import TrackerSettings
 from shared.errors import ArcasError, ConfigError, DataFileError
+from shared.service.settings import load_settings
 
 
 def _settings(config: Path | None) -> TrackerSettingsCore:
     if config is None:
         return TrackerSettingsCore()
-    from services.tracker.settings import TrackerSettings
-    from shared.service.settings import load_settings
-
     return load_settings(TrackerSettings, ["--config", str(config)], "arcas track").core()
 
 
-def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
-    from evaluation.kitti.files import CLASSES, Objects, read_pointrcnn, write_results
-    from evaluation.kitti.frames import Calibration
-    from evaluation.kitti.track import track_sequence
+def _labels_as_detections(labels: Objects, classes: tuple[str, ...]) -> Objects:
+    """Label boxes as detections (perfect ones: score 1, no id): what the tracker alone can do."""
+    kept = labels.take(np.flatnonzero(np.isin(labels.type, classes)))
+    return dataclasses.replace(kept, score=np.ones(len(kept)), track_id=np.full(len(kept), -1))
 
+
+def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
     if args.calib is None:
         raise ConfigError("--format kitti needs --calib DIR (one <seq>.txt per sequence)")
     classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
@@ -51,7 +63,11 @@ def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
         raise ConfigError(f"--classes: {', '.join(unknown)} unknown; KITTI's are {', '.join(CLASSES)}")
     if not args.detections.is_dir():
         raise ConfigError(f"--detections {args.detections} is not a folder of <Class>/<seq>.txt files")
-    found = sorted({p.stem for c in classes for p in (args.detections / c).glob("*.txt")})
+    labels = args.format == "kitti-labels"
+    if labels:
+        found = sorted(p.stem for p in args.detections.glob("*.txt"))
+    else:
+        found = sorted({p.stem for c in classes for p in (args.detections / c).glob("*.txt")})
     seqs = [s.strip() for s in args.seqs.split(",")] if args.seqs else found
     if not seqs:
         raise ConfigError(
@@ -60,7 +76,12 @@ def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     frames = 0
     for seq in seqs:
-        parts = [read_pointrcnn(p) for c in classes if (p := args.detections / c / f"{seq}.txt").is_file()]
+        if labels:
+            parts = [_labels_as_detections(read_labels(args.detections / f"{seq}.txt"), classes)]
+        else:
+            parts = [
+                read_pointrcnn(p) for c in classes if (p := args.detections / c / f"{seq}.txt").is_file()
+            ]
         if not parts:
             raise ConfigError(f"sequence {seq}: no detections in {args.detections}/<Class>/{seq}.txt")
         detections = Objects(
@@ -68,32 +89,44 @@ def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
         )
         calib = Calibration.read(args.calib / f"{seq}.txt")
         n_frames = int(detections.frame.max(initial=-1)) + 1
-        write_results(args.out / f"{seq}.txt", track_sequence(detections, calib, n_frames, settings, classes))
+        if args.baseline:
+            tracked = baseline_sequence(detections, calib, n_frames, classes)
+        else:
+            tracked = track_sequence(detections, calib, n_frames, settings, classes)
+        write_results(args.out / f"{seq}.txt", tracked)
         frames += n_frames
     return frames
 
 
 def _csv(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
-    from arcas.track_csv import track_csv
-
     return track_csv(args.detections, args.out, settings)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas track", description=(__doc__ or "").split("\n\n")[0])
-    parser.add_argument("--format", choices=("kitti", "csv"), required=True)
+    parser.add_argument(
+        "--format",
+        choices=("kitti", "kitti-labels", "csv"),
+        required=True,
+        help="kitti-labels: --detections is a label_02 folder, its boxes tracked as perfect detections",
+    )
     parser.add_argument("--detections", type=Path, required=True, help="kitti: a folder; csv: a file")
     parser.add_argument("--calib", type=Path, help="kitti: the folder of <seq>.txt calibration files")
     parser.add_argument("--out", type=Path, required=True, help="kitti: a folder; csv: a file")
     parser.add_argument("--seqs", help="kitti: sequences, e.g. 0000,0002 (default: every one found)")
     parser.add_argument("--classes", default="Car,Pedestrian,Cyclist", help="kitti: classes to track")
     parser.add_argument("--config", type=Path, help="the tracker's settings (YAML, as the service reads)")
+    parser.add_argument(
+        "--baseline",
+        action="store_true",
+        help="kitti: the reference tracker instead (the first AB3DMOT as its paper describes it), to compare",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     try:
         settings = _settings(args.config)
-        frames = (_kitti if args.format == "kitti" else _csv)(args, settings)
+        frames = (_csv if args.format == "csv" else _kitti)(args, settings)
     except (DataFileError, ConfigError) as exc:
         sys.stderr.write(f"arcas track: {exc}\n")
         return 2

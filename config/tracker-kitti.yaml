@@ -15,3 +15,11 @@ initial_velocity_sd_mps:
   pedestrian: 5.0
   cyclist: 8.0
   car: 15.0
+# - Cars confirm on 2 hits (pedestrians and cyclists keep 3): the detector's cars are rarely false, and
+#   each hit waited for is a box missed at the start of every car's track.
+# - σ 0.25 m for cars: the detector's car centres are further off than our own detector's, and a tighter
+#   gate broke tracks that a wider one kept.
+confirm_hits_by_class:
+  car: 2
+noise:
+  car: {lam_m: 0.05, mu_mps: 0.45, sigma_m: 0.25}

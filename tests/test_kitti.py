@@ -372,3 +372,29 @@ def test_a_bad_csv_is_named(
         == 2
     )
     assert __import__("re").search(message, capsys.readouterr().err)
+
+
+@needs_kitti
+@pytest.mark.parametrize("baseline", [False, True])
+def test_fed_the_labels_each_tracker_keeps_every_car(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], baseline: bool
+) -> None:
+    """Perfect detections (the labels, score 1) through ours and through the reference tracker: no ID
+    switch, no false box, nearly every car found (what misses is each track's first boxes)."""
+    argv = [
+        "--format",
+        "kitti-labels",
+        "--detections",
+        str(KITTI / "label_02"),
+        "--calib",
+        str(KITTI / "calib"),
+    ]
+    argv += ["--out", str(tmp_path), "--seqs", "0000", "--config", str(CONFIG)] + (
+        ["--baseline"] if baseline else []
+    )
+    assert track.main(argv) == 0
+    capsys.readouterr()
+    labels = {"0000": read_labels(KITTI / "label_02" / "0000.txt")}
+    score = score_class(labels, {"0000": read_results(tmp_path / "0000.txt")}, "Car")
+    assert (score.IDS, score.FP) == (0, 0)
+    assert score.MOTA >= 0.9

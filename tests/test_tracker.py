@@ -582,3 +582,31 @@ def test_the_normalised_square_is_the_quadratic_form_with_the_inverse() -> None:
     v = rng.normal(size=(20, 3))
     expected = np.einsum("ni,nij,nj->n", v, np.linalg.inv(s), v)
     np.testing.assert_allclose(kalman.normalised_square(s, v), expected, rtol=1e-9)
+
+
+def test_confirmation_hits_per_class() -> None:
+    """``confirm_hits_by_class``: cars confirmed on their second hit, pedestrians still on their third."""
+    from services.tracker.core import TrackerSettingsCore
+
+    tracker = Tracker(TrackerSettingsCore(confirm_hits_by_class={"car": 2}))
+    states: dict[str, list[str]] = {"car": [], "pedestrian": []}
+    for k in range(3):
+        t = 0.1 * k
+        lists = [one_box(t, k, (10.0 + k, 0.0, 0.8)), dets(t, [(-10.0, 0.3 * k)])]
+        for detection_list in lists:
+            for track in tracker.update(detection_list).tracks:
+                if track.misses == 0:
+                    states[track.object_class].append(track.state)
+    assert states == {
+        "car": ["tentative", "confirmed", "confirmed"],
+        "pedestrian": ["tentative"] * 2 + ["confirmed"],
+    }
+
+
+def test_a_tracks_score_is_the_mean_of_its_detections() -> None:
+    tracker = Tracker()
+    for k, score in enumerate([0.2, 0.6, 1.0]):
+        detection_list = one_box(0.1 * k, k, (10.0 + k, 0.0, 0.8))
+        detection_list.detections[0].score = score
+        tracks = tracker.update(detection_list).tracks
+    assert [tr.score for tr in tracks] == [pytest.approx(0.6)]

@@ -101,12 +101,12 @@ def track_sequence(
     n = len(frame)
     v = np.array(velo).reshape(n, 7)
     cam = velo_to_camera(VeloBoxes(v[:, :3], v[:, 3:6], v[:, 6]), calib)
-    return _results(
+    return results(
         np.array(frame, np.int64), np.array(track_id, np.int64), np.array(kind, str), cam, calib, score
     )
 
 
-def _results(
+def results(
     frame: np.ndarray,
     track_id: np.ndarray,
     kind: np.ndarray,

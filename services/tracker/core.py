@@ -66,6 +66,8 @@ class TrackerSettingsCore:
         3  # with 2, one-off fragments were confirmed (busy, 10 seeds: 159 false positives; 116)
     )
     confirm_window_s: float = 0.35
+    # per class, where a detector's precision differs by class (KITTI's cars: 2); {} is confirm_hits for all
+    confirm_hits_by_class: dict[str, int] = field(default_factory=dict)
     coast_after_s: float = 0.15
     max_coast_s: float = 2.0  # a pedestrian behind a passing car (busy, seed 7) is hidden longer than 1.5 s
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
@@ -152,7 +154,10 @@ class Tracker:
         self._class_index = {c: i for i, c in enumerate(CLASSES)}
         self._velocity_sd = np.array([s.initial_velocity_sd_mps[c] for c in CLASSES])
         self._heading_sd = np.array([s.heading_sd_rad.get(c, np.nan) for c in CLASSES])
-        k = max(1, s.confirm_hits)
+        self._confirm_hits = np.array(
+            [max(1, s.confirm_hits_by_class.get(c, s.confirm_hits)) for c in CLASSES]
+        )
+        k = int(self._confirm_hits.max())
         # one row per track
         self.ids = np.empty(0, np.int64)
         self.x = np.empty((0, 6))
@@ -163,7 +168,7 @@ class Tracker:
         self.hits = np.empty(0, np.int64)
         self.misses = np.empty(0, np.int64)
         self.confirmed = np.empty(0, bool)
-        self.recent_hits = np.empty((0, k))  # the last confirm_hits hit times, oldest first
+        self.recent_hits = np.empty((0, k))  # the last (most) confirm_hits hit times, oldest first
         self.votes = np.empty((0, len(CLASSES)))  # decaying class votes
         self.cls = np.empty(0, np.int64)  # argmax of votes
         self.size = np.empty((0, 3))
@@ -375,7 +380,9 @@ class Tracker:
         self.last_hit_s[rows] = t
         recent = np.concatenate([self.recent_hits[rows, 1:], t[:, None]], axis=1)
         self.recent_hits[rows] = recent
-        self.confirmed[rows] |= t - recent[:, 0] <= self.settings.confirm_window_s
+        # the class's confirm_hits-th latest hit (the class before this hit's vote: what the track was)
+        nth = recent[np.arange(len(rows)), recent.shape[1] - self._confirm_hits[self.cls[rows]]]
+        self.confirmed[rows] |= t - nth <= self.settings.confirm_window_s
         cls, weight, size, yaw = det.cls, det.weight, det.size, det.yaw
         votes = 0.9 * self.votes[rows]
         votes[np.arange(len(rows)), cls] += weight
@@ -406,7 +413,7 @@ class Tracker:
         self.last_hit_s = np.concatenate([self.last_hit_s, t])
         self.hits = np.concatenate([self.hits, np.ones(m, np.int64)])
         self.misses = np.concatenate([self.misses, np.zeros(m, np.int64)])
-        self.confirmed = np.concatenate([self.confirmed, self.settings.confirm_hits <= 1 + np.zeros(m, bool)])
+        self.confirmed = np.concatenate([self.confirmed, self._confirm_hits[cls] <= 1])
         self.recent_hits = np.concatenate([self.recent_hits, recent])
         self.votes = np.concatenate([self.votes, votes])
         self.cls = np.concatenate([self.cls, cls])

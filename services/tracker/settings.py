@@ -5,8 +5,9 @@ the defaults here."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt
 from pydantic_settings import SettingsConfigDict
 
 from services.tracker.core import DEFAULT_NOISE, NoiseSettings, TrackerSettingsCore
@@ -59,6 +60,10 @@ class TrackerSettings(ServiceSettings):
         default=_CORE.confirm_hits, ge=1, description="hits within confirm_window_s that confirm a track"
     )
     confirm_window_s: float = Field(default=_CORE.confirm_window_s, gt=0)
+    confirm_hits_by_class: dict[Literal["pedestrian", "cyclist", "car", "unknown"], PositiveInt] = Field(
+        default={},
+        description="confirm_hits for these classes instead (a detector's precision differs by class)",
+    )
     coast_after_s: float = Field(
         default=_CORE.coast_after_s, gt=0, description="a confirmed track unseen this long is coasting"
     )
@@ -88,6 +93,7 @@ class TrackerSettings(ServiceSettings):
             noise=noise,
             confirm_hits=self.confirm_hits,
             confirm_window_s=self.confirm_window_s,
+            confirm_hits_by_class={str(k): v for k, v in self.confirm_hits_by_class.items()},
             coast_after_s=self.coast_after_s,
             max_coast_s=self.max_coast_s,
             initial_velocity_sd_mps=self.initial_velocity_sd_mps.model_dump(),
