@@ -7,6 +7,7 @@ COPY arcas arcas
 COPY shared shared
 COPY services services
 COPY simulator simulator
+COPY evaluation evaluation
 COPY config config
 RUN pip install --no-cache-dir .
 # The tracker's kernels are compiled when imported (numba): compile them into the installed package's

@@ -14,7 +14,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", default="1-20", help="seeds, e.g. 1-20")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    from services.calibration.evaluation import evaluate
+    from evaluation.calibration import evaluate
 
     report = evaluate(parse_seeds(args.seeds))
     if args.json:

@@ -8,7 +8,7 @@ from arcas.eval_cli import Evaluate, run_evaluation
 
 
 def _evaluate() -> Evaluate:
-    from services.detector.evaluation import evaluate
+    from evaluation.detection import evaluate
 
     return evaluate
 

@@ -9,8 +9,8 @@ from simulator.scene import Scene
 
 
 def _evaluate() -> Evaluate:
+    from evaluation.tracking import evaluate  # motmetrics is a dev dependency
     from services.tracker.core import TrackerSettingsCore
-    from services.tracker.evaluation import evaluate  # motmetrics is a dev dependency
 
     def run(
         scene: Scene, seeds: list[int], duration_s: float, paper_filter: bool = False

@@ -1,7 +1,7 @@
 """``arcas eval-ttc --trials 30 --seed 1``: the paper's Table I (TTC per scenario and condition), simulated.
 
 Conditions: A unaided eye, B AR + LiDAR (through the real detection pipeline), C AR + multi-headset
-sharing. See ``simulator/experiment.py`` for the awareness and reaction model.
+sharing. See ``evaluation/ttc.py`` for the awareness and reaction model.
 """
 
 from __future__ import annotations
@@ -45,14 +45,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "compare each awareness time with the simulated-time path (about (N + 1) × 22 s per scenario)",
     )
     args = parser.parse_args(argv)
-    from simulator.experiment import CONDITIONS, ExperimentSettings, TrialResult, evaluate
+    from evaluation.ttc import CONDITIONS, ExperimentSettings, TrialResult, evaluate
     from simulator.scene import load_scene
 
     if args.realtime is not None:
         return _realtime(args)
 
     if args.plot is not None:
-        from simulator.plot import PlotUnavailable, pyplot
+        from evaluation.ttc_plot import PlotUnavailable, pyplot
 
         try:
             pyplot()  # before minutes of trials, not after
@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     details: dict[str, dict[str, list[TrialResult]]] = {}
     report = evaluate(scenes, args.trials, args.seed, settings, details)
     if args.plot is not None:
-        from simulator.plot import plot_scenario
+        from evaluation.ttc_plot import plot_scenario
 
         for name, played in scenes.items():
             rows = report[name]
@@ -97,7 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _realtime(args: argparse.Namespace) -> int:
     from arcas.realtime_ttc import realtime_trials
-    from simulator.experiment import ExperimentSettings
+    from evaluation.ttc import ExperimentSettings
     from simulator.scene import load_scene
 
     settings = ExperimentSettings(

@@ -26,7 +26,7 @@ import numpy as np
 
 from arcas.loopback import free_port
 from arcas.supervisor import Supervisor
-from simulator.experiment import ExperimentSettings, alerts, lidar_first_cue, path_crossing, ttc_pair
+from evaluation.ttc import ExperimentSettings, alerts, lidar_first_cue, path_crossing, ttc_pair
 from simulator.motion import trial
 from simulator.scene import Scene
 

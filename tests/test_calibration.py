@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from evaluation.calibration import _pose, calibration_walk, multi_headset_trial
 from services.calibration.core import CalibrationConfig, CalibrationCore, site_transform_message
-from services.calibration.evaluation import _pose, calibration_walk, multi_headset_trial
 from services.calibration.store import TransformStore
 from services.multi_headset_sync.core import MultiHeadsetCore, SyncConfig
 from shared.alignment import RigidTransform, rotation_angle_deg

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from evaluation.detection import evaluate_seed
 from services.detector.background import BackgroundSettings, RangeImageBackground
 from services.detector.boxes import classify, fit_box, rectangle_yaw
 from services.detector.clustering import cluster
 from services.detector.core import Detector, DetectorSettingsCore, detection_score
-from services.detector.evaluation import evaluate_seed
 from services.lidar_ingest.offline import decode_capture
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
 from shared.schemas import DetectionList, Pose

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simulator.experiment import ExperimentSettings, _segment_hits_box, run_trial, ttc_pair
+from evaluation.ttc import ExperimentSettings, _segment_hits_box, run_trial, ttc_pair
 from simulator.scene import StaticBox, load_scene
 from tests.conftest import Processes
 
@@ -76,7 +76,7 @@ def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
 def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from simulator.plot import PlotUnavailable, pyplot
+    from evaluation.ttc_plot import PlotUnavailable, pyplot
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # an import of it now fails
     with pytest.raises(PlotUnavailable, match="arcas\\[plot\\]"):
@@ -84,7 +84,7 @@ def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch: pyt
 
 
 def test_awareness_points_lie_on_the_parties_paths() -> None:
-    from simulator.experiment import trial_result
+    from evaluation.ttc import trial_result
 
     scene = load_scene("ped_scooter")
     result = trial_result(scene, 1, "B", ExperimentSettings())

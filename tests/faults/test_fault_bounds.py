@@ -10,8 +10,8 @@ import msgpack
 import numpy as np
 import pytest
 
+from evaluation.calibration import _pose, _track
 from services.calibration.core import CalibrationConfig, CalibrationCore
-from services.calibration.evaluation import _pose, _track
 from services.calibration.store import TransformStore
 from services.multi_headset_sync.core import MultiHeadsetCore
 from shared.bus import BusSettings, open_bus

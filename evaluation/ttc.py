@@ -27,9 +27,9 @@ from typing import Literal
 
 import numpy as np
 
+from evaluation.perception import Perception
 from services.hazards.core import HazardStage
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from services.tracker.offline import Perception
 from shared.schemas import (
     FrameTransform,
     GroupCommand,

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from evaluation.perception import Perception
 from services.detector.core import Detector, DetectorSettingsCore
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from services.tracker.offline import Perception
 from shared.schemas import DetectionList
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose

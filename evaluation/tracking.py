@@ -16,10 +16,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from evaluation.perception import Perception
 from services.detector.core import Detector
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
 from services.tracker.core import Tracker, TrackerSettingsCore
-from services.tracker.offline import Perception
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar

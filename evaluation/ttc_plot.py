@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from simulator.experiment import CONDITIONS, TrialResult
+from evaluation.ttc import CONDITIONS, TrialResult
 from simulator.scene import Pole, Scene, StaticBox
 
 CONDITION_STYLE = {
