@@ -15,7 +15,8 @@ CSV: ``t_s,class,score,x,y,z,length,width,height,yaw`` in the site frame (metres
 pedestrian, cyclist, car or unknown), one detection list per distinct ``t_s``; writes every track
 after each list (``arcas.track_csv``).
 
-``--config``: the tracker service's settings file (``config/tracker-kitti.yaml`` is KITTI's). Prints
+``--config``: the tracker service's settings file; for KITTI the default is the shipped
+``config/tracker-kitti.yaml`` (``--service-defaults``: the service's own settings instead). Prints
 ``frames``, ``seconds`` and ``frames_per_s`` (``--json``: as one JSON object).
 """
 
@@ -42,7 +43,18 @@ from shared.errors import ArcasError, ConfigError, DataFileError
 from shared.service.settings import load_settings
 
 
-def _settings(config: Path | None) -> TrackerSettingsCore:
+KITTI_CONFIG = Path(__file__).resolve().parents[1] / "config" / "tracker-kitti.yaml"
+
+
+def _settings(args: argparse.Namespace) -> TrackerSettingsCore:
+    """``--config``; else, for KITTI, the shipped KITTI file (``--service-defaults``: the service's own)."""
+    config = args.config
+    if config is None and args.format != "csv" and not args.service_defaults:
+        config = KITTI_CONFIG
+        if not config.is_file():
+            raise ConfigError(
+                f"{config} is not here (an installed copy without the repository): give --config"
+            )
     if config is None:
         return TrackerSettingsCore()
     return load_settings(TrackerSettings, ["--config", str(config)], "arcas track").core()
@@ -115,7 +127,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="kitti: a folder; csv: a file")
     parser.add_argument("--seqs", help="kitti: sequences, e.g. 0000,0002 (default: every one found)")
     parser.add_argument("--classes", default="Car,Pedestrian,Cyclist", help="kitti: classes to track")
-    parser.add_argument("--config", type=Path, help="the tracker's settings (YAML, as the service reads)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="the tracker's settings (YAML, as the service reads); kitti's default: config/tracker-kitti.yaml",
+    )
+    parser.add_argument(
+        "--service-defaults",
+        action="store_true",
+        help="kitti: the tracker service's default settings (a fixed sensor's) instead of the KITTI file",
+    )
     parser.add_argument(
         "--baseline",
         action="store_true",
@@ -125,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     start = time.perf_counter()
     try:
-        settings = _settings(args.config)
+        settings = _settings(args)
         frames = (_csv if args.format == "csv" else _kitti)(args, settings)
     except (DataFileError, ConfigError) as exc:
         sys.stderr.write(f"arcas track: {exc}\n")

@@ -398,3 +398,53 @@ def test_fed_the_labels_each_tracker_keeps_every_car(
     score = score_class(labels, {"0000": read_results(tmp_path / "0000.txt")}, "Car")
     assert (score.IDS, score.FP) == (0, 0)
     assert score.MOTA >= 0.9
+
+
+@needs_kitti
+def test_the_bookkeeping_agrees_with_trackeval_on_2d_boxes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """TrackEval (an independent implementation of KITTI's tracking evaluation) scores 2D boxes at IoU 0.5
+    with the same rules (neighbour classes, occluded and truncated labels, DontCare regions, 25 px): our
+    scoring in its 2D mode, on the same results, finds the same TP, FP and FN (within a few boxes: ties
+    in the assignment), and a MOTA within 0.01 (TrackEval counts ID switches as MOTChallenge does, not as
+    the KITTI devkit)."""
+    trackeval = pytest.importorskip("trackeval")
+    from evaluation.kitti.score import counts_at
+
+    seqs = ["0000", "0003", "0011"]
+    out = tmp_path / "trackers" / "ours" / "data"
+    argv = ["--format", "kitti", "--detections", str(KITTI / "detections" / "pointrcnn"), "--calib"]
+    argv += [str(KITTI / "calib"), "--out", str(out), "--seqs", ",".join(seqs), "--config", str(CONFIG)]
+    assert track.main(argv) == 0
+    capsys.readouterr()
+    gt = tmp_path / "gt"
+    (gt / "label_02").mkdir(parents=True)
+    labels = {s: read_labels(KITTI / "label_02" / f"{s}.txt") for s in seqs}
+    for s in seqs:  # TrackEval's layout, by links to the shared files
+        (gt / "label_02" / f"{s}.txt").symlink_to(KITTI / "label_02" / f"{s}.txt")
+    (gt / "evaluate_tracking.seqmap.training").write_text(
+        "".join(f"{s} empty 000000 {int(labels[s].frame.max()) + 1:06d}\n" for s in seqs)
+    )
+    quiet = {
+        k: False
+        for k in ("PRINT_RESULTS", "PRINT_CONFIG", "OUTPUT_SUMMARY", "OUTPUT_DETAILED", "PLOT_CURVES")
+    }
+    evaluator = trackeval.Evaluator({**quiet, "TIME_PROGRESS": False, "USE_PARALLEL": False})
+    dataset = trackeval.datasets.Kitti2DBox(
+        {
+            "GT_FOLDER": str(gt),
+            "TRACKERS_FOLDER": str(tmp_path / "trackers"),
+            "OUTPUT_FOLDER": str(tmp_path / "o"),
+        }
+        | {"PRINT_CONFIG": False, "SPLIT_TO_EVAL": "training"}
+    )
+    theirs, _ = evaluator.evaluate([dataset], [trackeval.metrics.CLEAR({"PRINT_CONFIG": False})])
+    capsys.readouterr()
+    results = {s: read_results(out / f"{s}.txt") for s in seqs}
+    for cls in ("car", "pedestrian"):
+        clear = theirs["Kitti2DBox"]["ours"]["COMBINED_SEQ"][cls]["CLEAR"]
+        ours = counts_at(labels, results, cls, mode="2d")
+        for key, their_key in (("TP", "CLR_TP"), ("FP", "CLR_FP"), ("FN", "CLR_FN")):
+            assert abs(ours[key] - clear[their_key]) <= max(2, 0.002 * ours["GT"]), (cls, key)
+        assert ours["MOTA"] == pytest.approx(float(clear["MOTA"]), abs=0.01), cls

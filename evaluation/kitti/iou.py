@@ -97,6 +97,17 @@ def iou_3d(a: CameraBoxes, b: CameraBoxes) -> np.ndarray:
     return np.asarray(_iou_matrix(*_bev(a), *_bev(b)))
 
 
+def iou_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) intersection over union of image boxes (N, 4) ``x1 y1 x2 y2``."""
+    w = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    h = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = w * h
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
 def overlap_of_first(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) area of a ∩ b over a's area, for image boxes (N, 4) ``x1 y1 x2 y2``."""
     w = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)

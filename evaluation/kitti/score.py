@@ -29,13 +29,13 @@ point, and such a track can fall just below). MOTA is unaffected; sAMOTA may dif
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from evaluation.kitti.files import Objects
-from evaluation.kitti.iou import iou_3d, overlap_of_first
+from evaluation.kitti.iou import iou_2d, iou_3d, overlap_of_first
 
 MIN_IOU = 0.25
 MIN_HEIGHT_PX = 25.0
@@ -43,7 +43,11 @@ MAX_OCCLUSION = 2
 MAX_TRUNCATION = 0
 MAX_DONTCARE_SHARE = 0.5
 RECALL_LEVELS = 40
-NEIGHBOURS = {"car": "van", "pedestrian": "person_sitting"}
+# a labelled neighbour is no error either way; the sitting person is "Person_sitting" in KITTI's object labels
+# and "Person" in some tracking tools
+NEIGHBOURS = {"car": ("van",), "pedestrian": ("person_sitting", "person")}
+MIN_IOU_2D = 0.5  # KITTI's own 2D MOT protocol, image boxes: for checking against 2D evaluators
+Mode = Literal["3d", "2d"]
 
 
 @dataclass(frozen=True)
@@ -86,13 +90,13 @@ class _Counts:
     gt: int = 0
 
 
-def _frames(labels: Objects, outputs: Objects, cls: str) -> list[_Frame]:
+def _frames(labels: Objects, outputs: Objects, cls: str, mode: Mode) -> list[_Frame]:
     types = np.char.lower(labels.type.astype(str))
-    neighbour = NEIGHBOURS.get(cls)
-    is_class = (types == cls) | ((types == neighbour) if neighbour else False)
+    neighbours = NEIGHBOURS.get(cls, ())
+    is_class = (types == cls) | np.isin(types, neighbours)
     dontcare = types == "dontcare"
     out_types = np.char.lower(outputs.type.astype(str))
-    out_of_class = (out_types == cls) | ((out_types == neighbour) if neighbour else False)
+    out_of_class = (out_types == cls) | np.isin(out_types, neighbours)
     n_frames = int(max(labels.frame.max(initial=-1), outputs.frame.max(initial=-1))) + 1
     gt_by_frame = np.argsort(labels.frame, kind="stable")
     frames = []
@@ -111,23 +115,17 @@ def _frames(labels: Objects, outputs: Objects, cls: str) -> list[_Frame]:
         gt_ignored = (
             (labels.occluded[g] > MAX_OCCLUSION)
             | (labels.truncated[g] > MAX_TRUNCATION)
-            | ((types[g] == neighbour) if neighbour else False)
+            | np.isin(types[g], neighbours)
         )
         box2d = outputs.box2d[t]
-        ignorable = (box2d[:, 3] - box2d[:, 1] <= MIN_HEIGHT_PX) | (
-            (out_types[t] == neighbour) if neighbour else False
-        )
+        ignorable = (box2d[:, 3] - box2d[:, 1] <= MIN_HEIGHT_PX) | np.isin(out_types[t], neighbours)
         if len(dc) and len(t):
             ignorable |= (overlap_of_first(box2d, labels.box2d[dc]) > MAX_DONTCARE_SHARE).any(axis=1)
-        frames.append(
-            _Frame(
-                labels.track_id[g],
-                gt_ignored,
-                iou_3d(labels.take(g).boxes, outputs.take(t).boxes),
-                t,
-                ignorable,
-            )
-        )
+        if mode == "3d":
+            iou = iou_3d(labels.take(g).boxes, outputs.take(t).boxes)
+        else:
+            iou = iou_2d(labels.box2d[g], box2d)
+        frames.append(_Frame(labels.track_id[g], gt_ignored, iou, t, ignorable))
     return frames
 
 
@@ -155,10 +153,11 @@ def _switches(trajectory: list[int], ignored: list[bool]) -> tuple[int, int]:
     return ids, frag
 
 
+_Sequence = tuple[list[_Frame], np.ndarray, np.ndarray]  # frames, output track ids, their tracks' scores
+
+
 def _count(
-    sequences: list[tuple[list[_Frame], np.ndarray, np.ndarray]],
-    threshold: float,
-    tp_scores: list[float] | None,
+    sequences: list[_Sequence], threshold: float, tp_scores: list[float] | None, min_iou: float
 ) -> _Counts:
     """One pass at ``threshold``; ``tp_scores`` collects the track score of every TP when given."""
     c = _Counts()
@@ -172,8 +171,8 @@ def _count(
             matched_gt = np.full(len(fr.gt_ids), -1)
             out_matched = np.zeros(len(cols), bool)
             if iou.size:
-                rows, pick = linear_sum_assignment(np.where(iou >= MIN_IOU, 1 - iou, 1e9))
-                good = iou[rows, pick] >= MIN_IOU
+                rows, pick = linear_sum_assignment(np.where(iou >= min_iou, 1 - iou, 1e9))
+                good = iou[rows, pick] >= min_iou
                 rows, pick = rows[good], pick[good]
                 matched_gt[rows] = pick
                 out_matched[pick] = True
@@ -214,41 +213,68 @@ def _recall_thresholds(scores: list[float], n_gt: int) -> list[tuple[float, floa
     return out[1:]
 
 
-def score_class(labels: dict[str, Objects], outputs: dict[str, Objects], cls: str) -> ClassScore:
-    """The scores of one class (``car``, ``pedestrian``, ``cyclist``, any case) over the sequences of
-    ``labels`` (a sequence missing from ``outputs`` has no output)."""
-    cls = cls.lower()
-    sequences = []
+def _sequences(
+    labels: dict[str, Objects], outputs: dict[str, Objects], cls: str, mode: Mode
+) -> list[_Sequence]:
+    out_sequences = []
     for name, seq_labels in labels.items():
         out = outputs.get(name, Objects.empty())
         ids, inverse = np.unique(out.track_id, return_inverse=True)
         means = np.bincount(inverse, weights=out.score, minlength=len(ids)) / np.maximum(
             np.bincount(inverse, minlength=len(ids)), 1
         )
-        sequences.append((_frames(seq_labels, out, cls), out.track_id, means[inverse]))
+        out_sequences.append((_frames(seq_labels, out, cls, mode), out.track_id, means[inverse]))
+    return out_sequences
+
+
+def _mota(c: _Counts) -> float:
+    return 1.0 - (c.fn + c.fp + c.ids) / c.gt
+
+
+def counts_at(
+    labels: dict[str, Objects],
+    outputs: dict[str, Objects],
+    cls: str,
+    threshold: float = -np.inf,
+    mode: Mode = "3d",
+) -> dict[str, float]:
+    """One pass at one score threshold, no sweep: TP, FP, FN, IDS, FRAG, GT and MOTA. ``mode="2d"``
+    matches image boxes at IoU ≥ 0.5 instead (KITTI's 2D MOT), to check against 2D evaluators."""
+    c = _count(
+        _sequences(labels, outputs, cls.lower(), mode),
+        threshold,
+        None,
+        MIN_IOU if mode == "3d" else MIN_IOU_2D,
+    )
+    if c.gt == 0:
+        raise ValueError(f"no {cls} labels to score")
+    return {"TP": c.tp, "FP": c.fp, "FN": c.fn, "IDS": c.ids, "FRAG": c.frag, "GT": c.gt, "MOTA": _mota(c)}
+
+
+def score_class(labels: dict[str, Objects], outputs: dict[str, Objects], cls: str) -> ClassScore:
+    """The scores of one class (``car``, ``pedestrian``, ``cyclist``, any case) over the sequences of
+    ``labels`` (a sequence missing from ``outputs`` has no output)."""
+    sequences = _sequences(labels, outputs, cls.lower(), "3d")
     scores: list[float] = []
-    base = _count(sequences, -np.inf, scores)
+    base = _count(sequences, -np.inf, scores, MIN_IOU)
     n_gt = base.gt
     if n_gt == 0:
-        raise ValueError(f"no {cls} labels to score")
+        raise ValueError(f"no {cls.lower()} labels to score")
     levels = _recall_thresholds(scores, n_gt)
-    runs = [(threshold, recall, _count(sequences, threshold, None)) for threshold, recall in levels]
+    runs = [(threshold, recall, _count(sequences, threshold, None, MIN_IOU)) for threshold, recall in levels]
     if not runs:  # nothing was found: every level is unreached
         runs = [(-np.inf, 0.0, base)]
-
-    def mota(c: _Counts) -> float:
-        return 1.0 - (c.fn + c.fp + c.ids) / n_gt
 
     smota = [
         min(1.0, max(0.0, 1.0 - (c.fn + c.fp + c.ids - (1 - r) * n_gt) / (r * n_gt))) if r > 0 else 0.0
         for _, r, c in runs
     ]
-    threshold, _, best = max(runs, key=lambda run: mota(run[2]))
+    threshold, _, best = max(runs, key=lambda run: _mota(run[2]))
     return ClassScore(
-        MOTA=mota(best),
+        MOTA=_mota(best),
         MOTP=best.iou_sum / best.tp if best.tp else 0.0,
         sAMOTA=sum(smota) / RECALL_LEVELS,
-        AMOTA=sum(mota(c) for _, r, c in runs if r > 0) / RECALL_LEVELS,
+        AMOTA=sum(_mota(c) for _, r, c in runs if r > 0) / RECALL_LEVELS,
         IDS=best.ids,
         FRAG=best.frag,
         FP=best.fp,
