@@ -42,7 +42,6 @@ from services.tracker.settings import TrackerSettings
 from shared.errors import ArcasError, ConfigError, DataFileError
 from shared.service.settings import load_settings
 
-
 KITTI_CONFIG = Path(__file__).resolve().parents[1] / "config" / "tracker-kitti.yaml"
 
 
@@ -130,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--config",
         type=Path,
-        help="the tracker's settings (YAML, as the service reads); kitti's default: config/tracker-kitti.yaml",
+        help="the tracker's settings (YAML, as the service reads); kitti: config/tracker-kitti.yaml",
     )
     parser.add_argument(
         "--service-defaults",
