@@ -1,10 +1,18 @@
-"""``arcas eval-calibration --seeds 1-20``: calibration and group-sync errors on walks with known truth."""
+"""``arcas eval-calibration --seeds 1-20``: calibration and group-sync errors on walks with known truth.
+
+``--advio DIR``: the calibration core against real AR tracking instead (``DIR/advio-NN/`` as the ADVIO
+layout: ground truth, ARKit, ARCore): placement error while calibrated beside the oracle and the
+calibrate-once baseline, per sequence and in total (``evaluation.advio``)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 from arcas.eval_cli import parse_seeds
 
@@ -12,8 +20,12 @@ from arcas.eval_cli import parse_seeds
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas eval-calibration", description=__doc__)
     parser.add_argument("--seeds", default="1-20", help="seeds, e.g. 1-20")
+    parser.add_argument("--advio", type=Path, help="a folder of advio-NN/ sequences: real AR tracking")
+    parser.add_argument("--devices", default="arkit,arcore", help="--advio: which phones play headsets")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.advio is not None:
+        return _advio(args)
     from evaluation.calibration import evaluate
 
     report = evaluate(parse_seeds(args.seeds))
@@ -22,4 +34,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         for case, entry in report.items():
             print(f"{case:14s} " + " ".join(f"{k}={v}" for k, v in entry.items()))
+    return 0
+
+
+def _advio(args: argparse.Namespace) -> int:
+    from evaluation.advio import DEVICES, evaluate_advio
+    from shared.errors import DataFileError
+
+    devices = tuple(d.strip() for d in args.devices.split(",") if d.strip())
+    unknown = sorted(set(devices) - set(DEVICES))
+    if unknown or not devices:
+        sys.stderr.write(
+            f"arcas eval-calibration: --devices: {', '.join(unknown)} unknown; {', '.join(DEVICES)}\n"
+        )
+        return 2
+    try:
+        report = evaluate_advio(args.advio, devices=devices, seed=parse_seeds(args.seeds)[0])
+    except DataFileError as exc:
+        sys.stderr.write(f"arcas eval-calibration: {exc}\n")
+        return 2
+
+    def clean(value: object) -> object:  # JSON has no NaN: a figure with no samples is null
+        if isinstance(value, float):
+            return None if math.isnan(value) else round(value, 4)
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items()}
+        return value
+
+    cleaned: dict[str, Any] = clean(report)  # type: ignore[assignment]
+    if args.json:
+        print(json.dumps(cleaned))
+    else:
+        for name, entry in [*cleaned["sequences"].items(), ("total", cleaned["total"])]:
+            print(f"{name:10s} " + " ".join(f"{k}={v}" for k, v in entry.items()))
     return 0

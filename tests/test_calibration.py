@@ -152,6 +152,42 @@ def test_drift_between_headset_and_ego_track_is_flagged() -> None:
     assert any(m.status == "drifting" and m.failure_reason.startswith("drift") for m in out)
 
 
+@pytest.mark.parametrize(("tilt_deg", "accepted"), [(1.0, True), (5.0, False)])
+def test_a_transform_tilted_between_two_gravity_aligned_frames_is_refused(
+    tilt_deg: float, accepted: bool
+) -> None:
+    """A headset's SLAM frame is gravity aligned, as the site is: a 6-DoF fit that tilts one against the
+    other by more than 2° is wrong whatever its residual (here the frame really is tilted, as no real
+    headset's is, so the 6-DoF fit finds the tilt exactly)."""
+    _, events = calibration_walk("clean", 5)
+    tilt = RigidTransform(
+        np.array(
+            [[1, 0, 0], [0, np.cos(np.radians(tilt_deg)), -np.sin(np.radians(tilt_deg))],
+             [0, np.sin(np.radians(tilt_deg)), np.cos(np.radians(tilt_deg))]]
+        ),
+        np.zeros(3),
+    )  # fmt: skip
+    tilted = [
+        (t, m.model_copy(update={"position_m": tuple(tilt.apply(np.array([m.position_m]))[0])}))
+        if isinstance(m, HeadsetPose)
+        else (t, m)
+        for t, m in events
+    ]
+    out = run(CalibrationCore(CalibrationConfig(mode="6dof")), tilted)
+    assert bool([m for m in out if m.status == "calibrated"]) is accepted
+    if not accepted:
+        assert any((m.failure_reason or "").startswith("tilted") for m in out)
+
+
+def test_a_transform_comes_with_an_uncertainty_that_covers_its_error() -> None:
+    truth, events = calibration_walk("outliers", 2)
+    final = last_calibrated(run(CalibrationCore(), events))
+    assert final.quality is not None and final.quality.uncertainty_m is not None
+    _, trans = errors(final, truth)
+    # outliers included, the RMS over every pair is far above the inliers' and above the error
+    assert final.quality.uncertainty_m >= 2 * final.quality.rmse_m and final.quality.uncertainty_m > trans
+
+
 def test_commands_start_cancel_and_reset() -> None:
     _, events = calibration_walk("clean", 9)
     core = CalibrationCore(CalibrationConfig(auto_start=False))

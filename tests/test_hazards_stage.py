@@ -80,6 +80,22 @@ def test_only_calibrated_headsets_get_lidar_items_and_never_their_own_track() ->
     assert hazard_list(hazards, "cal").items[0].cue == "box"
 
 
+def test_a_drifting_transform_places_nothing_until_calibrated_again() -> None:
+    """Calibration found the transform wrong (drifting): hazards placed with it would be in the wrong
+    place, so the wearer gets none from the LiDAR (the headset shows it is recalibrating)."""
+    stage = HazardStage()
+    now = time.time()
+    walking(stage, "a", now, (0.0, 0.0), (1.0, 0.0))
+    tracks = tracks_at(now, [(2, (6.0, 0.5, 0.9), (-2.0, 0.0, 0.0))])
+    good = calibrated("a", RigidTransform.identity())
+    stage.on_transform(good)
+    assert len(headset_rows(stage.update(tracks, now), "a")) == 1
+    stage.on_transform(good.model_copy(update={"status": "drifting"}))
+    assert len(headset_rows(stage.update(tracks, now), "a")) == 0
+    stage.on_transform(good)
+    assert len(headset_rows(stage.update(tracks, now), "a")) == 1
+
+
 def test_no_fresh_pose_means_no_rows_and_old_tracks_mean_stale() -> None:
     stage = HazardStage()
     now = time.time()

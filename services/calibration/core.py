@@ -65,6 +65,17 @@ class CalibrationConfig:
     forget_after_s: float = 600.0  # a headset silent this long leaves the table (its transform stays stored)
     refine_every_s: float = 3.0
     refine_pairs: int = 600
+    # An AR headset's SLAM frame drifts (real ARKit: metres over a few hundred metres walked), so no one
+    # rigid transform fits a long walk: a walk is solved over its latest ``solve_window_s``, and once
+    # calibrated the transform is refitted on the pairs of the latest ``refine_window_s``
+    solve_window_s: float = 12.0
+    refine_window_s: float = 12.0
+    min_inlier_share: float = 0.6  # fewer of the pairs within the inlier threshold: no consensus
+    uncertainty_factor: float = 2.0  # uncertainty_m = this × the RMS residual over every pair
+    min_uncertainty_m: float = 0.05
+    # both frames are gravity aligned (a headset's SLAM frame is): a transform tilted more than this is
+    # a wrong one, whatever its residual
+    max_tilt_deg: float = 2.0
     full_refines: int = 3  # refinements after a calibration that redo the whole solve
     limits: AlignmentLimits = field(default_factory=AlignmentLimits)
 
@@ -83,7 +94,9 @@ class HeadsetCalibration:
     time_offset_s: float = 0.0
     failure_reason: str | None = None
     residuals: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=256))
-    pairs: deque[tuple[np.ndarray, np.ndarray]] = field(default_factory=deque)  # (site eye point, headset)
+    pairs: deque[tuple[float, np.ndarray, np.ndarray]] = field(
+        default_factory=deque
+    )  # (t, site eye, headset)
     last_refine_s: float = -np.inf
     full_refines_left: int = 0
     last_pose: tuple[float, np.ndarray] | None = None
@@ -355,6 +368,7 @@ class CalibrationCore:
     def _attempt(self, st: HeadsetCalibration, now: float) -> list[FrameTransform]:
         cfg, limits = self.config, self.config.limits
         start = st.collect_start_s if st.collect_start_s is not None else now
+        start = max(start, now - cfg.solve_window_s)
         walk = [(t, p) for t, p in st.poses if t >= start]
         if len(walk) < 2:
             return [self.message(st, now)]
@@ -411,6 +425,9 @@ class CalibrationCore:
             return self._maybe_fail(
                 st, now, f"residual_too_high: best track {ego_id} rmse {best.rmse_m:.3f} m"
             )
+        refused = self._refuse(best)
+        if refused is not None:
+            return self._maybe_fail(st, now, refused)
         if runner_up is not None and runner_up < cfg.ego_margin * best_cost:
             return self._maybe_fail(st, now, "ambiguous_ego: two tracks fit the walk about as well")
         st.transform = best.transform
@@ -422,18 +439,40 @@ class CalibrationCore:
             mode=best.mode,
             ego_track_id=ego_id,
             singular_values=best.singular_values,
+            uncertainty_m=self._uncertainty(best),
         )
         st.status, st.progress, st.failure_reason = "calibrated", 1.0, None
         st.collect_start_s = None
         st.residuals.clear()
         st.last_refine_s = now
-        st.pairs = deque(best.pairs, maxlen=self.config.refine_pairs)
+        st.pairs = deque(((now, a, b) for a, b in best.pairs), maxlen=self.config.refine_pairs)
         st.full_refines_left = self.config.full_refines
         self._count("calibrations")
         message = self.message(st, now)
         if self.store is not None:
             self.store.save(message)
         return [message]
+
+    def _refuse(self, result: Alignment) -> str | None:
+        """Why a fit with an acceptable residual is still wrong, or None: too few inliers, or tilted."""
+        cfg = self.config
+        share = result.inliers / max(result.samples, 1)
+        if share < cfg.min_inlier_share:
+            return f"no_consensus: {share:.0%} of the pairs within {cfg.limits.inlier_threshold_m} m"
+        tilt = float(np.degrees(np.arccos(np.clip(result.transform.rotation[2, 2], -1.0, 1.0))))
+        if tilt > cfg.max_tilt_deg:
+            return f"tilted: {tilt:.1f}° between two gravity-aligned frames"
+        return None
+
+    def _uncertainty(self, result: Alignment) -> float:
+        """``uncertainty_factor`` × the RMS residual over every pair of the fit, outliers included."""
+        cfg = self.config
+        if len(result.src):
+            residual = np.linalg.norm(result.transform.apply(result.src) - result.dst, axis=1)
+            rms = float(np.sqrt(np.mean(residual**2)))
+        else:
+            rms = result.rmse_m
+        return max(cfg.min_uncertainty_m, cfg.uncertainty_factor * rms)
 
     def _maybe_fail(self, st: HeadsetCalibration, now: float, reason: str) -> list[FrameTransform]:
         start = st.collect_start_s if st.collect_start_s is not None else now
@@ -480,7 +519,7 @@ class CalibrationCore:
         out: list[FrameTransform] = []
         if dists[nearest] <= cfg.reid_gate_m:
             ego = ids[nearest]
-            st.pairs.append((current[ego], headset_point))
+            st.pairs.append((now, current[ego], headset_point))
             if ego != st.quality.ego_track_id:
                 self._count("ego_reidentified")
                 st.quality = st.quality.model_copy(update={"ego_track_id": ego})
@@ -515,32 +554,39 @@ class CalibrationCore:
         """Refit on the pairs gathered since; the first few times redo the whole solve, clock offset
         included, over the ego track's history (a walk that was straight at first has turned since)."""
         assert st.quality is not None
+        cfg = self.config
         result: Alignment | None = None
         ego = st.quality.ego_track_id
+        since = now - cfg.refine_window_s
+        while st.pairs and st.pairs[0][0] < since:
+            st.pairs.popleft()
         if st.full_refines_left > 0 and ego is not None and ego in self.track_history:
             st.full_refines_left -= 1
-            hist = self.track_history[ego]
+            hist = [(t, p) for t, p in self.track_history[ego] if t >= since]
+            poses = [(t, p) for t, p in st.poses if t >= since + st.time_offset_s]
             try:
                 result = align_streams(
                     np.array([t for t, _ in hist]),
                     np.array([p for _, p in hist]),
-                    np.array([t for t, _ in st.poses]),
-                    np.array([p for _, p in st.poses]),
+                    np.array([t for t, _ in poses]),
+                    np.array([p for _, p in poses]),
                     st.quality.mode,
-                    self.config.limits,
+                    cfg.limits,
                 )
                 st.time_offset_s = result.time_offset_s
-                st.pairs = deque(result.pairs, maxlen=self.config.refine_pairs)
-            except AlignmentRefused:
+                st.pairs = deque(((now, a, b) for a, b in result.pairs), maxlen=cfg.refine_pairs)
+            except (AlignmentRefused, ValueError, IndexError):
                 result = None
         try:
             if result is None:
-                src = np.array([a for a, _ in st.pairs])
-                dst = np.array([b for _, b in st.pairs])
-                result = robust_fit(src, dst, st.quality.mode, self.config.limits)
+                if len(st.pairs) < 2 * cfg.limits.min_samples:
+                    return []
+                src = np.array([a for _, a, _ in st.pairs])
+                dst = np.array([b for _, _, b in st.pairs])
+                result = robust_fit(src, dst, st.quality.mode, cfg.limits)
         except AlignmentRefused:
             return []
-        if result.rmse_m > self.config.max_rmse_m:
+        if result.rmse_m > cfg.max_rmse_m or self._refuse(result) is not None:
             return []
         st.transform = result.transform
         st.quality = st.quality.model_copy(
@@ -548,6 +594,7 @@ class CalibrationCore:
                 "rmse_m": result.rmse_m,
                 "samples": result.samples,
                 "singular_values": result.singular_values,
+                "uncertainty_m": self._uncertainty(result),
             }
         )
         self._count("refinements")

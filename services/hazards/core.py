@@ -164,13 +164,14 @@ class HazardStage:
         self.rows.moved(wearer)
 
     def on_transform(self, transform: FrameTransform) -> None:
-        """Calibration's site -> headset transform; only a calibrated (or drifting) one places targets."""
+        """Calibration's site -> headset transform; only a calibrated one places targets (a drifting one is
+        known to put them in the wrong place: the headset is told it is recalibrating instead)."""
         wearer = self._wearer(transform.headset_id)
-        if transform.status in ("calibrated", "drifting"):
+        if transform.status == "calibrated":
             wearer.site_to_headset = RigidTransform.from_quaternion(
                 transform.rotation_xyzw, transform.translation_m
             )
-        elif transform.status in ("uncalibrated", "collecting"):
+        else:
             wearer.site_to_headset = None
         quality = transform.quality
         wearer.ego_track_id = quality.ego_track_id if quality is not None else None

@@ -134,7 +134,7 @@ class HeadsetState:
 
     @property
     def calibrated(self) -> bool:
-        return self.calibration is not None and self.calibration["status"] in ("calibrated", "drifting")
+        return self.calibration is not None and self.calibration["status"] == "calibrated"
 
 
 class Connection:
@@ -610,6 +610,7 @@ class Gateway:
             "status": transform.status,
             "progress": transform.progress,
             "rmse_m": quality.rmse_m if quality else None,
+            "uncertainty_m": quality.uncertainty_m if quality else None,
             "mode": quality.mode if quality else None,
             "ego_track_id": quality.ego_track_id if quality else None,
             "failure_reason": transform.failure_reason,

@@ -40,7 +40,13 @@ class HeadsetPose(Message):
 class TransformQuality(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    rmse_m: float = Field(ge=0.0, description="residual of the alignment, metres")
+    rmse_m: float = Field(ge=0.0, description="residual of the alignment over its inliers, metres")
+    uncertainty_m: float | None = Field(
+        default=None,
+        ge=0.0,
+        description="how far off the wearer's placement may be with this transform (about 95 %): twice the "
+        "RMS residual over every pair of the fit's window, outliers included",
+    )
     samples: int = Field(ge=0)
     path_length_m: float = Field(ge=0.0)
     mode: AlignmentMode
@@ -56,7 +62,7 @@ class FrameTransform(Message):
     """
 
     msg_type = "headset.FrameTransform"
-    schema_version = 1
+    schema_version = 2  # 2: TransformQuality.uncertainty_m
 
     headset_id: Id
     source_frame: str
