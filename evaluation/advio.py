@@ -136,7 +136,7 @@ class _Samples:
     final_state: str = "uncalibrated"
 
 
-def run_device(sequence: Path, device: str, seed: int) -> _Samples:
+def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig | None = None) -> _Samples:
     """One device of one sequence through the calibration core."""
     truth = read_poses(sequence / "ground-truth" / "pose.csv", mirrored=True)
     phone = read_poses(sequence / DEVICES[device])
@@ -199,7 +199,7 @@ def run_device(sequence: Path, device: str, seed: int) -> _Samples:
         else None
     )
 
-    core = CalibrationCore(CalibrationConfig())
+    core = CalibrationCore(config or CalibrationConfig())
     out = _Samples([], [], [], [], [], [])
     status = "uncalibrated"
     current: FrameTransform | None = None  # the latest transform with a quality: what hazards would hold
@@ -231,9 +231,13 @@ def run_device(sequence: Path, device: str, seed: int) -> _Samples:
         out.error.append(
             float(np.linalg.norm(inverse.apply(device_p) - true_site)) if inverse else float("nan")
         )
-        out.reported.append(
-            current.quality.rmse_m if current is not None and current.quality else float("nan")
-        )
+        quality = current.quality if current is not None else None
+        if quality is None:
+            out.reported.append(float("nan"))
+        else:  # the uncertainty the core reports; a core without one: its residual
+            out.reported.append(
+                quality.uncertainty_m if quality.uncertainty_m is not None else quality.rmse_m
+            )
         window = np.arange(max(tracking_from, t - ORACLE_WINDOW_S), t, 0.1)
         if len(window) >= 20:
             oracle = fit_4dof(phone.position(window), site_from_truth.apply(truth.position(window)))
@@ -275,7 +279,10 @@ def _summary(samples: list[_Samples]) -> dict[str, float]:
 
 
 def evaluate_advio(
-    folder: Path, seed: int = 1, devices: tuple[str, ...] = tuple(DEVICES)
+    folder: Path,
+    seed: int = 1,
+    devices: tuple[str, ...] = tuple(DEVICES),
+    config: CalibrationConfig | None = None,
 ) -> dict[str, object]:
     sequences = sorted(p for p in folder.glob("advio-*") if p.is_dir())
     if not sequences:
@@ -284,7 +291,9 @@ def evaluate_advio(
     everything: list[_Samples] = []
     feasible: list[_Samples] = []
     for seq in sequences:
-        runs = [run_device(seq, device, seed) for device in devices if (seq / DEVICES[device]).is_file()]
+        runs = [
+            run_device(seq, device, seed, config) for device in devices if (seq / DEVICES[device]).is_file()
+        ]
         summary: dict[str, object] = dict(_summary(runs))
         summary["first_calibrated_s"] = min(
             (r.first_calibrated_s for r in runs if r.first_calibrated_s is not None), default=None

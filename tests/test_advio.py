@@ -100,3 +100,26 @@ def test_a_drifting_frame_gives_the_errors_it_must(tmp_path: Path) -> None:
     assert np.allclose(once[later], v * np.abs(t[later] - centre), atol=0.02)
     assert np.allclose(oracle[later], v * (advio.ORACLE_WINDOW_S / 2 + 0.05), atol=0.02)
     assert s.first_calibrated_s is None  # a straight walk is refused, whatever the frame does
+
+
+def test_eval_calibration_advio_prints_the_keys_other_tools_read(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from arcas import eval_calibration
+
+    walk = random_walk(np.random.default_rng(3), np.zeros(2), 40.0, kind="S")
+    _sequence(tmp_path, walk.xy, walk.times, None)
+    assert eval_calibration.main(["--advio", str(tmp_path), "--devices", "arkit", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    total_keys = {
+        "placement_p50_m", "placement_p95_m", "oracle_p50_m", "oracle_p95_m", "once_placement_p95_m",
+        "calibrated_share", "calibrated_share_feasible", "uncertainty_covers_share", "wrong_trusted_share",
+        "max_tilt_deg",
+    }  # fmt: skip
+    assert total_keys <= set(report["total"])
+    sequence = report["sequences"]["advio-99"]
+    assert {"first_calibrated_s", "recalibrations", "final_state"} <= set(sequence)
+    assert sequence["final_state"] == {"arkit": "calibrated"}
+    assert eval_calibration.main(["--advio", str(tmp_path / "none")]) == 2

@@ -17,7 +17,7 @@ core runs in the service and, faster than real time, in ``arcas eval-calibration
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -30,6 +30,7 @@ from shared.alignment import (
     RigidTransform,
     align_streams,
     interpolate,
+    is_straight,
     msac_cost,
     path_length,
     robust_fit,
@@ -46,7 +47,7 @@ class CalibrationConfig:
     min_walk_s: float = 8.0
     max_collect_s: float = 90.0
     attempt_every_s: float = 1.0
-    max_rmse_m: float = 0.15
+    max_rmse_m: float = 0.4  # over the inliers; every pair's RMS becomes the reported uncertainty
     ego_margin: float = 2.0  # the runner-up's MSAC cost must be this many times the best's
     min_track_overlap: float = 0.7
     eye_below_top_m: float = EYE_BELOW_TOP_M
@@ -70,14 +71,23 @@ class CalibrationConfig:
     # calibrated the transform is refitted on the pairs of the latest ``refine_window_s``
     solve_window_s: float = 12.0
     refine_window_s: float = 12.0
+    rigid_rmse_m: float = 0.1  # every pair since calibration fits one transform this well: the frame is rigid
     min_inlier_share: float = 0.6  # fewer of the pairs within the inlier threshold: no consensus
-    uncertainty_factor: float = 2.0  # uncertainty_m = this × the RMS residual over every pair
+    uncertainty_factor: float = 3.0  # uncertainty_m = this × the RMS residual over every pair
     min_uncertainty_m: float = 0.05
     # both frames are gravity aligned (a headset's SLAM frame is): a transform tilted more than this is
     # a wrong one, whatever its residual
     max_tilt_deg: float = 2.0
+    # among several walkers, a straight stretch fits any other straight stretch walked at that pace (ADVIO:
+    # transforms 50 m off, the ego taken from a distractor): while the window has not turned (horizontal
+    # spread across / along under ``ego_turn_ratio``) the runner-up must cost ``straight_ego_margin`` times
+    # the best, not ``ego_margin`` (a scooter beside a walker still differs by far more: its pace)
+    ego_turn_ratio: float = 0.15
+    straight_ego_margin: float = 10.0
     full_refines: int = 3  # refinements after a calibration that redo the whole solve
-    limits: AlignmentLimits = field(default_factory=AlignmentLimits)
+    # a real AR frame's fit over a walk leaves 0.3-0.9 m (ADVIO, ARKit and ARCore against the truth): an
+    # inlier is within 0.4 m, and what that costs in placement is reported as the uncertainty
+    limits: AlignmentLimits = field(default_factory=lambda: AlignmentLimits(inlier_threshold_m=0.4))
 
 
 @dataclass
@@ -393,6 +403,7 @@ class CalibrationCore:
             )
         if not candidates:
             return self._maybe_fail(st, now, "no_ego_track: no track followed the walk")
+        straight = is_straight(points, replace(limits, straight_line_ratio=cfg.ego_turn_ratio))
         # Screen every candidate at zero clock offset, then search the offset for the best two only.
         screened: list[tuple[float, int, np.ndarray, np.ndarray]] = []
         refusal: AlignmentRefused | None = None
@@ -428,8 +439,10 @@ class CalibrationCore:
         refused = self._refuse(best)
         if refused is not None:
             return self._maybe_fail(st, now, refused)
-        if runner_up is not None and runner_up < cfg.ego_margin * best_cost:
-            return self._maybe_fail(st, now, "ambiguous_ego: two tracks fit the walk about as well")
+        margin = cfg.straight_ego_margin if straight else cfg.ego_margin
+        if runner_up is not None and runner_up < margin * best_cost:
+            why = " (a straight walk: turn once)" if straight else ""
+            return self._maybe_fail(st, now, f"ambiguous_ego: two tracks fit the walk about as well{why}")
         st.transform = best.transform
         st.time_offset_s = best.time_offset_s
         st.quality = TransformQuality(
@@ -530,7 +543,9 @@ class CalibrationCore:
         settling = st.full_refines_left > 0  # the first refinements may still move the transform
         if st.status == "calibrated" and not settling and len(held) >= 5 and span >= 0.8 * cfg.drift_hold_s:
             median = float(np.median(held))
-            if median > cfg.drift_threshold_m:
+            # beyond what the transform itself claims (its uncertainty): a real AR frame's fit is never
+            # better than a few decimetres, and a fixed threshold under that flagged every good fit
+            if median > max(cfg.drift_threshold_m, st.quality.uncertainty_m or 0.0):
                 self._count("drift_detected")
                 st.status = "drifting"
                 st.failure_reason = (
@@ -551,40 +566,44 @@ class CalibrationCore:
         return out
 
     def _refine(self, st: HeadsetCalibration, now: float) -> list[FrameTransform]:
-        """Refit on the pairs gathered since; the first few times redo the whole solve, clock offset
-        included, over the ego track's history (a walk that was straight at first has turned since)."""
+        """Refit. While the frame is rigid, on every pair gathered since calibration (the first few times
+        the whole solve again, clock offset included, over the ego track's history: a walk that was
+        straight at first has turned since). When those no longer fit one rigid transform (their RMS over
+        ``rigid_rmse_m``: a real AR frame drifts), over the last ``refine_window_s`` of the wearer's own
+        track, by its id: those pairs do not depend on re-identifying the wearer by position, which fails
+        once the frame has drifted by the re-identification gate."""
         assert st.quality is not None
         cfg = self.config
         result: Alignment | None = None
         ego = st.quality.ego_track_id
-        since = now - cfg.refine_window_s
-        while st.pairs and st.pairs[0][0] < since:
-            st.pairs.popleft()
-        if st.full_refines_left > 0 and ego is not None and ego in self.track_history:
+        history = self.track_history.get(ego) if ego is not None else None
+        if st.full_refines_left > 0 and history:
             st.full_refines_left -= 1
-            hist = [(t, p) for t, p in self.track_history[ego] if t >= since]
-            poses = [(t, p) for t, p in st.poses if t >= since + st.time_offset_s]
             try:
                 result = align_streams(
-                    np.array([t for t, _ in hist]),
-                    np.array([p for _, p in hist]),
-                    np.array([t for t, _ in poses]),
-                    np.array([p for _, p in poses]),
+                    np.array([t for t, _ in history]),
+                    np.array([p for _, p in history]),
+                    np.array([t for t, _ in st.poses]),
+                    np.array([p for _, p in st.poses]),
                     st.quality.mode,
                     cfg.limits,
                 )
                 st.time_offset_s = result.time_offset_s
                 st.pairs = deque(((now, a, b) for a, b in result.pairs), maxlen=cfg.refine_pairs)
-            except (AlignmentRefused, ValueError, IndexError):
+            except AlignmentRefused:
                 result = None
-        try:
-            if result is None:
-                if len(st.pairs) < 2 * cfg.limits.min_samples:
-                    return []
+        if result is None and len(st.pairs) >= 2 * cfg.limits.min_samples:
+            try:
                 src = np.array([a for _, a, _ in st.pairs])
                 dst = np.array([b for _, _, b in st.pairs])
                 result = robust_fit(src, dst, st.quality.mode, cfg.limits)
-        except AlignmentRefused:
+            except AlignmentRefused:
+                result = None
+        if (result is None or result.rmse_m > cfg.rigid_rmse_m) and history:
+            windowed = self._windowed_fit(st, history, now)
+            if windowed is not None and (result is None or windowed.rmse_m < result.rmse_m):
+                result = windowed
+        if result is None:
             return []
         if result.rmse_m > cfg.max_rmse_m or self._refuse(result) is not None:
             return []
@@ -602,6 +621,30 @@ class CalibrationCore:
         if self.store is not None:
             self.store.save(message)
         return [message]
+
+    def _windowed_fit(
+        self, st: HeadsetCalibration, history: deque[tuple[float, np.ndarray]], now: float
+    ) -> Alignment | None:
+        """The ego track against the headset over the last ``refine_window_s``, at the known clock offset."""
+        assert st.quality is not None
+        since = now - self.config.refine_window_s
+        track = [(t, p) for t, p in history if t >= since]
+        poses = [(t - st.time_offset_s, p) for t, p in st.poses if t >= since + st.time_offset_s]
+        if len(track) < self.config.limits.min_samples or len(poses) < 2:
+            return None
+        try:
+            result = align_streams(
+                np.array([t for t, _ in track]),
+                np.array([p for _, p in track]),
+                np.array([t for t, _ in poses]),
+                np.array([p for _, p in poses]),
+                st.quality.mode,
+                self.config.limits,
+                search_offset=False,
+            )
+        except AlignmentRefused:
+            return None
+        return replace(result, time_offset_s=st.time_offset_s)
 
     def message(self, st: HeadsetCalibration, now: float) -> FrameTransform:
         return site_transform_message(

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
 from services.calibration.core import CalibrationConfig, CalibrationCore
 from services.calibration.settings import CalibrationSettings
 from services.calibration.store import TransformStore
-from shared.alignment import AlignmentLimits
 from shared.bus import RawSample
 from shared.schemas import CalibrationCommand, FrameTransform, HeadsetPose, TrackList
 from shared.service import Handler, ServiceContext, main_for
@@ -25,7 +25,7 @@ def core_from(settings: CalibrationSettings) -> CalibrationCore:
         min_walk_s=settings.min_walk_s,
         max_rmse_m=settings.max_rmse_m,
         drift_threshold_m=settings.drift_threshold_m,
-        limits=AlignmentLimits(min_path_m=settings.min_path_m),
+        limits=dataclasses.replace(CalibrationConfig().limits, min_path_m=settings.min_path_m),
         max_headsets=settings.max_headsets,
         max_track_age_s=settings.max_track_age_s,
     )

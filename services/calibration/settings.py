@@ -6,6 +6,7 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
+from services.calibration.core import CalibrationConfig
 from shared.service import ServiceSettings
 
 
@@ -23,7 +24,11 @@ class CalibrationSettings(ServiceSettings):
     )
     min_walk_s: float = Field(default=8.0, gt=0, description="seconds of walk before a solve is tried")
     min_path_m: float = Field(default=4.0, gt=0, description="metres of walk before a solve is tried")
-    max_rmse_m: float = Field(default=0.15, gt=0, description="a fit with a larger residual is refused")
+    max_rmse_m: float = Field(
+        default=CalibrationConfig().max_rmse_m,
+        gt=0,
+        description="a fit with a larger residual (over its inliers) is refused",
+    )
     drift_threshold_m: float = Field(
         default=0.35, gt=0, description="residual that flags drift and recalibrates"
     )
