@@ -36,7 +36,7 @@ from arcas.track_csv import track_csv
 from evaluation.kitti.baseline import baseline_sequence
 from evaluation.kitti.files import CLASSES, Objects, read_labels, read_pointrcnn, write_results
 from evaluation.kitti.frames import Calibration
-from evaluation.kitti.track import track_sequence
+from evaluation.kitti.track import Written, track_sequence
 from services.tracker.core import TrackerSettingsCore
 from services.tracker.settings import TrackerSettings
 from shared.errors import ArcasError, ConfigError, DataFileError
@@ -103,7 +103,8 @@ def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
         if args.baseline:
             tracked = baseline_sequence(detections, calib, n_frames, classes)
         else:
-            tracked = track_sequence(detections, calib, n_frames, settings, classes)
+            written = Written(tuple(s.strip() for s in args.write.split(",")), not args.write_unmatched)
+            tracked = track_sequence(detections, calib, n_frames, settings, classes, written)
         write_results(args.out / f"{seq}.txt", tracked)
         frames += n_frames
     return frames
@@ -141,8 +142,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="kitti: the reference tracker instead (the first AB3DMOT as its paper describes it), to compare",
     )
+    parser.add_argument(
+        "--write",
+        default="confirmed",
+        help="kitti: the track states written after each frame (confirmed, tentative, coasting)",
+    )
+    parser.add_argument(
+        "--write-unmatched",
+        action="store_true",
+        help="kitti: also the tracks no detection updated in the frame (their predicted box)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if not set(args.write.split(",")) <= {"confirmed", "tentative", "coasting"}:
+        parser.error("--write: a comma-separated list of confirmed, tentative, coasting")
     start = time.perf_counter()
     try:
         settings = _settings(args)

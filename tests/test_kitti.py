@@ -448,3 +448,21 @@ def test_the_bookkeeping_agrees_with_trackeval_on_2d_boxes(
         for key, their_key in (("TP", "CLR_TP"), ("FP", "CLR_FP"), ("FN", "CLR_FN")):
             assert abs(ours[key] - clear[their_key]) <= max(2, 0.002 * ours["GT"]), (cls, key)
         assert ours["MOTA"] == pytest.approx(float(clear["MOTA"]), abs=0.01), cls
+
+
+@needs_kitti
+def test_what_is_written_can_be_chosen(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--format", "kitti", "--detections", str(KITTI / "detections" / "pointrcnn"), "--calib"]
+    argv += [str(KITTI / "calib"), "--seqs", "0017"]
+    rows = {}
+    for name, extra in (
+        ("default", []),
+        ("young", ["--write", "confirmed,tentative"]),
+        ("all", ["--write-unmatched"]),
+    ):
+        assert track.main([*argv, "--out", str(tmp_path / name), *extra]) == 0
+        rows[name] = len(read_results(tmp_path / name / "0017.txt"))
+    assert rows["default"] < rows["young"] and rows["default"] < rows["all"]
+    with pytest.raises(SystemExit):
+        track.main([*argv, "--out", str(tmp_path / "x"), "--write", "everything"])
+    capsys.readouterr()

@@ -2,12 +2,15 @@
 class as the field's trackers are judged: each frame's boxes go into the LiDAR frame as a
 ``DetectionList`` at 10 Hz, and the tracks it returns come back as KITTI results rows.
 
-What is written after each frame (``Written``): the confirmed tracks that a detection updated in that
-frame, as the field's trackers write (AB3DMOT: matched this frame, enough hits). Writing the young
-tracks' first boxes too found more objects but cost more: the score threshold the evaluation sweeps is
-per track, and the many one- or two-box tracks of false detections forced it up for every track (training
-sequences, 2 or 3 hits to confirm: Car −0.01 to +0.01 MOTA, Cyclist −0.11). The box is the track's
-filtered state at the frame; the score is the track's, the mean of its detections' scores so far.
+What is written after each frame (``Written``; ``arcas track --write``, ``--write-unmatched``): the
+confirmed tracks that a detection updated in that frame, as the field's trackers write (AB3DMOT:
+matched this frame, enough hits). The other choices, on the training sequences with the KITTI file
+(``arcas eval-kitti``, MOTA Car / Pedestrian / Cyclist against 0.820 / 0.622 / 0.450): the young tracks
+too (``--write confirmed,tentative``) 0.816 / 0.625 / 0.339 — the score threshold the evaluation sweeps
+is per track, and the many one- or two-box tracks of false detections forced it up for every track;
+the tracks no detection updated too (``--write-unmatched``, their predicted box) 0.804 / 0.643 / 0.415.
+The box is the track's filtered state at the frame; the score is the track's, the mean of its
+detections' scores so far.
 """
 
 from __future__ import annotations
