@@ -68,7 +68,8 @@ class CalibrationConfig:
     refine_pairs: int = 600
     # An AR headset's SLAM frame drifts (real ARKit: metres over a few hundred metres walked), so no one
     # rigid transform fits a long walk: a walk is solved over its latest ``solve_window_s``, and once
-    # calibrated the transform is refitted on the pairs of the latest ``refine_window_s``
+    # calibrated, when the pairs gathered no longer fit within ``rigid_rmse_m``, the transform is refitted
+    # over the latest ``refine_window_s`` of the wearer's track
     solve_window_s: float = 12.0
     refine_window_s: float = 12.0
     rigid_rmse_m: float = 0.1  # every pair since calibration fits one transform this well: the frame is rigid
@@ -104,9 +105,7 @@ class HeadsetCalibration:
     time_offset_s: float = 0.0
     failure_reason: str | None = None
     residuals: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=256))
-    pairs: deque[tuple[float, np.ndarray, np.ndarray]] = field(
-        default_factory=deque
-    )  # (t, site eye, headset)
+    pairs: deque[tuple[np.ndarray, np.ndarray]] = field(default_factory=deque)  # (site eye point, headset)
     last_refine_s: float = -np.inf
     full_refines_left: int = 0
     last_pose: tuple[float, np.ndarray] | None = None
@@ -458,7 +457,7 @@ class CalibrationCore:
         st.collect_start_s = None
         st.residuals.clear()
         st.last_refine_s = now
-        st.pairs = deque(((now, a, b) for a, b in best.pairs), maxlen=self.config.refine_pairs)
+        st.pairs = deque(best.pairs, maxlen=self.config.refine_pairs)
         st.full_refines_left = self.config.full_refines
         self._count("calibrations")
         message = self.message(st, now)
@@ -532,7 +531,7 @@ class CalibrationCore:
         out: list[FrameTransform] = []
         if dists[nearest] <= cfg.reid_gate_m:
             ego = ids[nearest]
-            st.pairs.append((now, current[ego], headset_point))
+            st.pairs.append((current[ego], headset_point))
             if ego != st.quality.ego_track_id:
                 self._count("ego_reidentified")
                 st.quality = st.quality.model_copy(update={"ego_track_id": ego})
@@ -589,13 +588,13 @@ class CalibrationCore:
                     cfg.limits,
                 )
                 st.time_offset_s = result.time_offset_s
-                st.pairs = deque(((now, a, b) for a, b in result.pairs), maxlen=cfg.refine_pairs)
+                st.pairs = deque(result.pairs, maxlen=cfg.refine_pairs)
             except AlignmentRefused:
                 result = None
         if result is None and len(st.pairs) >= 2 * cfg.limits.min_samples:
             try:
-                src = np.array([a for _, a, _ in st.pairs])
-                dst = np.array([b for _, _, b in st.pairs])
+                src = np.array([a for a, _ in st.pairs])
+                dst = np.array([b for _, b in st.pairs])
                 result = robust_fit(src, dst, st.quality.mode, cfg.limits)
             except AlignmentRefused:
                 result = None
