@@ -234,10 +234,9 @@ def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig
         quality = current.quality if current is not None else None
         if quality is None:
             out.reported.append(float("nan"))
-        else:  # the uncertainty the core reports; a core without one: its residual
-            out.reported.append(
-                quality.uncertainty_m if quality.uncertainty_m is not None else quality.rmse_m
-            )
+        else:  # the uncertainty the core reports; a core without one (before FrameTransform v2): its residual
+            uncertainty = getattr(quality, "uncertainty_m", None)
+            out.reported.append(uncertainty if uncertainty is not None else quality.rmse_m)
         window = np.arange(max(tracking_from, t - ORACLE_WINDOW_S), t, 0.1)
         if len(window) >= 20:
             oracle = fit_4dof(phone.position(window), site_from_truth.apply(truth.position(window)))
