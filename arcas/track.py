@@ -95,9 +95,7 @@ def _kitti(args: argparse.Namespace, settings: TrackerSettingsCore) -> int:
             ]
         if not parts:
             raise ConfigError(f"sequence {seq}: no detections in {args.detections}/<Class>/{seq}.txt")
-        detections = Objects(
-            *(np.concatenate([getattr(o, n) for o in parts]) for n in Objects.__dataclass_fields__)
-        )
+        detections = Objects.concatenate(parts)
         calib = Calibration.read(args.calib / f"{seq}.txt")
         n_frames = int(detections.frame.max(initial=-1)) + 1
         if args.baseline:

@@ -217,9 +217,7 @@ def test_one_error_of_each_kind_moves_its_count_by_one() -> None:
     false = dataclasses.replace(
         false, track_id=np.array([8888]), bottom=false.bottom + np.array([0.0, -3.0, 0.0])
     )
-    added = Objects(
-        *(np.concatenate([getattr(perfect, n), getattr(false, n)]) for n in Objects.__dataclass_fields__)
-    )
+    added = Objects.concatenate([perfect, false])
     s = score_class(labels, {"0000": added}, "Car")
     assert (s.IDS, s.FP, s.FN) == (base.IDS, base.FP + 1, base.FN)
 
@@ -227,9 +225,7 @@ def test_one_error_of_each_kind_moves_its_count_by_one() -> None:
     small = dataclasses.replace(
         false, box2d=false.box2d * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, false.box2d[0, 1] + 20])
     )
-    added = Objects(
-        *(np.concatenate([getattr(perfect, n), getattr(small, n)]) for n in Objects.__dataclass_fields__)
-    )
+    added = Objects.concatenate([perfect, small])
     assert score_class(labels, {"0000": added}, "Car").FP == base.FP
 
 
@@ -247,9 +243,7 @@ def test_a_score_threshold_removes_whole_tracks() -> None:
         bottom=false.bottom + np.array([0.0, -3.0, 0.0]),
         score=np.full(5, -2.0),
     )
-    added = Objects(
-        *(np.concatenate([getattr(perfect, n), getattr(false, n)]) for n in Objects.__dataclass_fields__)
-    )
+    added = Objects.concatenate([perfect, false])
     s = score_class(labels, {"0000": added}, "Car")
     assert s.MOTA == 1.0 and s.FP == 0 and s.best_threshold == 1.0
 

@@ -71,6 +71,11 @@ class Objects:
     def empty(cls) -> Objects:
         return _objects([])
 
+    @classmethod
+    def concatenate(cls, parts: list[Objects]) -> Objects:
+        """The rows of every part, in order."""
+        return cls(*(np.concatenate([getattr(o, n) for o in parts]) for n in cls.__dataclass_fields__))
+
 
 def _number(path: Path, line: int, name: str, text: str) -> float:
     try:
