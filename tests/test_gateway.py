@@ -197,7 +197,19 @@ class RecordingBus:
                 self._forward(self.stage.update(None, time.time(), idle=True), time.time())
 
 
+# How the socket tests connect: plain TCP here; test_gateway_tls.py sets a server context, a client
+# context and the CA file, and runs the same tests again over TLS.
+LINK: dict[str, Any] = {"server": None, "client": None, "ca_file": None, "engine": "sslsocket"}
+
+
+def headset(*args: Any, **kwargs: Any) -> HeadsetClient:
+    """The reference client, over TLS when LINK says so."""
+    return HeadsetClient(*args, **{"ca_file": LINK["ca_file"], **kwargs})
+
+
 def run_gateway(test: Callable[[Gateway, int, RecordingBus], Awaitable[None]], **config: Any) -> StatusBoard:
+    config.setdefault("tls", LINK["server"])
+    config.setdefault("tls_engine", LINK["engine"])
     board = StatusBoard("tcp_gateway", "test")
     bus = RecordingBus(config.get("idle_after_s", 0.15))
 
@@ -225,7 +237,10 @@ RAW_WRITERS: list[asyncio.StreamWriter] = []
 
 
 async def raw_connection(port: int) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    client = LINK["client"]
+    reader, writer = await asyncio.open_connection(
+        "127.0.0.1", port, ssl=client, server_hostname="127.0.0.1" if client is not None else None
+    )
     RAW_WRITERS.append(writer)  # closed when the test's gateway stops
     return reader, writer
 
@@ -266,7 +281,7 @@ def standing(t: float) -> tuple[np.ndarray, float]:
 )
 def test_malformed_frames_close_that_connection_only_with_a_reason(garbage: bytes, code: str) -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        good = HeadsetClient("hs1", standing, token="secret")
+        good = headset("hs1", standing, token="secret")
         await good.connect("127.0.0.1", port)
         reader, writer = await raw_connection(port)
         writer.write(garbage)
@@ -350,7 +365,7 @@ def test_a_headset_that_goes_silent_is_closed() -> None:
 
 def test_poses_reach_the_bus_in_server_time_and_right_handed_z_up() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient("hs1", standing, token="secret", clock_offset_s=-50.0)
+        client = headset("hs1", standing, token="secret", clock_offset_s=-50.0)
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(2.5)  # two pings for the clock offset
         await client.close()
@@ -396,7 +411,7 @@ def calibrated(headset: str, frame: RigidTransform, ego: int | None = None) -> F
 @pytest.mark.parametrize("convention", ["unity", "rh_zup"])
 def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(convention: str) -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient("hs1", standing, token="secret", convention=convention)  # type: ignore[arg-type]
+        client = headset("hs1", standing, token="secret", convention=convention)  # type: ignore[arg-type]
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
         bus.on_transform(calibrated("hs1", client.slam_frame, ego=1))
@@ -421,7 +436,7 @@ def test_hazards_arrive_in_the_headset_frame_and_convention_without_the_wearer(c
 
 def test_a_tentative_track_is_not_a_hazard() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient("hs1", standing, token="secret")
+        client = headset("hs1", standing, token="secret")
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
         bus.on_transform(calibrated("hs1", client.slam_frame))
@@ -439,7 +454,7 @@ def test_a_tentative_track_is_not_a_hazard() -> None:
 
 def test_tracks_are_predicted_to_the_send_time() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient(
+        client = headset(
             "hs1", standing, token="secret", convention="rh_zup", slam_frame=RigidTransform.identity()
         )
         await client.connect("127.0.0.1", port)
@@ -461,7 +476,7 @@ def test_tracks_are_predicted_to_the_send_time() -> None:
 
 def test_teammates_come_as_hazards_and_are_not_duplicated_by_lidar_tracks() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient("hs1", standing, token="secret", group="team", convention="rh_zup")
+        client = headset("hs1", standing, token="secret", group="team", convention="rh_zup")
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
         assert bus.groups and bus.groups[0].action == "join"
@@ -535,7 +550,7 @@ def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> Non
 
 def test_a_reconnecting_headset_resumes_its_session_and_calibration() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        client = HeadsetClient("hs1", standing, token="secret")
+        client = headset("hs1", standing, token="secret")
         await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.3)
         bus.on_transform(calibrated("hs1", client.slam_frame))
@@ -592,7 +607,7 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
         transforms = bus.publisher(topics.headset_transform("hs1"), FrameTransform)
         tracks = bus.publisher(topics.tracks(), TrackList)
 
-        async def headset() -> HeadsetClient:
+        async def connected() -> HeadsetClient:
             client = HeadsetClient("hs1", standing, token="secret")
             await client.connect("127.0.0.1", port)
             await asyncio.sleep(0.5)
@@ -604,7 +619,7 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
             await client.close()
             return client
 
-        client = asyncio.run(headset())
+        client = asyncio.run(connected())
         poses = []
         while (sample := inbox.get(0.2)) is not None:
             poses.append(decode(sample.payload, HeadsetPose))
@@ -665,7 +680,14 @@ def test_two_gateways_share_one_port_and_every_headset_is_served() -> None:
         boards = [StatusBoard("tcp_gateway", f"g{k}") for k in range(2)]
         gateways = [
             Gateway(
-                GatewayConfig(host="127.0.0.1", port=port, open_access=True, reuse_port=True),
+                GatewayConfig(
+                    host="127.0.0.1",
+                    port=port,
+                    open_access=True,
+                    reuse_port=True,
+                    tls=LINK["server"],
+                    tls_engine=LINK["engine"],
+                ),
                 RecordingBus(),
                 b,
             )
@@ -673,7 +695,7 @@ def test_two_gateways_share_one_port_and_every_headset_is_served() -> None:
         ]
         for gateway in gateways:
             assert await gateway.start() == port
-        clients = [HeadsetClient(f"h{k}", standing) for k in range(16)]
+        clients = [headset(f"h{k}", standing) for k in range(16)]
         for client in clients:
             await client.connect("127.0.0.1", port)
         await asyncio.sleep(0.5)

@@ -236,7 +236,13 @@ def _transform(headset: str) -> FrameTransform:
 
 
 def run(
-    clients: int, duration_s: float, rate_hz: float, targets: int, gateways: int = 1, tls: bool = False
+    clients: int,
+    duration_s: float,
+    rate_hz: float,
+    targets: int,
+    gateways: int = 1,
+    tls: bool = False,
+    tls_engine: str = "sslsocket",
 ) -> dict[str, object]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     certs = Path(tempfile.mkdtemp(prefix="arcas-gw-")) / "certs"
@@ -245,7 +251,14 @@ def run(
 
         init(certs, ["127.0.0.1"])
     transport = (
-        ["--tls_cert", str(certs / "gateway.pem"), "--tls_key", str(certs / "gateway.key")]
+        [
+            "--tls_cert",
+            str(certs / "gateway.pem"),
+            "--tls_key",
+            str(certs / "gateway.key"),
+            "--tls_engine",
+            tls_engine,
+        ]
         if tls
         else ["--allow_plaintext"]
     )
@@ -289,7 +302,8 @@ def run(
     )  # fmt: skip
     topics = Topics(SITE)
     result: dict[str, object] = {
-        "clients": clients, "duration_s": duration_s, "rate_hz": rate_hz, "gateways": gateways, "tls": tls
+        "clients": clients, "duration_s": duration_s, "rate_hz": rate_hz, "gateways": gateways, "tls": tls,
+        **({"tls_engine": tls_engine} if tls else {}),
     }  # fmt: skip
     try:
         with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
@@ -498,6 +512,12 @@ def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, o
     }
 
 
+def _ratio(a: object, b: object) -> float | None:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b:
+        return round(a / b, 2)
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas bench gateway", description=__doc__)
     parser.add_argument("--clients", type=int, default=100)
@@ -511,14 +531,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--broadcast-only", action="store_true", help="time the hazard work alone, in one process, no sockets"
     )
     parser.add_argument(
-        "--tls", action="store_true", help="headsets over TLS 1.3 (the relay stays plain TCP)"
+        "--tls",
+        action="store_true",
+        help="headsets over TLS 1.3, then the same over plain TCP for the ratio (the relay stays plain TCP)",
+    )
+    parser.add_argument(
+        "--tls-engine",
+        choices=("sslsocket", "asyncio"),
+        default="sslsocket",
+        help="the gateway's TLS transport (tls_engine setting)",
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.broadcast_only:
         result = broadcast_only(args.clients, args.targets)
     else:
-        result = run(args.clients, args.duration, args.rate, args.targets, args.gateways, args.tls)
+        result = run(
+            args.clients, args.duration, args.rate, args.targets, args.gateways, args.tls, args.tls_engine
+        )
+        if args.tls:  # the plain TCP figures of the same run, for the ratio
+            plain = run(args.clients, args.duration, args.rate, args.targets, args.gateways)
+            result["plain"] = {k: plain[k] for k in ("p50_ms", "p90_ms", "path_p50_ms", "path_p90_ms")}
+            result["tls_over_plain_p50"] = _ratio(result["p50_ms"], plain["p50_ms"])
+            result["tls_over_plain_p90"] = _ratio(result["p90_ms"], plain["p90_ms"])
     if args.json:
         print(json.dumps(result))
     else:

@@ -46,6 +46,7 @@ from services.tcp_gateway.protocol import (
     parse_model,
     parse_pose,
 )
+from services.tcp_gateway.tls import TlsServer, serve_tls
 from services.tcp_gateway.tokens import TokenFile
 from shared.bus import StatusBoard
 from shared.errors import ConfigError
@@ -92,6 +93,8 @@ class GatewayConfig:
     max_connections_per_address: int = 64
     close_grace_s: float = 1.0  # a closed peer that stops reading is cut off after this
     tls: ssl.SSLContext | None = None  # None: plain TCP (the service allows it only when told)
+    tls_engine: str = "sslsocket"  # tls.py's transport, or "asyncio": the standard library's own
+    tls_handshake_timeout_s: float = 10.0
     tokens_file: Path | None = None  # hashed tokens (tokens.py), reread when the file changes
     auth_failure_delay_s: float = 0.5  # every failed hello is answered after this, whatever failed
     max_known_headsets: int = 1024  # headsets remembered from the bus before any of them connects
@@ -215,20 +218,32 @@ class Gateway:
         self.auth_failures: dict[str, tuple[int, float, float]] = {}
         self.token_file = TokenFile(config.tokens_file) if config.tokens_file is not None else None
         self.open_connections = 0
-        self.server: asyncio.AbstractServer | None = None
+        self.server: asyncio.AbstractServer | TlsServer | None = None
         self._tasks: set[asyncio.Task[None]] = set()
 
     # --- lifecycle ----------------------------------------------------------------------------------
 
     async def start(self) -> int:
         loop = asyncio.get_running_loop()
-        self.server = await loop.create_server(
-            lambda: _HeadsetProtocol(self),
-            self.config.host,
-            self.config.port,
-            reuse_port=self.config.reuse_port or None,
-            ssl=self.config.tls,
-        )
+        if self.config.tls is not None and self.config.tls_engine == "sslsocket":
+            self.server = await serve_tls(
+                lambda: _HeadsetProtocol(self),
+                self.config.host,
+                self.config.port,
+                self.config.tls,
+                reuse_port=self.config.reuse_port,
+                handshake_timeout_s=self.config.tls_handshake_timeout_s,
+                on_handshake_failed=self._handshake_failed,
+            )
+        else:
+            self.server = await loop.create_server(
+                lambda: _HeadsetProtocol(self),
+                self.config.host,
+                self.config.port,
+                reuse_port=self.config.reuse_port or None,
+                ssl=self.config.tls,
+                ssl_handshake_timeout=self.config.tls_handshake_timeout_s if self.config.tls else None,
+            )
         self._spawn(self._heartbeats())
         self._spawn(self._idle_hazards())
         port = int(self.server.sockets[0].getsockname()[1])
@@ -279,6 +294,10 @@ class Gateway:
             self.config.auth_timeout_s, self._auth_timeout, conn
         )
         return conn
+
+    def _handshake_failed(self, address: str, reason: str) -> None:
+        """Not TLS, or not a TLS this server speaks: closed having been sent nothing."""
+        self.board.reject("tls_handshake_failed", f"{address}: {reason}")
 
     def _throttled(self, address: str) -> bool:
         entry = self.auth_failures.get(address)

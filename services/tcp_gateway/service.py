@@ -61,6 +61,8 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         tls = tls_context(settings.tls_cert, settings.tls_key)
     return GatewayConfig(
         tls=tls,
+        tls_engine=settings.tls_engine,
+        tls_handshake_timeout_s=settings.tls_handshake_timeout_s,
         host=settings.host,
         port=settings.port,
         max_frame=settings.max_frame_bytes,

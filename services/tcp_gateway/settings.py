@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
@@ -17,6 +18,13 @@ class TcpGatewaySettings(ServiceSettings):
     port: int = Field(default=7800, ge=0, le=65535, description="headset TCP port (0: any free port)")
     tls_cert: Path | None = Field(default=None, description="TLS certificate (PEM) headsets are served with")
     tls_key: Path | None = Field(default=None, description="its private key (PEM)")
+    tls_engine: Literal["sslsocket", "asyncio"] = Field(
+        default="sslsocket",
+        description="TLS record work in OpenSSL on the socket (sslsocket) or asyncio's own TLS transport",
+    )
+    tls_handshake_timeout_s: float = Field(
+        default=10.0, gt=0, description="a TLS handshake unfinished by then is cut"
+    )
     allow_plaintext: bool = Field(
         default=False,
         description="serve plain TCP without TLS: tokens cross the network in clear (loopback or a lab only)",
