@@ -370,6 +370,11 @@ def test_expected_type_mismatch() -> None:
         {"dtype": "nonsense", "shape": [1], "data": b"\x00"},
         {"dtype": "|O", "shape": [1], "data": b"\x00" * 8},  # objects never come off the wire
         {"dtype": [["a", "|S4"]], "shape": [1], "data": b"\x00" * 4},
+        {"dtype": [["a", 3]], "shape": [1], "data": b"\x00" * 4},  # a type that is not a string
+        {"dtype": [[["a"], "<f4"]], "shape": [1], "data": b"\x00" * 4},  # a name that is a list
+        {"dtype": [["a", "<f4", "x"]], "shape": [1], "data": b"\x00" * 4},  # not a pair
+        {"dtype": [], "shape": [1], "data": b"\x00" * 4},
+        {"dtype": {"a": "<f4"}, "shape": [1], "data": b"\x00" * 4},
         {"dtype": "<f4", "shape": [1], "data": "text"},
         {"dtype": "<f4", "shape": [1]},
     ],
