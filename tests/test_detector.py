@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from evaluation.detection import evaluate_seed
 from services.detector.background import BackgroundSettings, RangeImageBackground
@@ -156,6 +158,43 @@ def test_clustering_joins_within_the_range_adaptive_radius() -> None:
     assert len(set(cluster(far, np.linalg.norm(far, axis=1)).tolist())) == 1
     close = far * [1 / 8, 1]  # the same 0.8 m gaps at 5 m: three objects
     assert set(cluster(close, np.linalg.norm(close, axis=1), min_points=1).tolist()) == {0, 1, 2}
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(0, 400), spread=st.floats(0.5, 30.0))
+def test_clustering_labels_are_scipys_connected_components(seed: int, n: int, spread: float) -> None:
+    """The union-find and the int64 cell keys give the labels of the sparse-graph formulation."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-spread, spread, (n, 2)) + rng.choice([-20.0, 0.0, 15.0], size=(n, 1))
+    range_m = np.linalg.norm(xy, axis=1)
+    labels = cluster(xy, range_m, min_points=2)
+    if n == 0:
+        assert len(labels) == 0
+        return
+    cell_m, eps_m, eps_per_m = 0.05, 0.45, 0.012
+    cells, inverse = np.unique(np.floor(xy / cell_m).astype(np.int64), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    centres = (cells + 0.5) * cell_m
+    cell_range = np.full(len(cells), np.inf)
+    np.minimum.at(cell_range, inverse, range_m)
+    radius = eps_m + eps_per_m * cell_range
+    pairs = cKDTree(centres).query_pairs(float(radius.max()) + cell_m, output_type="ndarray")
+    d = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+    pairs = pairs[d < np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]]) + cell_m]
+    m = len(cells)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    _, cell_labels = connected_components(graph, directed=False)
+    expected = cell_labels[inverse]
+    sizes = np.bincount(expected)
+    expected = np.where(sizes[expected] >= 2, expected, -1)
+    keep = np.unique(expected[expected >= 0])
+    remap = np.full(int(expected.max()) + 2, -1)
+    remap[keep] = np.arange(len(keep))
+    assert np.array_equal(labels, np.where(expected >= 0, remap[expected], -1))
 
 
 @pytest.mark.parametrize(
@@ -352,6 +391,20 @@ def _visible_faces(
         local[:, other] = along
         faces.append(local)
     return np.vstack(faces) @ axes + centre
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(3, 300))
+def test_the_compiled_rectangle_search_picks_the_array_forms_best(seed: int, n: int) -> None:
+    """The loop's choice scores what the array definition's argmax scores (a tie may pick either)."""
+    from services.detector.boxes import COARSE_DIRECTIONS, FINE_DIRECTIONS, _best_rectangle, _closeness
+
+    rng = np.random.default_rng(seed)
+    xy = rng.normal(size=(n, 2)) * rng.uniform(0.1, 3.0, size=2)
+    xy -= xy.mean(axis=0)
+    for directions in (COARSE_DIRECTIONS, FINE_DIRECTIONS[int(rng.integers(len(FINE_DIRECTIONS)))]):
+        scores = _closeness(xy, directions)
+        assert scores[_best_rectangle(xy, directions)] == pytest.approx(scores.max(), rel=1e-12)
 
 
 @pytest.mark.parametrize("yaw_deg", [0.0, 12.0, 33.0, 47.0, 71.0, 89.0])

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 # (length, width, height) ranges in metres: what each class usually measures. The width has no lower
@@ -83,6 +84,34 @@ def _closeness(xy: np.ndarray, directions: np.ndarray) -> np.ndarray:
     return np.asarray((1.0 / nearest).sum(axis=1))
 
 
+@numba.njit(cache=True, nogil=True)
+def _best_rectangle(xy: np.ndarray, directions: np.ndarray) -> int:  # pragma: no cover - compiled
+    """``argmax(_closeness(xy, directions))`` as one loop: no (2K, N) projections in memory (10 boxes a
+    revolution spent 0.5 ms in the array form's small operations)."""
+    k = len(directions) // 2
+    n = len(xy)
+    best, best_score = 0, -1.0
+    first = np.empty(n)
+    for r in range(k):
+        score = 0.0
+        for edge in range(2):
+            dx, dy = directions[r + edge * k, 0], directions[r + edge * k, 1]
+            hi, lo = -np.inf, np.inf
+            for i in range(n):
+                p = dx * xy[i, 0] + dy * xy[i, 1]
+                hi, lo = max(hi, p), min(lo, p)
+            for i in range(n):
+                p = dx * xy[i, 0] + dy * xy[i, 1]
+                to_edge = min(hi - p, p - lo)
+                if edge == 0:
+                    first[i] = to_edge
+                else:
+                    score += 1.0 / max(min(first[i], to_edge), MIN_CLOSENESS_M)
+        if score > best_score:
+            best, best_score = r, score
+    return best
+
+
 def rectangle_yaw(xy: np.ndarray) -> float:
     """The angle in [0, 90°) of the rectangle that best fits the points (closeness criterion), searched
     in 5° steps and then 1° steps around the best."""
@@ -90,9 +119,9 @@ def rectangle_yaw(xy: np.ndarray) -> float:
         return 0.0
     if len(xy) > MAX_FIT_POINTS:
         xy = xy[np.linspace(0, len(xy) - 1, MAX_FIT_POINTS).astype(int)]
-    xy = xy - xy.mean(axis=0)
-    coarse = int(np.argmax(_closeness(xy, COARSE_DIRECTIONS)))
-    fine = int(np.argmax(_closeness(xy, FINE_DIRECTIONS[coarse])))
+    xy = np.ascontiguousarray(xy - xy.mean(axis=0), dtype=np.float64)
+    coarse = _best_rectangle(xy, COARSE_DIRECTIONS)
+    fine = _best_rectangle(xy, FINE_DIRECTIONS[coarse])
     return float(FINE_ANGLES[coarse, fine] % (np.pi / 2))
 
 

@@ -8,9 +8,8 @@ pedestrian at 35 m (4-5 points) is still one.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 
@@ -26,14 +25,14 @@ def cluster(
 
     Points are first collapsed onto a ``cell_m`` grid (a car a few metres away returns thousands of
     points 2 cm apart; its cells carry the same shape), the cells are clustered, and every point takes
-    its cell's label; ``min_points`` still counts points.
+    its cell's label; ``min_points`` still counts points. Labels are numbered in the order of each
+    group's first cell (cells sorted by x then y index), as scipy's ``connected_components`` numbers
+    them (``tests/test_detector.py`` holds the two to the same labels).
     """
     n = len(xy)
     if n == 0:
         return np.empty(0, np.int64)
-    keys = np.floor(xy / cell_m).astype(np.int64)
-    cells, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    cells, inverse = grid_cells(xy, cell_m)
     centres = (cells + 0.5) * cell_m
     cell_range = np.full(len(cells), np.inf)
     np.minimum.at(cell_range, inverse, range_m)
@@ -42,17 +41,51 @@ def cluster(
     if len(pairs):
         d = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
         pairs = pairs[d < np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]]) + cell_m]
-    m = len(cells)
-    graph = (
-        coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-        if len(pairs)
-        else coo_matrix((m, m))
-    )
-    _, cell_labels = connected_components(graph, directed=False)
-    labels = cell_labels[inverse]
+    roots = components(len(cells), pairs.astype(np.int64).reshape(-1, 2))
+    _, cell_labels = np.unique(roots, return_inverse=True)  # numbered by each group's first cell
+    labels = cell_labels.reshape(-1)[inverse]
     sizes = np.bincount(labels)
     labels = np.where(sizes[labels] >= min_points, labels, -1)
     keep = np.unique(labels[labels >= 0])
     remap = np.full(int(labels.max()) + 2, -1)
     remap[keep] = np.arange(len(keep))
     return np.where(labels >= 0, remap[labels], -1)
+
+
+def grid_cells(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The occupied ``cell_m`` cells (M, 2) as integer indices sorted by x then y, and each point's cell.
+
+    One int64 key per cell (x index in the high 32 bits, y offset to be non-negative in the low ones):
+    ``np.unique`` on it is 10× faster than on the (N, 2) rows and sorts the same way."""
+    keys = np.floor(xy / cell_m).astype(np.int64)
+    flat = (keys[:, 0] << 32) + (keys[:, 1] + (1 << 31))
+    unique, inverse = np.unique(flat, return_inverse=True)
+    cells = np.stack([unique >> 32, (unique & 0xFFFFFFFF) - (1 << 31)], axis=1)
+    return cells, inverse.reshape(-1)
+
+
+@numba.njit(cache=True, nogil=True)
+def components(m: int, pairs: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Connected components of m nodes joined by ``pairs`` (K, 2): each node's root, the smallest node of
+    its component (union-find with path halving; the smaller root always wins)."""
+    parent = np.arange(m)
+    for k in range(len(pairs)):
+        a = pairs[k, 0]
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        b = pairs[k, 1]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a < b:
+            parent[b] = a
+        elif b < a:
+            parent[a] = b
+    roots = np.empty(m, np.int64)
+    for i in range(m):
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        roots[i] = r
+    return roots

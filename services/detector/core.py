@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from services.detector.background import BackgroundSettings, RangeImageBackground
-from services.detector.boxes import ExpectedCar, FittedBox, fit_box
+from services.detector.boxes import ExpectedCar, FittedBox, fit_box, rectangle_yaw
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
@@ -300,3 +300,10 @@ def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
     dx, dy = point[0] - box.center[0], point[1] - box.center[1]
     along, across = c * dx + s * dy, -s * dx + c * dy
     return bool(abs(along) <= box.size[0] / 2 + margin_m and abs(across) <= box.size[1] / 2 + margin_m)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the clustering and box loops now, not on the first cloud."""
+    xy = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.05], [0.1, 0.2]])
+    cluster(xy, np.ones(len(xy)))
+    rectangle_yaw(xy)

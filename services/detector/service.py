@@ -6,7 +6,7 @@ import time
 from collections.abc import Sequence
 
 from services.detector.background import BackgroundSettings
-from services.detector.core import Detector, DetectorSettingsCore
+from services.detector.core import Detector, DetectorSettingsCore, warm_up
 from services.detector.priors import NO_PRIORS, revolution_priors
 from services.detector.settings import DetectorSettings
 from shared.bus import RawSample, TypedPublisher
@@ -29,6 +29,7 @@ def core_settings(settings: DetectorSettings) -> DetectorSettingsCore:
 
 def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
     detector = Detector(core_settings(ctx.settings), ctx.settings.model_dir)
+    warm_up()
     timings_ms = Timings()
     publishers: dict[str, TypedPublisher] = {}
     latest_tracks: list[TrackList] = []  # the newest track list, fed back as priors
