@@ -7,7 +7,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
-from shared.errors import ConfigError
+from shared.errors import ConfigError, DataFileError
 from simulator.scene import load_scene
 
 Evaluate = Callable[..., dict[str, object]]  # (scene, seeds, duration, **options)
@@ -37,14 +37,36 @@ def run_evaluation(
     parser.add_argument("--scene", default="busy", help="shipped scene or YAML file")
     parser.add_argument("--seeds", default="1-3", help="seeds, e.g. 1-10")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per seed")
+    parser.add_argument(
+        "--trajectories",
+        metavar="DIR",
+        help="recorded trajectories the scene's recorded agents replay (VRU layout, obsmat.txt files); "
+        "default: the shared set beside the checkout",
+    )
+    parser.add_argument(
+        "--trajectory-split",
+        choices=("all", "a", "b"),
+        help="replay only one half of the recordings (split by file), e.g. tune on a and report on b",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
         scene = load_scene(args.scene)
-    except ConfigError as exc:
+        recorded = {
+            k: v
+            for k, v in (("folder", args.trajectories), ("split", args.trajectory_split))
+            if v is not None
+        }
+        if recorded:
+            if scene.recorded is None:
+                raise ConfigError(
+                    f"scene {scene.name!r} has no recorded agents (--trajectories, --trajectory-split)"
+                )
+            scene = scene.model_copy(update={"recorded": scene.recorded.model_copy(update=recorded)})
+        options = {name: getattr(args, name) for name in flags or {}}
+        result = evaluate()(scene, parse_seeds(args.seeds), args.duration, **options)
+    except (ConfigError, DataFileError) as exc:
         sys.stderr.write(f"{prog}: {exc}\n")
         return 2
-    options = {name: getattr(args, name) for name in flags or {}}
-    result = evaluate()(scene, parse_seeds(args.seeds), args.duration, **options)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0

@@ -12,6 +12,7 @@ runs as it does in the system: with the tracker's established tracks fed back (`
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +25,7 @@ from shared.schemas import DetectionList
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
-from simulator.motion import Trajectory, colliding, trial
+from simulator.motion import AgentMotion, agents_of, colliding
 from simulator.scene import Scene
 
 EXPECTED_CLASS = {"pedestrian": "pedestrian", "scooter": "cyclist", "cyclist": "cyclist", "car": "car"}
@@ -75,7 +76,7 @@ def evaluate_seed(
 ) -> DetectionScore:
     spec = scene.sensors[0]
     model = MODELS[spec.model]
-    trajectories = trial(scene, seed)
+    trajectories = agents_of(scene, seed)
     lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
     pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
     detector = Detector(settings)
@@ -117,7 +118,7 @@ def evaluate_seed(
 
 def _score_revolution(
     detections: DetectionList,
-    trajectories: list[Trajectory],
+    trajectories: Sequence[AgentMotion],
     scene: Scene,
     visible: np.ndarray,
     sensor_position: tuple[float, float, float],
@@ -146,7 +147,7 @@ def _score_revolution(
     for k, traj in enumerate(trajectories):
         centre, _, _ = traj.state(np.array([mid]), scene.ground)
         distance = float(np.hypot(*(centre[0, :2] - np.asarray(sensor_position[:2]))))
-        if visible[k] >= min_visible and distance <= max_range_m:
+        if visible[k] >= min_visible and distance <= max_range_m and traj.scored(np.array([mid]))[0]:
             if inside_another[k]:
                 score.collided += 1
             else:

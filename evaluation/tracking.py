@@ -13,6 +13,9 @@ record per scored match (seed, agent, its kind, time, track, position and veloci
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -23,8 +26,12 @@ from services.tracker.core import Tracker, TrackerSettingsCore
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
-from simulator.motion import colliding, trial
+from simulator.motion import agents_of, colliding
 from simulator.scene import Scene
+
+# A recorded agent leaves the scene where it is (its recording ends): for this long after, a track
+# coasting on where it was going is don't care, not a false positive (a real one would still be there).
+GONE_GRACE_S = 2.0
 
 
 def evaluate(
@@ -43,10 +50,13 @@ def evaluate(
     acc = mm.MOTAccumulator(auto_id=True)
     pos_err, vel_err, delays = [], [], []
     gt_tracks = 0
+    # recorded agents (simulator.recorded) name a subset: each gets its own CLEAR MOT accumulator, in
+    # which the other subsets' agents are don't care; its errors are those of the overall matches
+    by_subset: dict[str, SubsetScore] = {}
     for seed in seeds:
         spec = scene.sensors[0]
         model = MODELS[spec.model]
-        trajectories = trial(scene, seed)
+        trajectories = agents_of(scene, seed)
         lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
         pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
         tracker = Tracker(settings)
@@ -75,10 +85,16 @@ def evaluate(
                     gt_ids, gt_pos, gt_vel, ignored_pos = [], [], [], []
                     inside_another = colliding(trajectories, t, scene.ground)
                     for k, traj in enumerate(trajectories):
+                        if not traj.present(np.array([t]))[0]:
+                            gone = getattr(traj, "gone_for", None)
+                            if gone is not None and 0.0 <= gone(np.array([t]))[0] <= GONE_GRACE_S:
+                                ignored_pos.append(traj.where_it_went(np.array([t]))[0])  # type: ignore[attr-defined]
+                            continue
                         centre, velocity, _ = traj.state(np.array([t]), scene.ground)
                         if (
                             not inside_another[k]
                             and visible[k] >= min_visible
+                            and traj.scored(np.array([t]))[0]
                             and np.hypot(*(centre[0, :2] - spec.position_m[:2])) <= max_range_m
                         ):
                             gt_ids.append(k)
@@ -107,6 +123,25 @@ def evaluate(
                     acc.update(
                         [seed * 1000 + k for k in gt_ids], [seed * 100_000 + tr.track_id for tr in hyp], dist
                     )
+                    subsets = [trajectories[k].subset for k in gt_ids]
+                    for name in {x for x in subsets if x is not None} | set(by_subset):
+                        score = by_subset.setdefault(name, SubsetScore(mm.MOTAccumulator(auto_id=True)))
+                        mine = [i for i, x in enumerate(subsets) if x == name]
+                        others = [gt_pos[i] for i, x in enumerate(subsets) if x != name]
+                        keep_s = _not_on_ignored(
+                            [gt_pos[i] for i in mine], ignored_pos + others, hyp_pos, match_m
+                        )
+                        cols = [j for j, kept in enumerate(keep_s) if kept]
+                        score.acc.update(
+                            [seed * 1000 + gt_ids[i] for i in mine],
+                            [seed * 100_000 + hyp[j].track_id for j in cols],
+                            mm.distances.norm2squared_matrix(
+                                np.array([gt_pos[i] for i in mine]).reshape(-1, 2),
+                                np.array([hyp_pos[j] for j in cols]).reshape(-1, 2),
+                                max_d2=match_m**2,
+                            ),
+                        )
+                        score.agents.update((seed, gt_ids[i]) for i in mine)
                     if len(gt_ids) and len(hyp):
                         for gi, hj in zip(*np.where(np.isfinite(dist)), strict=True):
                             if dist[gi, hj] == np.nanmin(dist[gi]):
@@ -114,6 +149,8 @@ def evaluate(
                                 vel_err.append(
                                     float(np.linalg.norm(np.asarray(hyp[hj].velocity_mps[:2]) - gt_vel[gi]))
                                 )
+                                if subsets[gi] is not None:
+                                    by_subset[subsets[gi]].errors.append((pos_err[-1], vel_err[-1]))
                                 first_confirmed.setdefault(gt_ids[gi], revolution)
                                 if matches is not None:
                                     matches.append(
@@ -133,7 +170,7 @@ def evaluate(
         metrics=["mota", "motp", "num_switches", "num_false_positives", "num_misses", "num_objects"],
         name="all",
     )
-    return {
+    out: dict[str, object] = {
         "scene": scene.name,
         "seeds": seeds,
         "mota": round(float(summary["mota"].iloc[0]), 4),
@@ -147,6 +184,35 @@ def evaluate(
         "vel_rmse_mps": round(float(np.sqrt(np.mean(np.square(vel_err)))), 4) if vel_err else None,
         "confirm_delay_revs_p90": float(np.percentile(delays, 90)) if delays else None,
     }
+    if by_subset:
+        out["subsets"] = {name: by_subset[name].summary(mm) for name in sorted(by_subset)}
+    return out
+
+
+@dataclass
+class SubsetScore:
+    """One subset's CLEAR MOT accumulator, its agents, and the (position, velocity) errors of its matches."""
+
+    acc: Any
+    agents: set[tuple[int, int]] = field(default_factory=set)
+    errors: list[tuple[float, float]] = field(default_factory=list)
+
+    def summary(self, mm: Any) -> dict[str, object]:
+        s = mm.metrics.create().compute(
+            self.acc, metrics=["mota", "num_switches", "num_false_positives", "num_misses", "num_objects"]
+        )
+        pos = np.array([e[0] for e in self.errors])
+        vel = np.array([e[1] for e in self.errors])
+        return {
+            "mota": round(float(s["mota"].iloc[0]), 4),
+            "id_switches": int(s["num_switches"].iloc[0]),
+            "gt_tracks": len(self.agents),
+            "false_positives": int(s["num_false_positives"].iloc[0]),
+            "misses": int(s["num_misses"].iloc[0]),
+            "gt_objects": int(s["num_objects"].iloc[0]),
+            "pos_rmse_m": round(float(np.sqrt(np.mean(pos**2))), 4) if len(pos) else None,
+            "vel_rmse_mps": round(float(np.sqrt(np.mean(vel**2))), 4) if len(vel) else None,
+        }
 
 
 def _not_on_ignored(

@@ -8,7 +8,7 @@ by the 2 mm range quantisation (≤ 1 mm).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +16,7 @@ import numpy as np
 from services.lidar_ingest.decoder import COS_TABLE, SIN_TABLE
 from shared.velodyne import MODELS, ReturnModeByte
 from shared.velodyne.encode import encode_packet
-from simulator.motion import Trajectory
+from simulator.motion import AgentMotion
 from simulator.raycast import GROUND, cast
 from simulator.scene import SURFACE_REFLECTIVITY, Pole, Scene, SensorSpec, StaticBox
 
@@ -42,7 +42,7 @@ class SimulatedLidar:
         self,
         scene: Scene,
         sensor: SensorSpec,
-        trajectories: list[Trajectory],
+        trajectories: Sequence[AgentMotion],
         seed: int,
         epoch_s: float = 0.0,
     ) -> None:
@@ -142,10 +142,14 @@ class SimulatedLidar:
 
         # agents posed at each block's first firing: they move during the revolution
         block_times = (times[:, None] + self._offsets[None, :, 0]).reshape(-1)
-        agent_pose = np.zeros((len(block_times), len(self.trajectories), 4))
-        for k, traj in enumerate(self.trajectories):
-            centre, _, heading = traj.state(block_times - self.epoch_s, self.scene.ground)
-            agent_pose[:, k, :3], agent_pose[:, k, 3] = centre, heading
+        # only the agents in the scene during this chunk are cast against (recorded ones come and go)
+        here = [
+            k for k, traj in enumerate(self.trajectories) if traj.present(block_times - self.epoch_s).any()
+        ]
+        agent_pose = np.zeros((len(block_times), len(here), 4))
+        for j, k in enumerate(here):
+            centre, _, heading = self.trajectories[k].state(block_times - self.epoch_s, self.scene.ground)
+            agent_pose[:, j, :3], agent_pose[:, j, 3] = centre, heading
         ray_block = np.repeat(np.arange(count * 12, dtype=np.int32), 32)
 
         n = count * 12 * 32
@@ -159,11 +163,13 @@ class SimulatedLidar:
             self._boxes,
             self._cylinders,
             agent_pose,
-            self._agent_half,
+            self._agent_half[here].reshape(-1, 3),
             float(self.spec.max_range_m),
             true_range,
             hit,
         )
+        if here and len(here) < len(self.trajectories):  # back to the scene's agent numbers
+            hit = np.where(hit >= 0, np.asarray(here, np.int32)[np.clip(hit, 0, None)], hit)
 
         measured = (
             true_range + self.rng.normal(0.0, self.spec.range_noise_m, n)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -30,6 +32,14 @@ class Trajectory:
             vertices,
             np.concatenate([[0.0], np.cumsum(seg)]),
         )
+
+    subset = None  # recorded agents (simulator.recorded) name the manoeuvre their recording holds
+
+    def present(self, t: np.ndarray) -> np.ndarray:
+        """Whether the agent is in the scene at ``t``: a waypoint agent always is."""
+        return np.ones(np.shape(t), bool)
+
+    scored = present  # and is scored whenever it is eligible
 
     @property
     def length_m(self) -> float:
@@ -89,10 +99,34 @@ class Trajectory:
         return centre, velocity, heading
 
 
+class AgentMotion(Protocol):
+    """What the sensor model and the evaluations ask of an agent's motion (``Trajectory`` follows
+    waypoints; ``simulator.recorded.RecordedTrajectory`` replays a recorded road user)."""
+
+    @property
+    def agent(self) -> Agent: ...
+    @property
+    def subset(self) -> str | None: ...
+    def present(self, t: np.ndarray) -> np.ndarray: ...
+    def scored(self, t: np.ndarray) -> np.ndarray: ...
+    def speed(self, t: np.ndarray) -> np.ndarray: ...
+    def state(self, t: np.ndarray, ground: Ground) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
 def trial(scene: Scene, seed: int) -> list[Trajectory]:
-    """Every agent's trajectory for one seeded trial (deterministic per seed)."""
+    """Every waypoint agent's trajectory for one seeded trial (deterministic per seed)."""
     rng = np.random.default_rng(seed)
     return [Trajectory.of(agent, rng) for agent in scene.agents]
+
+
+def agents_of(scene: Scene, seed: int) -> list[AgentMotion]:
+    """The trial's waypoint agents, then its recorded ones (``scene.recorded``), deterministic per seed."""
+    motions: list[AgentMotion] = list(trial(scene, seed))
+    if scene.recorded is not None:
+        from simulator.recorded import schedule
+
+        motions += schedule(scene.recorded, seed, np.asarray(scene.sensors[0].position_m[:2]))
+    return motions
 
 
 def _corners(centre: np.ndarray, heading: float, length: float, width: float) -> np.ndarray:
@@ -101,19 +135,22 @@ def _corners(centre: np.ndarray, heading: float, length: float, width: float) ->
     return np.asarray(centre[:2] + local @ np.array([[c, s], [-s, c]]))
 
 
-def colliding(trajectories: list[Trajectory], t: float, ground: Ground) -> np.ndarray:
+def colliding(trajectories: Sequence[AgentMotion], t: float, ground: Ground) -> np.ndarray:
     """Per agent: whether its footprint intersects another agent's at ``t`` (separating-axis test).
 
     The scenes do not steer agents round each other, so in some trials a car drives through a
     pedestrian: two bodies in one place, which no sensor can tell apart."""
-    boxes = []
-    for traj in trajectories:
-        centre, _, heading = traj.state(np.array([t]), ground)
-        boxes.append(_corners(centre[0], float(heading[0]), *traj.agent.size[:2]))
-    out = np.zeros(len(boxes), bool)
-    for i in range(len(boxes)):
-        for j in range(i + 1, len(boxes)):
+    here = [k for k, traj in enumerate(trajectories) if traj.present(np.array([t]))[0]]
+    boxes = {}
+    for k in here:
+        centre, _, heading = trajectories[k].state(np.array([t]), ground)
+        boxes[k] = _corners(centre[0], float(heading[0]), *trajectories[k].agent.size[:2])
+    out = np.zeros(len(trajectories), bool)
+    for n, i in enumerate(here):
+        for j in here[n + 1 :]:
             a, b = boxes[i], boxes[j]
+            if np.abs(a.mean(axis=0) - b.mean(axis=0)).max() > 8.0:  # farther apart than two car lengths
+                continue
             axes = np.vstack([np.diff(a[:3], axis=0), np.diff(b[:3], axis=0)])
             pa, pb = a @ axes.T, b @ axes.T
             if np.all((pa.max(axis=0) >= pb.min(axis=0)) & (pb.max(axis=0) >= pa.min(axis=0))):

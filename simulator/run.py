@@ -9,7 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from simulator.lidar import SimulatedLidar
-from simulator.motion import trial
+from simulator.motion import agents_of
 from simulator.scene import Scene
 from simulator.truth import TruthWriter, expected_intersection
 
@@ -40,7 +40,7 @@ def simulate(
     spec = next((s for s in scene.sensors if s.id == sensor_id), None) if sensor_id else scene.sensors[0]
     if spec is None:
         raise ValueError(f"scene {scene.name} has no sensor {sensor_id!r}")
-    trajectories = trial(scene, seed)
+    trajectories = agents_of(scene, seed)
     lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=start_s)
     period = 60.0 / spec.rpm
     summary = Summary(visible_points={t.agent.id: 0 for t in trajectories})
@@ -61,9 +61,13 @@ def simulate(
         summary.visible_points[traj.agent.id] = int(visible[:, k].sum())
     rev_times = start_s + np.arange(summary.revolutions) * period
     states = {t.agent.id: t.state(rev_times - start_s, scene.ground) for t in trajectories}
+    present = {t.agent.id: t.present(rev_times - start_s) for t in trajectories}
     for r, t in enumerate(rev_times):
         rows, pairs = [], []
+        here = [traj for traj in trajectories if present[traj.agent.id][r]]  # recorded agents come and go
         for k, traj in enumerate(trajectories):
+            if not present[traj.agent.id][r]:
+                continue
             centre, velocity, heading = (a[r] for a in states[traj.agent.id])
             length, width, height = traj.agent.size
             rows.append(
@@ -85,7 +89,7 @@ def simulate(
                     "visible_points": int(visible[r, k]),
                 }
             )
-        for a, b in itertools.combinations(trajectories, 2):
+        for a, b in itertools.combinations(here, 2):
             ca, va, _ = (x[r] for x in states[a.agent.id])
             cb, vb, _ = (x[r] for x in states[b.agent.id])
             conflict = expected_intersection(ca, va, cb, vb)

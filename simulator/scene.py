@@ -157,6 +157,47 @@ class Agent(_Model):
         return SURFACE_REFLECTIVITY[self.surface or DEFAULT_SURFACE[self.kind]]
 
 
+RecordedKind = Literal["pedestrian", "cyclist"]
+RECORDED_KINDS: tuple[RecordedKind, ...] = ("pedestrian", "cyclist")
+# The shared set of recorded trajectories beside a checkout (../shared/testdata/trajectories)
+DEFAULT_TRAJECTORIES = Path(__file__).resolve().parents[2] / "shared" / "testdata" / "trajectories"
+
+
+class RecordedAgents(_Model):
+    """Agents that replay recorded road users (``simulator.recorded``), drawn per seed from a folder."""
+
+    folder: str | None = Field(
+        default=None,
+        description="trajectory folder (VRU layout and/or obsmat.txt files); none: the shared set",
+    )
+    kinds: list[RecordedKind] = Field(default_factory=lambda: list(RECORDED_KINDS))
+    subsets: list[str] | None = Field(default=None, description="only these subsets (e.g. starting, eth)")
+    split: Literal["all", "a", "b"] = Field(
+        default="all",
+        description="all recordings, or one of two halves by file (a stable hash of its name): "
+        "tune on one, report on the other",
+    )
+    concurrent: int = Field(default=15, ge=1, le=200, description="agents in the scene at any time")
+    horizon_s: float = Field(default=60.0, gt=0, description="agents are scheduled over this long")
+    first_at_s: float = Field(
+        default=3.0,
+        ge=0,
+        description="the first agents enter from then (the site is empty while a detector learns it)",
+    )
+    ring_m: tuple[float, float] = Field(
+        default=(4.0, 28.0), description="each recording's midpoint lands this far from the first sensor"
+    )
+
+    @model_validator(mode="after")
+    def _ring(self) -> RecordedAgents:
+        if not 0 <= self.ring_m[0] < self.ring_m[1]:
+            raise ValueError(f"ring_m must be (inner, outer) with 0 <= inner < outer, got {self.ring_m}")
+        return self
+
+    def path(self) -> Path:
+        return Path(self.folder) if self.folder is not None else DEFAULT_TRAJECTORIES
+
+
 class Scene(_Model):
     name: str
     description: str = ""
@@ -165,6 +206,7 @@ class Scene(_Model):
     sensors: list[SensorSpec] = Field(min_length=1)
     agents: list[Agent] = Field(default_factory=list)
     conflicts: list[tuple[str, str]] = Field(default_factory=list, description="agent pairs meant to meet")
+    recorded: RecordedAgents | None = Field(default=None, description="agents replaying recorded road users")
 
     @model_validator(mode="after")
     def _consistent(self) -> Scene:
