@@ -13,6 +13,7 @@ record per scored match (seed, agent, its kind, time, track, position and veloci
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,7 +27,7 @@ from services.tracker.core import Tracker, TrackerSettingsCore
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
-from simulator.motion import agents_of, colliding
+from simulator.motion import AgentMotion, agents_of, colliding
 from simulator.scene import Scene
 
 # A recorded agent leaves the scene where it is (its recording ends): for this long after, a track
@@ -44,6 +45,7 @@ def evaluate(
     settle_s: float = 3.5,
     settings: TrackerSettingsCore | None = None,
     matches: list[dict[str, object]] | None = None,
+    unmatched: list[dict[str, object]] | None = None,
 ) -> dict[str, object]:
     import motmetrics as mm
 
@@ -123,6 +125,8 @@ def evaluate(
                     acc.update(
                         [seed * 1000 + k for k in gt_ids], [seed * 100_000 + tr.track_id for tr in hyp], dist
                     )
+                    if unmatched is not None:
+                        unmatched += _unmatched(seed, t, gt_ids, gt_pos, hyp, hyp_pos, dist, trajectories)
                     subsets = [trajectories[k].subset for k in gt_ids]
                     for name in {x for x in subsets if x is not None} | set(by_subset):
                         score = by_subset.setdefault(name, SubsetScore(mm.MOTAccumulator(auto_id=True)))
@@ -213,6 +217,48 @@ class SubsetScore:
             "pos_rmse_m": round(float(np.sqrt(np.mean(pos**2))), 4) if len(pos) else None,
             "vel_rmse_mps": round(float(np.sqrt(np.mean(vel**2))), 4) if len(vel) else None,
         }
+
+
+def _unmatched(
+    seed: int,
+    t: float,
+    gt_ids: list[int],
+    gt_pos: list[np.ndarray],
+    hyp: list[Any],
+    hyp_pos: list[np.ndarray],
+    dist: np.ndarray,
+    agents: Sequence[AgentMotion],
+) -> list[dict[str, object]]:
+    """One record per scored truth without a hypothesis in its gate and per hypothesis without a truth in
+    its gate (what becomes a miss or a false positive, before the one-to-one matching), with the nearest
+    agent of the other kind: where a breakdown of the errors starts."""
+    out: list[dict[str, object]] = []
+    gate = (
+        np.isfinite(dist)
+        if dist.shape == (len(gt_ids), len(hyp))
+        else np.zeros((len(gt_ids), len(hyp)), bool)
+    )
+
+    def nearest(point: np.ndarray, others: list[np.ndarray]) -> float | None:
+        return min((float(np.hypot(*(q - point))) for q in others), default=None)
+
+    for i, k in enumerate(gt_ids):
+        if not gate[i].any():
+            agent = agents[k]
+            out.append(
+                {"seed": seed, "t": t, "what": "miss", "agent": agent.agent.id, "kind": agent.agent.kind,
+                 "subset": agent.subset, "nearest_track_m": nearest(gt_pos[i], hyp_pos)}
+            )  # fmt: skip
+    for j, tr in enumerate(hyp):
+        if not gate[:, j].any():
+            out.append(
+                {"seed": seed, "t": t, "what": "false_positive", "track_id": tr.track_id,
+                 "class": tr.object_class, "age_s": tr.age_s,
+                 "speed_mps": float(np.hypot(*tr.velocity_mps[:2])),
+                 "nearest_agent_m": nearest(hyp_pos[j], gt_pos), "x": float(hyp_pos[j][0]),
+                 "y": float(hyp_pos[j][1])}
+            )  # fmt: skip
+    return out
 
 
 def _not_on_ignored(

@@ -166,3 +166,16 @@ def test_eval_tracking_on_real_motion_reports_every_subset(tmp_path: Path) -> No
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert missing.returncode == 2 and "no such trajectory folder" in missing.stderr
+
+
+def test_the_unmatched_records_are_a_subset_of_the_misses_and_false_positives() -> None:
+    from evaluation.tracking import evaluate
+
+    scene = load_scene("real_motion")
+    unmatched: list[dict[str, object]] = []
+    result = evaluate(scene, [3], 8.0, unmatched=unmatched)
+    misses = [r for r in unmatched if r["what"] == "miss"]
+    false_positives = [r for r in unmatched if r["what"] == "false_positive"]
+    assert len(misses) <= int(result["misses"])  # type: ignore[call-overload]
+    assert len(false_positives) <= int(result["false_positives"])  # type: ignore[call-overload]
+    assert all(r["kind"] in ("pedestrian", "cyclist") for r in misses)
