@@ -13,6 +13,7 @@ record per scored match (seed, agent, its kind, time, track, position and veloci
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -55,6 +56,8 @@ def evaluate(
     # recorded agents (simulator.recorded) name a subset: each gets its own CLEAR MOT accumulator, in
     # which the other subsets' agents are don't care; its errors are those of the overall matches
     by_subset: dict[str, SubsetScore] = {}
+    outside: list[dict[str, object]] = []  # truths and tracks with nothing in their gate
+    by_kind: dict[str, list[tuple[float, float]]] = {}
     for seed in seeds:
         spec = scene.sensors[0]
         model = MODELS[spec.model]
@@ -125,8 +128,10 @@ def evaluate(
                     acc.update(
                         [seed * 1000 + k for k in gt_ids], [seed * 100_000 + tr.track_id for tr in hyp], dist
                     )
+                    records = _unmatched(seed, t, gt_ids, gt_pos, hyp, hyp_pos, dist, trajectories)
+                    outside += records
                     if unmatched is not None:
-                        unmatched += _unmatched(seed, t, gt_ids, gt_pos, hyp, hyp_pos, dist, trajectories)
+                        unmatched += records
                     subsets = [trajectories[k].subset for k in gt_ids]
                     for name in {x for x in subsets if x is not None} | set(by_subset):
                         score = by_subset.setdefault(name, SubsetScore(mm.MOTAccumulator(auto_id=True)))
@@ -155,6 +160,8 @@ def evaluate(
                                 )
                                 if subsets[gi] is not None:
                                     by_subset[subsets[gi]].errors.append((pos_err[-1], vel_err[-1]))
+                                kind = trajectories[gt_ids[gi]].agent.kind
+                                by_kind.setdefault(kind, []).append((pos_err[-1], vel_err[-1]))
                                 first_confirmed.setdefault(gt_ids[gi], revolution)
                                 if matches is not None:
                                     matches.append(
@@ -188,9 +195,29 @@ def evaluate(
         "vel_rmse_mps": round(float(np.sqrt(np.mean(np.square(vel_err)))), 4) if vel_err else None,
         "confirm_delay_revs_p90": float(np.percentile(delays, 90)) if delays else None,
     }
+    out["kinds"] = {
+        kind: {"matches": len(e), **_rmse(np.array(e).reshape(-1, 2))} for kind, e in sorted(by_kind.items())
+    }
     if by_subset:
         out["subsets"] = {name: by_subset[name].summary(mm) for name in sorted(by_subset)}
+    fps = [r for r in outside if r["what"] == "false_positive"]
+    per_track = Counter((r["seed"], r["track_id"]) for r in fps)
+    out["outside_gates"] = {  # what no pairing could have saved: where the misses and false positives are
+        "misses": sum(r["what"] == "miss" for r in outside),
+        "misses_by": dict(Counter(f"{r['kind']}/{r['subset']}" for r in outside if r["what"] == "miss")),
+        "false_positives": len(fps),
+        "false_positive_tracks": len(per_track),
+        "false_positives_of_the_5_worst_tracks": sum(n for _, n in per_track.most_common(5)),
+    }
     return out
+
+
+def _rmse(errors: np.ndarray) -> dict[str, float | None]:
+    """Position and velocity RMSE of (N, 2) (position, velocity) errors."""
+    if not len(errors):
+        return {"pos_rmse_m": None, "vel_rmse_mps": None}
+    pos, vel = np.sqrt(np.mean(errors**2, axis=0))
+    return {"pos_rmse_m": round(float(pos), 4), "vel_rmse_mps": round(float(vel), 4)}
 
 
 @dataclass
@@ -205,8 +232,6 @@ class SubsetScore:
         s = mm.metrics.create().compute(
             self.acc, metrics=["mota", "num_switches", "num_false_positives", "num_misses", "num_objects"]
         )
-        pos = np.array([e[0] for e in self.errors])
-        vel = np.array([e[1] for e in self.errors])
         return {
             "mota": round(float(s["mota"].iloc[0]), 4),
             "id_switches": int(s["num_switches"].iloc[0]),
@@ -214,8 +239,7 @@ class SubsetScore:
             "false_positives": int(s["num_false_positives"].iloc[0]),
             "misses": int(s["num_misses"].iloc[0]),
             "gt_objects": int(s["num_objects"].iloc[0]),
-            "pos_rmse_m": round(float(np.sqrt(np.mean(pos**2))), 4) if len(pos) else None,
-            "vel_rmse_mps": round(float(np.sqrt(np.mean(vel**2))), 4) if len(vel) else None,
+            **_rmse(np.array(self.errors).reshape(-1, 2)),
         }
 
 
