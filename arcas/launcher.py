@@ -272,20 +272,20 @@ def child_commands(
             listen,
             "--instance",
             "0",
-            "--log_level",
+            "--log-level",
             args.log_level,
-            "--log_format",
+            "--log-format",
             args.log_format,
         ]
         if args.service_config is not None:
             argv += ["--config", str(args.service_config)]
         if args.zenoh_config is not None:
-            argv += ["--bus.config_file", str(args.zenoh_config)]
+            argv += ["--bus.config-file", str(args.zenoh_config)]
         if args.watchdog > 0:
-            argv += ["--watchdog_s", str(args.watchdog)]
+            argv += ["--watchdog-s", str(args.watchdog)]
         if args.secure is not None:
             for field, path in secure(args.secure, name).items():
-                argv += [f"--bus.{field}", str(path)]
+                argv += [f"--bus.{field.replace('_', '-')}", str(path)]
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))

@@ -101,6 +101,6 @@ def service_argv(name: str, endpoint: str, site: str = "test", instance: str = "
         endpoint,
         "--instance",
         instance,
-        "--log_level",
+        "--log-level",
         "WARNING",
     ]

@@ -121,7 +121,11 @@ def test_a_service_puts_only_its_outputs_and_the_operator_only_reads(router: str
 
 
 def test_status_and_liveliness_work_on_the_secure_bus(processes: Processes, router: str, certs: Path) -> None:
-    tls = [arg for field, path in secure(certs, "tracker").items() for arg in (f"--bus.{field}", str(path))]
+    tls = [
+        arg
+        for field, path in secure(certs, "tracker").items()
+        for arg in (f"--bus.{field.replace('_', '-')}", str(path))
+    ]
     service = processes.python(
         "-m", "services.tracker", "--bus.site", SITE, "--bus.connect", router, "--instance", "s0", *tls
     )

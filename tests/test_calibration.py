@@ -264,7 +264,7 @@ def test_calibration_service_calibrates_and_serves_the_transform_after_a_restart
         "cal",
         "--bus.connect",
         router_endpoint,
-        "--state_dir",
+        "--state-dir",
         str(tmp_path),
         "--instance",
         "c1",

@@ -274,7 +274,7 @@ def test_detector_service_publishes_detections(processes: Processes, router_endp
         router_endpoint,
         "--instance",
         "d1",
-        "--learn_s",
+        "--learn-s",
         "2",
     )
     # the tracker's lists come back to the detector as priors

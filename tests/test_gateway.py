@@ -596,7 +596,7 @@ def test_gateway_service_bridges_a_headset_and_the_bus(processes, router_endpoin
     port = free_port()
     proc = processes.python(
         "-m", "services.tcp_gateway", "--bus.site", "gw", "--bus.connect", router_endpoint,
-        "--port", str(port), "--host", "127.0.0.1", "--tokens", '{"hs1": "secret"}', "--allow_plaintext",
+        "--port", str(port), "--host", "127.0.0.1", "--tokens", '{"hs1": "secret"}', "--allow-plaintext",
     )  # fmt: skip
     stage = processes.python("-m", "services.hazards", "--bus.site", "gw", "--bus.connect", router_endpoint)
     inbox = Inbox()

@@ -346,7 +346,7 @@ def test_a_headset_through_the_gateway_and_the_stage_as_processes(processes, rou
     port = free_port()
     gateway = processes.python(
         "-m", "services.tcp_gateway", "--bus.site", "hzgw", "--bus.connect", router_endpoint,
-        "--port", str(port), "--host", "127.0.0.1", "--open_access", "--allow_plaintext",
+        "--port", str(port), "--host", "127.0.0.1", "--open-access", "--allow-plaintext",
     )  # fmt: skip
     stage = processes.python("-m", "services.hazards", "--bus.site", "hzgw", "--bus.connect", router_endpoint)
     with open_bus(BusSettings(site="hzgw", connect=[router_endpoint])) as bus:

@@ -39,7 +39,7 @@ def test_live_udp_capture_at_real_rate_arrives_on_the_bus(processes: Processes, 
         router_endpoint,
         "--instance",
         "u1",
-        "--log_level",
+        "--log-level",
         "WARNING",
         env={"ARCAS_LIDAR_INGEST__SENSORS": sensors},
     )

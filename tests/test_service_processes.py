@@ -42,7 +42,7 @@ def test_service_runs_is_alive_and_exits_0_on_sigterm(
 ) -> None:
     settings = BusSettings(site="test", connect=[router_endpoint])
     # The gateway serves TLS unless told plain TCP is meant (here: loopback)
-    extra = ["--allow_plaintext", "--host", "127.0.0.1", "--port", "0"] if name == "tcp_gateway" else []
+    extra = ["--allow-plaintext", "--host", "127.0.0.1", "--port", "0"] if name == "tcp_gateway" else []
     proc = processes.python(*service_argv(name, router_endpoint, instance="p1"), *extra)
     assert wait_until(lambda: _alive(settings, name, "p1"), 20.0), proc.stdout.read() if proc.poll() else ""
     status = _status(settings, name, "p1")
@@ -137,11 +137,11 @@ def test_log_lines_name_the_service_and_instance_and_can_be_json(processes: Proc
         "tcp/127.0.0.1:1",
         "--instance",
         "lg1",
-        "--log_level",
+        "--log-level",
         "INFO",
     ]
     text = processes.python(*argv)
-    as_json = processes.python(*argv, "--log_format", "json")
+    as_json = processes.python(*argv, "--log-format", "json")
     time.sleep(3.0)
     for proc in (text, as_json):
         proc.send_signal(signal.SIGTERM)

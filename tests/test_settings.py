@@ -46,7 +46,7 @@ def test_yaml_then_env_then_cli(yaml_file: Path, monkeypatch: pytest.MonkeyPatch
         [
             "--config",
             str(yaml_file),
-            "--rate_hz",
+            "--rate-hz",
             "7",
             "--bus.site",
             "cli",
@@ -60,6 +60,16 @@ def test_yaml_then_env_then_cli(yaml_file: Path, monkeypatch: pytest.MonkeyPatch
     assert (s.bus.site, s.rate_hz, s.bus.connect) == ("cli", 7.0, ["tcp/a:1", "tcp/b:2"])
 
 
+def test_old_snake_case_flags_still_work_for_a_release_and_say_so(capsys: pytest.CaptureFixture[str]) -> None:
+    s = load_settings(DemoSettings, ["--rate_hz", "3", "--bus.connect_timeout_ms=250"], "demo")
+    assert s.rate_hz == 3.0 and s.bus.connect_timeout_ms == 250
+    err = capsys.readouterr().err
+    assert "--rate_hz is deprecated, use --rate-hz" in err
+    assert "--bus.connect_timeout_ms is deprecated, use --bus.connect-timeout-ms" in err
+    load_settings(DemoSettings, ["--rate-hz", "3", "--bus.site", "a_site"], "demo")  # values keep theirs
+    assert capsys.readouterr().err == ""
+
+
 def test_env_prefix_is_per_service(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("ARCAS_TRACKER__BUS__SITE", "junction7")
     monkeypatch.setenv("ARCAS_DEMO__BUS__SITE", "other")
@@ -68,7 +78,7 @@ def test_env_prefix_is_per_service(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_invalid_values_are_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="rate_hz"):
-        load_settings(DemoSettings, ["--rate_hz", "fast"], "demo")
+        load_settings(DemoSettings, ["--rate-hz", "fast"], "demo")
     bad = tmp_path / "bad.yaml"
     bad.write_text("bus:\n  mode: sideways\n")
     with pytest.raises(ConfigError, match=r"bus\.mode"):
@@ -87,7 +97,7 @@ def test_zenoh_config_carries_reconnect_settings(tmp_path: Path) -> None:
     json5 = tmp_path / "z.json5"
     json5.write_text("{ // a comment\n  transport: { unicast: { max_links: 2 } } }\n")
     s = load_settings(
-        DemoSettings, ["--bus.config_file", str(json5), "--bus.connect", "tcp/127.0.0.1:1"], "demo"
+        DemoSettings, ["--bus.config-file", str(json5), "--bus.connect", "tcp/127.0.0.1:1"], "demo"
     )
     conf = zenoh_config(s.bus)
     assert conf.get_json("connect/timeout_ms") == "-1"
@@ -100,6 +110,6 @@ def test_zenoh_config_carries_reconnect_settings(tmp_path: Path) -> None:
 def test_broken_zenoh_config_file_is_a_config_error(tmp_path: Path) -> None:
     broken = tmp_path / "z.json5"
     broken.write_text("{ mode: ")
-    s = load_settings(DemoSettings, ["--bus.config_file", str(broken)], "demo")
+    s = load_settings(DemoSettings, ["--bus.config-file", str(broken)], "demo")
     with pytest.raises(ConfigError, match="not valid"):
         zenoh_config(s.bus)

@@ -530,7 +530,7 @@ def test_the_papers_noise_and_the_lifecycle_are_service_settings(
     from shared.service.settings import load_settings
 
     monkeypatch.setenv("ARCAS_TRACKER__NOISE__PEDESTRIAN__MU_MPS", "0.3")
-    argv = ["--noise.car.sigma_m", "0.25", "--confirm_hits", "4", "--paper_filter"]
+    argv = ["--noise.car.sigma-m", "0.25", "--confirm-hits", "4", "--paper-filter"]
     core = load_settings(TrackerSettings, argv, "tracker").core()
     assert core.noise["car"].sigma_m == 0.25 and core.noise["car"].mu_mps == DEFAULT_NOISE["car"].mu_mps
     assert core.noise["pedestrian"].mu_mps == 0.3 and core.noise["cyclist"] == DEFAULT_NOISE["cyclist"]
@@ -538,7 +538,7 @@ def test_the_papers_noise_and_the_lifecycle_are_service_settings(
     assert core.heading_sd_rad == {} and core.manoeuvre_gain == 1.0  # the paper's filter alone
     assert Tracker(core).settings.noise["car"].sigma_m == 0.25
     with pytest.raises(ConfigError, match=r"noise\.car\.sigma_m"):
-        load_settings(TrackerSettings, ["--noise.car.sigma_m", "-0.1"], "tracker")
+        load_settings(TrackerSettings, ["--noise.car.sigma-m", "-0.1"], "tracker")
     (tmp_path / "bus.yaml").write_text("noise:\n  bus:\n    sigma_m: 0.1\n")  # no such class
     with pytest.raises(ConfigError, match=r"noise\.bus"):
         load_settings(TrackerSettings, ["--config", str(tmp_path / "bus.yaml")], "tracker")

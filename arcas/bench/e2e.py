@@ -123,11 +123,13 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
         )
         router = zenoh.open(bus_config(router_settings))
     topics = Topics(SITE)
-    common = ["--bus.site", SITE, "--bus.connect", endpoint, "--instance", "e2e", "--log_level", "WARNING"]
+    common = ["--bus.site", SITE, "--bus.connect", endpoint, "--instance", "e2e", "--log-level", "WARNING"]
 
     def identity(service: str) -> list[str]:
         return [
-            arg for field, path in secure(certs, service).items() for arg in (f"--bus.{field}", str(path))
+            arg
+            for field, path in secure(certs, service).items()
+            for arg in (f"--bus.{field.replace('_', '-')}", str(path))
         ]
 
     sources = zip(sensor_ids, udp_ports, strict=True)
@@ -151,7 +153,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
             [*py, "services.lidar_ingest", *common, *identity("lidar_ingest")],
             {"ARCAS_LIDAR_INGEST__SENSORS": sensors},
         )
-        start([*py, "services.detector", *common, *identity("detector"), "--learn_s", "2"])
+        start([*py, "services.detector", *common, *identity("detector"), "--learn-s", "2"])
         start([*py, "services.tracker", *common, *identity("tracker")])
         start([*py, "services.hazards", *common, *identity("hazards")])
         start(
@@ -164,8 +166,8 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
                 str(gw_port),
                 "--host",
                 "127.0.0.1",
-                "--open_access",
-                "--allow_plaintext",
+                "--open-access",
+                "--allow-plaintext",
             ]
         )
         with (

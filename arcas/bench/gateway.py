@@ -252,15 +252,15 @@ def run(
         init(certs, ["127.0.0.1"])
     transport = (
         [
-            "--tls_cert",
+            "--tls-cert",
             str(certs / "gateway.pem"),
-            "--tls_key",
+            "--tls-key",
             str(certs / "gateway.key"),
-            "--tls_engine",
+            "--tls-engine",
             tls_engine,
         ]
         if tls
-        else ["--allow_plaintext"]
+        else ["--allow-plaintext"]
     )
     port = free_port()
     router = zenoh.open(zenoh_config("router", endpoint))
@@ -281,12 +281,12 @@ def run(
                 str(port),
                 "--host",
                 "127.0.0.1",
-                "--open_access",
+                "--open-access",
                 *transport,
-                "--max_connections_per_address",
+                "--max-connections-per-address",
                 "1000",  # every simulated headset is on 127.0.0.1
-                *(["--reuse_port"] if gateways > 1 else []),
-                "--log_level",
+                *(["--reuse-port"] if gateways > 1 else []),
+                "--log-level",
                 "WARNING",
             ],
             start_new_session=True,
@@ -296,7 +296,7 @@ def run(
     procs.append(
         subprocess.Popen(
             [sys.executable, "-m", "services.hazards", "--bus.site", SITE, "--bus.connect", endpoint,
-             "--instance", "bench", "--log_level", "WARNING"],
+             "--instance", "bench", "--log-level", "WARNING"],
             start_new_session=True,
         )
     )  # fmt: skip

@@ -99,7 +99,7 @@ def run(rate: float, duration_s: float) -> dict[str, object]:
             router_endpoint,
             "--instance",
             "bench",
-            "--log_level",
+            "--log-level",
             "WARNING",
         ],
         env={**os.environ, "ARCAS_LIDAR_INGEST__SENSORS": sensors},

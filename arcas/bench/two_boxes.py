@@ -161,7 +161,7 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
         raise SystemExit(f"arcas bench e2e --two-boxes: {reason}")
     tmp = Path(tempfile.mkdtemp(prefix="arcas-two-boxes-"))
     py = [sys.executable, "-m"]
-    common = ["--bus.site", SITE, "--bus.connect", ROUTER, "--log_level", "WARNING", "--instance", "0"]
+    common = ["--bus.site", SITE, "--bus.connect", ROUTER, "--log-level", "WARNING", "--instance", "0"]
     procs: dict[str, subprocess.Popen[bytes]] = {}
     with TwoBoxes() as boxes:
         logs = (tmp / "processes.log").open("wb")
@@ -196,7 +196,7 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
                 [*py, "services.lidar_ingest", *common],
                 {"ARCAS_LIDAR_INGEST__SENSORS": sensors},
             )
-            start("a", "detector", [*py, "services.detector", *common, "--learn_s", "2"])
+            start("a", "detector", [*py, "services.detector", *common, "--learn-s", "2"])
             start("b", "tracker", [*py, "services.tracker", *common])
             start("b", "calibration", [*py, "services.calibration", *common])
             start("b", "multi_headset_sync", [*py, "services.multi_headset_sync", *common])
@@ -206,8 +206,8 @@ def run(duration_s: float = 20.0, cut_s: float = 5.0, after_s: float = 6.0) -> d
                 str(GATEWAY_PORT),
                 "--host",
                 "127.0.0.1",
-                "--open_access",
-                "--allow_plaintext",
+                "--open-access",
+                "--allow-plaintext",
             ]
             start("b", "tcp_gateway", [*py, "services.tcp_gateway", *common, *gateway])
             time.sleep(3.0)  # the services connect; the warm-up below waits for data

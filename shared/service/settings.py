@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import socket
+import sys
 from collections.abc import Sequence
 from contextvars import ContextVar
 from pathlib import Path
@@ -82,9 +83,26 @@ class ServiceSettings(BaseSettings):
         return tuple(sources)
 
 
+def kebab_flags(argv: Sequence[str], prog: str) -> list[str]:
+    """``argv`` with the old snake_case flag spellings (``--tls_cert``, ``--bus.config_file``) in the
+    kebab case every command takes now, each old one named once on stderr: they are accepted for one
+    release. Values are left alone (only what follows ``--`` up to ``=`` is a flag's name)."""
+    out: list[str] = []
+    for arg in argv:
+        if arg.startswith("--") and "_" in arg.partition("=")[0]:
+            name, eq, value = arg.partition("=")
+            new = name.replace("_", "-")
+            sys.stderr.write(
+                f"{prog}: {name} is deprecated, use {new} (the old spelling goes in the next release)\n"
+            )
+            arg = new + eq + value
+        out.append(arg)
+    return out
+
+
 def load_settings(cls: type[S], argv: Sequence[str] | None, prog: str) -> S:
     """Build settings from YAML, environment and ``argv``; raise ``ConfigError`` with every problem named."""
-    argv = list(argv or [])
+    argv = kebab_flags(argv or [], prog)
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--config", type=Path)
     known, _ = pre.parse_known_args(argv)
@@ -102,7 +120,7 @@ def load_settings(cls: type[S], argv: Sequence[str] | None, prog: str) -> S:
         cls,
         root_parser=root,
         cli_implicit_flags=True,
-        cli_kebab_case=False,
+        cli_kebab_case=True,
         cli_avoid_json=True,
         cli_ignore_unknown_args=False,
         cli_exit_on_error=True,

@@ -104,7 +104,7 @@ def test_the_detector_keeps_a_background_for_at_most_max_sensors_and_checks_the_
 ) -> None:
     settings = BusSettings(site="test", connect=[router_endpoint])
     topics = Topics("test")
-    proc = processes.python(*service_argv("detector", router_endpoint, instance="d1"), "--max_sensors", "2")
+    proc = processes.python(*service_argv("detector", router_endpoint, instance="d1"), "--max-sensors", "2")
     with open_bus(settings) as bus:
         assert wait_until(lambda: bool(bus.alive_keys(topics.alive("detector", "d1"), 1.0)), 30.0), (
             proc.poll()

@@ -145,7 +145,7 @@ def test_a_running_lidar_ingest_refuses_a_forged_time_and_counts_a_burst_of_loss
     sensors = json.dumps([{"id": "front", "source": f"udp://127.0.0.1:{port}"}])
     proc = processes.python(
         *("-m", "services.lidar_ingest", "--bus.site", "clock", "--bus.connect", router_endpoint),
-        *("--instance", "c1", "--log_level", "WARNING"),
+        *("--instance", "c1", "--log-level", "WARNING"),
         env={"ARCAS_LIDAR_INGEST__SENSORS": sensors},
     )
     assert wait_until(lambda: _alive(settings, "lidar_ingest"), 20.0), proc.poll()
