@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from arcas.eval_cli import parse_seeds
+from arcas.progress import bar
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -26,9 +27,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.advio is not None:
         return _advio(args)
-    from evaluation.calibration import evaluate
+    from evaluation.calibration import CASES, evaluate
 
-    report = evaluate(parse_seeds(args.seeds))
+    seeds = parse_seeds(args.seeds)
+    with bar(len(CASES) * len(seeds), "trials", args.json) as progress:
+        report = evaluate(seeds, tick=progress.update)
     if args.json:
         print(json.dumps(report))
     else:
@@ -48,8 +51,12 @@ def _advio(args: argparse.Namespace) -> int:
             f"arcas eval-calibration: --devices: {', '.join(unknown)} unknown; {', '.join(DEVICES)}\n"
         )
         return 2
+    runs = sum((seq / DEVICES[d]).is_file() for seq in args.advio.glob("advio-*") for d in devices)
     try:
-        report = evaluate_advio(args.advio, devices=devices, seed=parse_seeds(args.seeds)[0])
+        with bar(runs, "phone runs", args.json) as progress:
+            report = evaluate_advio(
+                args.advio, devices=devices, seed=parse_seeds(args.seeds)[0], tick=progress.update
+            )
     except DataFileError as exc:
         sys.stderr.write(f"arcas eval-calibration: {exc}\n")
         return 2

@@ -7,6 +7,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
+from arcas.progress import bar
 from shared.errors import ConfigError, DataFileError
 from simulator.scene import load_scene
 
@@ -64,7 +65,10 @@ def run_evaluation(
                 )
             scene = scene.model_copy(update={"recorded": scene.recorded.model_copy(update=recorded)})
         options = {name: getattr(args, name) for name in flags or {}}
-        result = evaluate()(scene, parse_seeds(args.seeds), args.duration, **options)
+        seeds = parse_seeds(args.seeds)
+        run = evaluate()
+        with bar(len(seeds), "seeds", args.json) as progress:
+            result = run(scene, seeds, args.duration, tick=progress.update, **options)
     except (ConfigError, DataFileError) as exc:
         sys.stderr.write(f"{prog}: {exc}\n")
         return 2

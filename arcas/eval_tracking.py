@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from arcas.eval_cli import Evaluate, run_evaluation
 from simulator.scene import Scene
@@ -13,10 +13,14 @@ def _evaluate() -> Evaluate:
     from services.tracker.core import TrackerSettingsCore
 
     def run(
-        scene: Scene, seeds: list[int], duration_s: float, paper_filter: bool = False
+        scene: Scene,
+        seeds: list[int],
+        duration_s: float,
+        paper_filter: bool = False,
+        tick: Callable[[], object] = lambda: None,
     ) -> dict[str, object]:
         settings = TrackerSettingsCore().paper_filter() if paper_filter else None
-        return evaluate(scene, seeds, duration_s, settings=settings)
+        return evaluate(scene, seeds, duration_s, settings=settings, tick=tick)
 
     return run
 

@@ -12,6 +12,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from arcas.progress import bar
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="arcas eval-ttc", description=__doc__)
@@ -64,7 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     scenes = {s: load_scene(s) for s in args.scenes}
     details: dict[str, dict[str, list[TrialResult]]] = {}
-    report = evaluate(scenes, args.trials, args.seed, settings, details)
+    with bar(len(scenes) * len(CONDITIONS) * args.trials, "trials", args.json) as progress:
+        report = evaluate(scenes, args.trials, args.seed, settings, details, tick=progress.update)
     if args.plot is not None:
         from evaluation.ttc_plot import plot_scenario
 

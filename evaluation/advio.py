@@ -24,6 +24,7 @@ frames: right-handed, z up.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -282,7 +283,9 @@ def evaluate_advio(
     seed: int = 1,
     devices: tuple[str, ...] = tuple(DEVICES),
     config: CalibrationConfig | None = None,
+    tick: Callable[[], object] = lambda: None,
 ) -> dict[str, object]:
+    """Every sequence of ``folder`` with each of ``devices``; ``tick`` is called after each run."""
     sequences = sorted(p for p in folder.glob("advio-*") if p.is_dir())
     if not sequences:
         raise DataFileError(folder, None, "no advio-NN folders")
@@ -290,9 +293,11 @@ def evaluate_advio(
     everything: list[_Samples] = []
     feasible: list[_Samples] = []
     for seq in sequences:
-        runs = [
-            run_device(seq, device, seed, config) for device in devices if (seq / DEVICES[device]).is_file()
-        ]
+        runs = []
+        for device in devices:
+            if (seq / DEVICES[device]).is_file():
+                runs.append(run_device(seq, device, seed, config))
+                tick()
         summary: dict[str, object] = dict(_summary(runs))
         summary["first_calibrated_s"] = min(
             (r.first_calibrated_s for r in runs if r.first_calibrated_s is not None), default=None

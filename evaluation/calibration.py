@@ -13,6 +13,7 @@ cores the services run, in time order, as fast as they compute.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -228,12 +229,16 @@ def multi_headset_trial(seed: int) -> dict[str, float | bool]:
     }
 
 
-def evaluate(seeds: list[int]) -> dict[str, dict[str, float | int]]:
+def evaluate(
+    seeds: list[int], tick: Callable[[], object] = lambda: None
+) -> dict[str, dict[str, float | int]]:
+    """Every case over ``seeds``; ``tick`` is called after each trial (a progress bar's step)."""
     report: dict[str, dict[str, float | int]] = {}
     for case in CASES:
-        trials = [
-            multi_headset_trial(s) if case == "multi_headset" else calibration_trial(case, s) for s in seeds
-        ]
+        trials = []
+        for s in seeds:
+            trials.append(multi_headset_trial(s) if case == "multi_headset" else calibration_trial(case, s))
+            tick()
         good = [t for t in trials if t["ok"]]
         entry: dict[str, float | int] = {"seeds": len(seeds), "failures": len(trials) - len(good)}
         if case == "multi_headset":

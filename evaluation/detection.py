@@ -12,7 +12,7 @@ runs as it does in the system: with the tracker's established tracks fed back (`
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -168,8 +168,12 @@ def _score_revolution(
     return score
 
 
-def evaluate(scene: Scene, seeds: list[int], duration_s: float = 20.0) -> dict[str, object]:
+def evaluate(
+    scene: Scene, seeds: list[int], duration_s: float = 20.0, tick: Callable[[], object] = lambda: None
+) -> dict[str, object]:
+    """Detection quality over ``seeds``; ``tick`` is called after each (a progress bar's step)."""
     total = DetectionScore()
     for seed in seeds:
         total.merge(evaluate_seed(scene, seed, duration_s))
+        tick()
     return {"scene": scene.name, "seeds": seeds, **total.summary()}

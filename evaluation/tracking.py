@@ -14,7 +14,7 @@ record per scored match (seed, agent, its kind, time, track, position and veloci
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +47,7 @@ def evaluate(
     settings: TrackerSettingsCore | None = None,
     matches: list[dict[str, object]] | None = None,
     unmatched: list[dict[str, object]] | None = None,
+    tick: Callable[[], object] = lambda: None,
 ) -> dict[str, object]:
     import motmetrics as mm
 
@@ -175,6 +176,7 @@ def evaluate(
                                     )  # fmt: skip
                     revolution += 1
         gt_tracks += len(first_eligible)
+        tick()
         delays += [first_confirmed[k] - first_eligible[k] for k in first_confirmed]
     summary = mm.metrics.create().compute(
         acc,

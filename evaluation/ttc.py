@@ -22,6 +22,7 @@ crossing when one of them stands). Everything runs in simulated time, determinis
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -344,14 +345,19 @@ def evaluate(
     seed: int,
     settings: ExperimentSettings,
     details: dict[str, dict[str, list[TrialResult]]] | None = None,
+    tick: Callable[[], object] = lambda: None,
 ) -> dict[str, object]:
-    """Table I per scene; ``details`` (if given) receives every trial's result, for plotting."""
+    """Table I per scene; ``details`` (if given) receives every trial's result, for plotting; ``tick`` is
+    called after each trial (a progress bar's step)."""
     report: dict[str, object] = {}
     for name, scene in scenes.items():
         rows: dict[str, dict[str, object]] = {}
         per_condition: dict[str, list[tuple[float | None, float | None]]] = {}
         for condition in CONDITIONS:
-            full = [trial_result(scene, seed + k, condition, settings) for k in range(trials)]
+            full = []
+            for k in range(trials):
+                full.append(trial_result(scene, seed + k, condition, settings))
+                tick()
             if details is not None:
                 details.setdefault(name, {})[condition] = full
             results = [(r.pedestrian_ttc_s, r.other_ttc_s) for r in full]
