@@ -171,6 +171,15 @@ def build_parser() -> argparse.ArgumentParser:
         "without it the gateway speaks plain TCP on loopback only",
     )
     parser.add_argument(
+        "--metrics",
+        type=int,
+        nargs="?",
+        const=9100,
+        metavar="PORT",
+        help="every service serves Prometheus /metrics on loopback, on consecutive ports from PORT "
+        "(default 9100), printed at start",
+    )
+    parser.add_argument(
         "--no-headsets",
         action="store_true",
         help="with sim://: do not connect the scene's simulated headsets to the gateway",
@@ -286,10 +295,19 @@ def child_commands(
         if args.secure is not None:
             for field, path in secure(args.secure, name).items():
                 argv += [f"--bus.{field.replace('_', '-')}", str(path)]
+        if args.metrics is not None:
+            argv += ["--metrics.port", str(metrics_ports(args)[name])]
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))
     return commands
+
+
+def metrics_ports(args: argparse.Namespace) -> dict[str, int]:
+    """With ``--metrics PORT``: each service's /metrics port, consecutive from PORT in start order."""
+    return (
+        {name: args.metrics + k for k, name in enumerate(args.services)} if args.metrics is not None else {}
+    )
 
 
 def bus_endpoint(args: argparse.Namespace) -> str:
@@ -342,6 +360,8 @@ def taken_ports(args: argparse.Namespace) -> list[str]:
     if "tcp_gateway" in args.services:
         host = "0.0.0.0" if args.gateway_tls is not None else "127.0.0.1"
         wanted.append(("the headset gateway", "tcp", host, args.gateway_port, "--gateway-port"))
+    for name, port in metrics_ports(args).items():
+        wanted.append((f"{name}'s metrics", "tcp", "127.0.0.1", port, "--metrics"))
     kind, _, rest = args.lidar.partition("://")
     host, _, port = rest.rpartition(":")
     if kind == "udp" and port.isdigit() and "lidar_ingest" in args.services:
@@ -417,6 +437,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     listen = bus_endpoint(args)
     say(f"starting {', '.join(n for n, _, _ in commands)} on {listen} (site {args.site}); Ctrl-C stops")
+    if args.metrics is not None:
+        say(
+            "metrics: "
+            + ", ".join(f"{n} http://127.0.0.1:{p}/metrics" for n, p in metrics_ports(args).items())
+        )
     try:
         if not args.no_router:
             supervisor.start(supervisor.children[0])

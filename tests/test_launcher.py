@@ -16,6 +16,7 @@ from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
 from shared.topics import Topics, parse_alive_key
 from tests.conftest import REPO, Processes, free_port, wait_until
+from tests.test_metrics import consecutive_free_ports, scrape
 
 EXPECTED = {"router", *SERVICE_NAMES}
 
@@ -51,11 +52,15 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     settings = BusSettings(site="uptest", connect=[endpoint])
+    metrics = consecutive_free_ports(len(SERVICE_NAMES))
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "uptest", "--state-dir", str(tmp_path),
-        "--gateway-port", str(free_port()), "--view", "lines",
+        "--gateway-port", str(free_port()), "--view", "lines", "--metrics", str(metrics),
     )  # fmt: skip
     assert wait_until(lambda: _alive(settings) == EXPECTED, 40.0), launcher.poll()
+    # every service on its own /metrics port, consecutive from --metrics
+    served = [scrape(metrics + k)["arcas_healthy"][0].labels["service"] for k in range(len(SERVICE_NAMES))]
+    assert served == list(SERVICE_NAMES)
 
     report = _status_cli(processes, endpoint, "uptest")
     rows = {r["service"]: r for r in report["services"]}
@@ -102,6 +107,7 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
     assert launcher.wait(20) == 0
     out = launcher.stdout.read()
     assert "tracker exited with -9; restarting" in out
+    assert f"tracker http://127.0.0.1:{metrics + SERVICE_NAMES.index('tracker')}/metrics" in out
     assert f"all {len(SERVICE_NAMES) + 1} processes alive" in out  # the router too
     _, alive = psutil.wait_procs(children, timeout=5)
     assert alive == [], f"left behind: {alive}"

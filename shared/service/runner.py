@@ -21,6 +21,7 @@ from typing import Any, Generic, TypeVar
 from shared.bus import Bus, Inbox, RawSample, StatusBoard, decode_or_count, open_bus
 from shared.errors import ArcasError, ConfigError
 from shared.schemas import Message
+from shared.service.metrics import serve_metrics
 from shared.service.settings import ServiceSettings, load_settings
 from shared.service.watchdog import Watchdog
 
@@ -158,6 +159,9 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
     board.watch_with(watchdog.stalled)
     with open_bus(settings.bus, stop) as bus:
         ctx = ServiceContext(name, settings, bus, board, inbox, stop, watchdog)
+        metrics = serve_metrics(board, settings.metrics)  # before setup: a taken port fails first
+        if metrics is not None:
+            ctx.on_shutdown(metrics.shutdown)
         handlers = setup(ctx)
         board.add_state_provider(
             lambda: {"inbox_dropped": inbox.dropped(), "inbox_oversize": inbox.oversize()}

@@ -16,7 +16,7 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Literal, TypeVar
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator
 from pydantic_settings import (
     BaseSettings,
     CliSettingsSource,
@@ -40,6 +40,15 @@ def default_instance() -> str:
     return check_chunk(f"{host[:48]}-{os.getpid()}", "instance id")
 
 
+class MetricsSettings(BaseModel):
+    """Prometheus /metrics of the service (``shared.service.metrics``)."""
+
+    port: int | None = Field(
+        default=None, ge=1, le=65535, description="serve /metrics on this port (none: off)"
+    )
+    host: str = Field(default="127.0.0.1", description="address /metrics listens on")
+
+
 class ServiceSettings(BaseSettings):
     """Settings every service has."""
 
@@ -53,6 +62,7 @@ class ServiceSettings(BaseSettings):
     instance: str = Field(default_factory=default_instance, description="instance id in alive/status keys")
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     log_format: Literal["text", "json"] = Field(default="text", description="json: one JSON object a line")
+    metrics: MetricsSettings = Field(default_factory=MetricsSettings)
 
     @field_validator("instance")
     @classmethod
