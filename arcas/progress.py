@@ -8,6 +8,8 @@ JSON sees exactly what it did before. The evaluations report their steps through
 from __future__ import annotations
 
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -20,9 +22,36 @@ def wanted(json_output: bool) -> bool:
 
 
 @contextmanager
-def bar(total: int, what: str, json_output: bool) -> Iterator[tqdm]:
-    """A bar of ``total`` steps of ``what`` (its ``update`` is the evaluations' ``tick``)."""
+def bar(total: int, what: str, json_output: bool, enabled: bool = True) -> Iterator[tqdm]:
+    """A bar of ``total`` steps of ``what`` (its ``update`` is the evaluations' ``tick``); ``enabled``
+    False: none whatever the terminal (a simulator playing at real time)."""
+    show = enabled and wanted(json_output)
     with tqdm(
-        total=total, desc=what, unit="step", file=sys.stderr, leave=False, disable=not wanted(json_output)
+        total=total, desc=what, unit="step", file=sys.stderr, leave=False, disable=not show
     ) as progress:
         yield progress
+
+
+@contextmanager
+def elapsed(what: str, json_output: bool) -> Iterator[None]:
+    """Seconds elapsed, for commands that run for a set time (the benchmarks: their setup and baselines
+    add to the time asked for); updated twice a second from a thread of its own, none off a terminal."""
+    if not wanted(json_output):
+        yield
+        return
+    stop = threading.Event()
+    started = time.monotonic()
+    with tqdm(desc=what, unit="s", file=sys.stderr, leave=False, bar_format="{desc}: {elapsed}") as progress:
+
+        def advance() -> None:
+            while not stop.wait(0.5):
+                progress.n = round(time.monotonic() - started)
+                progress.refresh()
+
+        thread = threading.Thread(target=advance, name="progress", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join(1.0)

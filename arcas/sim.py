@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from contextlib import ExitStack
 from pathlib import Path
 
+from arcas.progress import bar
 from shared.bus import Bus, BusSettings, open_bus
 from shared.errors import ConfigError
 from simulator.bus_sink import BusSink
@@ -135,7 +136,8 @@ def _play(
         start = time.time() + 0.2 if live else FILE_EPOCH_S
         if headsets is not None:
             headsets.set_trial(trial(scene, seed), start, seed)
-        summary = simulate(scene, seed, args.duration, start, sinks, truth, spec.id)
+        with bar(round(args.duration), "simulated s", json_output=False, enabled=not live) as progress:
+            summary = simulate(scene, seed, args.duration, start, sinks, truth, spec.id, tick=progress.update)
         for sink in [*sinks, truth]:
             if sink is not None:
                 sink.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -36,7 +37,9 @@ def simulate(
     sinks: list[Sink],
     truth: TruthWriter | None = None,
     sensor_id: str | None = None,
+    tick: Callable[[float], object] = lambda seconds: None,
 ) -> Summary:
+    """Play ``duration_s`` of ``scene`` into ``sinks``; ``tick`` hears of each chunk's simulated seconds."""
     spec = next((s for s in scene.sensors if s.id == sensor_id), None) if sensor_id else scene.sensors[0]
     if spec is None:
         raise ValueError(f"scene {scene.name} has no sensor {sensor_id!r}")
@@ -51,6 +54,7 @@ def simulate(
             for sink in sinks:
                 sink.write(payload, float(stamp))
         summary.packets += len(chunk.payloads)
+        tick(len(chunk.payloads) * lidar.packet_period_s)
         if n_agents:
             revolution = ((chunk.times_s - start_s) / period).astype(np.int64)
             hits = chunk.hit.reshape(len(chunk.times_s), -1)

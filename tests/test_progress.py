@@ -41,3 +41,11 @@ def test_a_bar_on_a_terminal_and_none_with_json_or_a_pipe() -> None:
     assert "trials:" not in _in_a_terminal([*COMMAND, "--json"])
     piped = subprocess.run(COMMAND, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert piped.returncode == 0 and "trials:" not in piped.stderr + piped.stdout
+
+
+def test_the_simulator_writing_a_file_shows_simulated_seconds(tmp_path) -> None:
+    out = tmp_path / "cap.pcap"
+    shown = _in_a_terminal(
+        [sys.executable, "-m", "arcas", "sim", "ped_scooter", "--duration", "3", "--out", str(out)]
+    )
+    assert "simulated s:" in shown and out.stat().st_size > 0

@@ -43,6 +43,7 @@ import yaml
 import zenoh
 
 from arcas.loopback import free_port, zenoh_config
+from arcas.progress import elapsed
 from shared.bus import BusSettings, open_bus
 from shared.bus import zenoh_config as bus_config
 from shared.bus.settings import secure
@@ -407,6 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.rate, args.duration, args.streams, args.secure)
+    with elapsed(f"bench e2e, {args.duration:g} s measured", args.json):
+        result = run(args.rate, args.duration, args.streams, args.secure)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0

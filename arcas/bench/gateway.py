@@ -36,6 +36,7 @@ import psutil
 import zenoh
 
 from arcas.loopback import free_port, zenoh_config
+from arcas.progress import elapsed
 from shared.bus import BusSettings, open_bus
 from shared.schemas import Box, FrameTransform, Track, TrackList, TransformQuality
 from shared.topics import Topics
@@ -546,14 +547,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.broadcast_only:
         result = broadcast_only(args.clients, args.targets)
     else:
-        result = run(
-            args.clients, args.duration, args.rate, args.targets, args.gateways, args.tls, args.tls_engine
-        )
-        if args.tls:  # the plain TCP figures of the same run, for the ratio
-            plain = run(args.clients, args.duration, args.rate, args.targets, args.gateways)
-            result["plain"] = {k: plain[k] for k in ("p50_ms", "p90_ms", "path_p50_ms", "path_p90_ms")}
-            result["tls_over_plain_p50"] = _ratio(result["p50_ms"], plain["p50_ms"])
-            result["tls_over_plain_p90"] = _ratio(result["p90_ms"], plain["p90_ms"])
+        with elapsed(f"bench gateway, {args.duration:g} s measured{' twice' if args.tls else ''}", args.json):
+            result = run(
+                args.clients, args.duration, args.rate, args.targets, args.gateways, args.tls, args.tls_engine
+            )
+            if args.tls:  # the plain TCP figures of the same run, for the ratio
+                plain = run(args.clients, args.duration, args.rate, args.targets, args.gateways)
+                result["plain"] = {k: plain[k] for k in ("p50_ms", "p90_ms", "path_p50_ms", "path_p90_ms")}
+                result["tls_over_plain_p50"] = _ratio(result["p50_ms"], plain["p50_ms"])
+                result["tls_over_plain_p90"] = _ratio(result["p90_ms"], plain["p90_ms"])
     if args.json:
         print(json.dumps(result))
     else:
