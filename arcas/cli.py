@@ -43,6 +43,9 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+# Packages of the optional extras (pyproject.toml), for a one-line answer when one is missing.
+EXTRAS = {"matplotlib": "plot", "motmetrics": "eval", "velodyne_decoder": "bench"}
+
 # Old names, still taken for one release with a warning.
 RENAMED = {"detect": "detect_capture"}  # two letters from the detector service
 
@@ -77,4 +80,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command is None:
         sys.stderr.write(f"arcas: unknown command {argv[0]!r}\n{usage()}\n")
         return 2
-    return command(argv[1:])
+    try:
+        return command(argv[1:])
+    except ModuleNotFoundError as exc:
+        extra = EXTRAS.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        sys.stderr.write(f"arcas {argv[0]}: needs {exc.name}: pip install 'arcas[{extra}]'\n")
+        return 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -312,3 +313,19 @@ def test_the_readme_command_table_has_every_command_of_arcas_help_and_no_other()
     commands = {name.replace("_", "-") for name in cli.COMMANDS}
     assert commands <= named, f"missing from the README: {sorted(commands - named)}"
     assert all(cli.resolve(name) is not None for name in named), named  # no row names a command that is gone
+
+
+def test_a_missing_optional_extra_is_one_line_naming_the_extra(tmp_path: Path) -> None:
+    """motmetrics (the eval extra) hidden: arcas eval-tracking says which extra to install."""
+    hidden = tmp_path / "motmetrics"
+    hidden.mkdir()
+    (hidden / "__init__.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'motmetrics'\", name='motmetrics')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-m", "arcas", "eval-tracking", "--seeds", "1", "--duration", "1"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+        env={**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO}"},
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.strip() == "arcas eval-tracking: needs motmetrics: pip install 'arcas[eval]'"
