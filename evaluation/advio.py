@@ -25,7 +25,7 @@ frames: right-handed, z up.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +135,8 @@ class _Samples:
     first_calibrated_s: float | None = None
     recalibrations: int = 0
     final_state: str = "uncalibrated"
+    wearer_track_id: int = -1  # the LiDAR track id the wearer has in this run
+    ego_track_ids: set[int] = field(default_factory=set)  # every track the core took for the wearer
 
 
 def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig | None = None) -> _Samples:
@@ -201,7 +203,7 @@ def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig
     )
 
     core = CalibrationCore(config or CalibrationConfig())
-    out = _Samples([], [], [], [], [], [])
+    out = _Samples([], [], [], [], [], [], wearer_track_id=int(ids[0]) + 1)
     status = "uncalibrated"
     current: FrameTransform | None = None  # the latest transform with a quality: what hazards would hold
     inverse: RigidTransform | None = None
@@ -216,6 +218,8 @@ def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig
             status = transform.status
             if transform.quality is not None:
                 current = transform
+                if transform.quality.ego_track_id is not None:
+                    out.ego_track_ids.add(transform.quality.ego_track_id)
                 headset_from_site = RigidTransform.from_quaternion(
                     transform.rotation_xyzw, transform.translation_m
                 )

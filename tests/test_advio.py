@@ -123,3 +123,12 @@ def test_eval_calibration_advio_prints_the_keys_other_tools_read(
     assert {"first_calibrated_s", "recalibrations", "final_state"} <= set(sequence)
     assert sequence["final_state"] == {"arkit": "calibrated"}
     assert eval_calibration.main(["--advio", str(tmp_path / "none")]) == 2
+
+
+def test_on_real_drift_the_wearer_is_never_taken_for_a_distractor() -> None:
+    """advio-02 (ARKit): a distractor's stretch of the same walk once fitted a drifted window better
+    than the wearer's own track, and the transform went 50 m off. Identity holds while drifting."""
+    s = advio.run_device(ADVIO / "advio-02", "arkit", seed=1)
+    assert s.ego_track_ids == {s.wearer_track_id}
+    error = np.array(s.error)[np.array(s.state) == "calibrated"]
+    assert len(error) > 400 and np.percentile(error, 95) < 5.0  # calibrated for 20 s or more, never far off

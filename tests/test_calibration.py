@@ -349,3 +349,22 @@ def test_eval_calibration_prints_every_case(processes) -> None:
     assert set(report) == {"clean", "outliers", "clock_offset", "five_walkers", "multi_headset"}
     assert report["clean"]["failures"] == 0 and report["clean"]["rot_err_deg_max"] < 0.5
     assert report["multi_headset"]["pose_err_m_max"] < 0.05
+
+
+def test_the_wearer_is_told_apart_by_a_cost_that_drift_does_not_saturate() -> None:
+    """A third of a metre of AR drift puts many pairs beyond the 0.4 m inlier threshold: the MSAC costs
+    of the wearer and of a walker turning the other way saturate alike, the identity cost (capped at
+    1.5 m) tells them apart by more than the ego margin."""
+    from shared.alignment import msac_cost, robust_fit
+
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.0, 12.0, 120)
+    walk = np.c_[1.2 * np.minimum(t, 6.0), 1.2 * np.clip(t - 6.0, 0.0, None), np.full(len(t), 1.6)]  # an L
+    drift = np.c_[0.35 * np.sin(0.9 * t), 0.35 * np.cos(0.6 * t), np.zeros(len(t))]  # what ARKit does
+    headset = walk + drift + rng.normal(0.0, 0.05, walk.shape)
+    mirrored = np.c_[walk[:, 0], 3.0 - walk[:, 1], walk[:, 2]]  # 3 m aside, turning the other way
+    core = CalibrationCore()
+    limits, margin = core.config.limits, core.config.ego_margin
+    wearer, other = (robust_fit(src, headset, "4dof", limits) for src in (walk, mirrored))
+    assert msac_cost(other, limits) < margin * msac_cost(wearer, limits)  # by MSAC: ambiguous
+    assert core._identity_cost(other) > margin * core._identity_cost(wearer)  # the wearer

@@ -83,6 +83,7 @@ class CalibrationConfig:
     # transforms 50 m off, the ego taken from a distractor): while the window has not turned (horizontal
     # spread across / along under ``ego_turn_ratio``) the runner-up must cost ``straight_ego_margin`` times
     # the best, not ``ego_margin`` (a scooter beside a walker still differs by far more: its pace)
+    ego_identity_m: float = 1.5  # the identity cost's cap: a person's scale, under a distractor's offset
     ego_turn_ratio: float = 0.15
     straight_ego_margin: float = 10.0
     full_refines: int = 3  # refinements after a calibration that redo the whole solve
@@ -405,6 +406,7 @@ class CalibrationCore:
         straight = is_straight(points, replace(limits, straight_line_ratio=cfg.ego_turn_ratio))
         # Screen every candidate at zero clock offset, then search the offset for the best two only.
         screened: list[tuple[float, int, np.ndarray, np.ndarray]] = []
+        identity: dict[int, float] = {}  # each candidate's identity cost (below), at zero offset
         refusal: AlignmentRefused | None = None
         for tid, ts, pts in candidates:
             try:
@@ -413,6 +415,7 @@ class CalibrationCore:
                 refusal = refusal or exc
                 continue
             screened.append((msac_cost(result, limits), tid, ts, pts))
+            identity[tid] = self._identity_cost(result)
         if not screened:
             assert refusal is not None
             return self._maybe_fail(st, now, str(refusal))
@@ -429,8 +432,14 @@ class CalibrationCore:
             assert refusal is not None
             return self._maybe_fail(st, now, str(refusal))
         finals.sort(key=lambda item: item[0])
-        best_cost, ego_id, best = finals[0]
-        runner_up = finals[1][0] if len(finals) > 1 else (screened[1][0] if len(screened) > 1 else None)
+        _, ego_id, best = finals[0]
+        # who the wearer is, by the identity cost: real AR drift leaves most pairs of a 12 s fit beyond the
+        # inlier threshold, where every candidate's MSAC cost saturates alike (ADVIO: the best and the
+        # runner-up within 5 %, so every walk was "ambiguous")
+        for _, tid, result in finals:
+            identity[tid] = self._identity_cost(result)
+        best_cost = identity[ego_id]
+        runner_up = min((c for tid, c in identity.items() if tid != ego_id), default=None)
         if best.rmse_m > cfg.max_rmse_m:
             return self._maybe_fail(
                 st, now, f"residual_too_high: best track {ego_id} rmse {best.rmse_m:.3f} m"
@@ -439,7 +448,18 @@ class CalibrationCore:
         if refused is not None:
             return self._maybe_fail(st, now, refused)
         margin = cfg.straight_ego_margin if straight else cfg.ego_margin
-        if runner_up is not None and runner_up < margin * best_cost:
+        # Drifting, the wearer's track is known from the calibration before: identity is a property of
+        # the whole walk, not of the last seconds the transform is solved over (ADVIO: a distractor's
+        # stretch fitted a drifted window better than the wearer's own track, and the transform went
+        # 50 m off). While that track is still seen, only it is solved on.
+        known = st.quality.ego_track_id if st.status == "drifting" and st.quality is not None else None
+        if known is not None and known in identity and ego_id != known:
+            return self._maybe_fail(
+                st, now, f"ambiguous_ego: track {ego_id} fits better than the wearer's own {known}"
+            )
+        if known is not None and known == ego_id and not self._places_recent(st, best.transform, ego_id, now):
+            return self._maybe_fail(st, now, "drifting: no transform places the wearer of the last seconds")
+        if runner_up is not None and runner_up < margin * best_cost and known is None:
             why = " (a straight walk: turn once)" if straight else ""
             return self._maybe_fail(st, now, f"ambiguous_ego: two tracks fit the walk about as well{why}")
         st.transform = best.transform
@@ -475,6 +495,14 @@ class CalibrationCore:
         if tilt > cfg.max_tilt_deg:
             return f"tilted: {tilt:.1f}° between two gravity-aligned frames"
         return None
+
+    def _identity_cost(self, result: Alignment) -> float:
+        """Mean squared residual over every pair, each capped at ``ego_identity_m``: a wearer whose AR
+        frame drifts stays within a metre or so where a walker a few metres aside does not."""
+        if not len(result.src):
+            return result.rmse_m**2
+        residual = np.linalg.norm(result.transform.apply(result.src) - result.dst, axis=1)
+        return float(np.mean(np.minimum(residual, self.config.ego_identity_m) ** 2))
 
     def _uncertainty(self, result: Alignment) -> float:
         """``uncertainty_factor`` × the RMS residual over every pair of the fit, outliers included."""
@@ -545,12 +573,16 @@ class CalibrationCore:
             # beyond what the transform itself claims (its uncertainty): a real AR frame's fit is never
             # better than a few decimetres, and a fixed threshold under that flagged every good fit
             if median > max(cfg.drift_threshold_m, st.quality.uncertainty_m or 0.0):
+                refitted = self._refit_on_ego(st, now)
+                if refitted:  # the frame moved, the wearer is known: a transform over the latest walk
+                    return out + refitted
                 self._count("drift_detected")
                 st.status = "drifting"
                 st.failure_reason = (
                     f"drift: the wearer is {median:.2f} m from the transformed headset position"
                 )
-                st.collect_start_s, st.last_attempt_s, st.progress = now, -np.inf, 0.0
+                # the walk so far is the wearer's (its track is known): solving starts from it, not anew
+                st.collect_start_s, st.last_attempt_s, st.progress = now - cfg.solve_window_s, -np.inf, 0.0
                 st.pairs.clear()
                 out.append(self.message(st, now))
                 return out
@@ -606,6 +638,13 @@ class CalibrationCore:
             return []
         if result.rmse_m > cfg.max_rmse_m or self._refuse(result) is not None:
             return []
+        return self._take(st, result, now, "refinements")
+
+    def _take(
+        self, st: HeadsetCalibration, result: Alignment, now: float, counter: str
+    ) -> list[FrameTransform]:
+        """A refitted transform in force (the wearer's id, mode and clock offset stay), stored, said."""
+        assert st.quality is not None
         st.transform = result.transform
         st.quality = st.quality.model_copy(
             update={
@@ -615,11 +654,45 @@ class CalibrationCore:
                 "uncertainty_m": self._uncertainty(result),
             }
         )
-        self._count("refinements")
+        self._count(counter)
         message = self.message(st, now)
         if self.store is not None:
             self.store.save(message)
         return [message]
+
+    def _refit_on_ego(self, st: HeadsetCalibration, now: float) -> list[FrameTransform]:
+        """The transform refitted over the last ``refine_window_s`` of the known ego track, if that fit
+        is acceptable (residual, consensus, tilt) and places the wearer of the last ``drift_hold_s``
+        within ``drift_threshold_m`` of the track (a fit that mostly explains the seconds before the
+        drift, with an uncertainty grown to cover the rest, would hide it): its message, else nothing."""
+        assert st.quality is not None
+        cfg = self.config
+        ego = st.quality.ego_track_id
+        history = self.track_history.get(ego) if ego is not None else None
+        result = self._windowed_fit(st, history, now) if history else None
+        if result is None or result.rmse_m > cfg.max_rmse_m or self._refuse(result) is not None:
+            return []
+        assert history is not None and ego is not None
+        if not self._places_recent(st, result.transform, ego, now):
+            return []
+        st.residuals.clear()
+        st.pairs = deque(result.pairs, maxlen=self.config.refine_pairs)
+        return self._take(st, result, now, "drift_refits")
+
+    def _places_recent(
+        self, st: HeadsetCalibration, transform: RigidTransform, track_id: int, now: float
+    ) -> bool:
+        """Whether ``transform`` puts the headset of the last ``drift_hold_s`` within ``drift_threshold_m``
+        (median) of ``track_id``: what a fit must do to end a drift, not only fit the window before it."""
+        cfg = self.config
+        history = self.track_history.get(track_id, ())
+        to_site = transform.inverse()
+        recent = [
+            float(np.linalg.norm(to_site.apply(h) - p))
+            for t, p in history
+            if t >= now - cfg.drift_hold_s and (h := self._headset_at(st, t + st.time_offset_s)) is not None
+        ]
+        return bool(recent) and float(np.median(recent)) <= cfg.drift_threshold_m
 
     def _windowed_fit(
         self, st: HeadsetCalibration, history: deque[tuple[float, np.ndarray]], now: float
