@@ -48,9 +48,9 @@ class CalibrationConfig:
     max_collect_s: float = 90.0
     attempt_every_s: float = 1.0
     max_rmse_m: float = 0.4  # over the inliers; every pair's RMS becomes the reported uncertainty
-    # the runner-up's identity cost (below) must be this many times the best's. ADVIO's first solves: the
-    # wearer won by 2.7-26×, a distractor (a stretch of the same walk, aside) by 2.3-2.8× where the
-    # phone's drift was larger than the two stretches' difference
+    # the runner-up's identity cost (below) must be this many times the best's: with 2, ADVIO's advio-03
+    # (ARCore) took a distractor (a stretch of the same walk, aside) where the phone's drift was larger
+    # than the two stretches' difference
     ego_margin: float = 3.0
     min_track_overlap: float = 0.7
     eye_below_top_m: float = EYE_BELOW_TOP_M
