@@ -74,6 +74,14 @@ services:
       ARCAS_TCP_GATEWAY__BUS__TLS_KEY: /run/secrets/tcp_gateway.key
     secrets: [ca.pem, tcp_gateway.pem, tcp_gateway.key]
 
+  foxglove:
+    environment:
+      ARCAS_FOXGLOVE__BUS__CONNECT: '["tls/router:7447"]'
+      ARCAS_FOXGLOVE__BUS__TLS_CA: /run/secrets/ca.pem
+      ARCAS_FOXGLOVE__BUS__TLS_CERT: /run/secrets/foxglove.pem
+      ARCAS_FOXGLOVE__BUS__TLS_KEY: /run/secrets/foxglove.key
+    secrets: [ca.pem, foxglove.pem, foxglove.key]
+
   view:
     command:
       - arcas
@@ -127,3 +135,7 @@ secrets:
     file: ./certs/tcp_gateway.pem
   tcp_gateway.key:
     file: ./certs/tcp_gateway.key
+  foxglove.pem:
+    file: ./certs/foxglove.pem
+  foxglove.key:
+    file: ./certs/foxglove.key

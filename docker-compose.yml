@@ -82,6 +82,18 @@ services:
     ports:
       - "7800:7800/tcp"  # headset protocol
 
+  # The live view for the Foxglove app: open ws://HOST:8765 in it (docs/foxglove.md). Inside the
+  # container it listens on every interface, so the published port is bound to the host's loopback.
+  foxglove:
+    <<: *arcas-service
+    command: ["arcas", "foxglove"]
+    environment:
+      ARCAS_FOXGLOVE__BUS__CONNECT: '["tcp/router:7447"]'
+      ARCAS_FOXGLOVE__HOST: 0.0.0.0
+      ARCAS_FOXGLOVE__ALLOW_PLAINTEXT: "true"
+    ports:
+      - "127.0.0.1:8765:8765/tcp"  # Foxglove WebSocket protocol
+
   # The demo's LiDAR and headset wearer; not a service, not on the bus.
   simulator:
     <<: *arcas-service

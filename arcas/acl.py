@@ -46,7 +46,25 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
         [f"{S}/headsets/*/pose", f"{S}/headsets/*/calibrate", f"{S}/groups/*/commands/*"],
         [f"{S}/hazards", f"{S}/headsets/*/transform"],
     ),
+    # A viewer: reads what it shows, puts nothing, and asks every service for its status.
+    "foxglove": (
+        [],
+        [
+            f"{S}/lidar/*/cloud",
+            f"{S}/detections/*",
+            f"{S}/tracks",
+            f"{S}/hazards",
+            f"{S}/headsets/*/pose",
+            f"{S}/headsets/*/transform",
+            f"{S}/headsets/*/calibrate",
+            f"{S}/groups/*/poses/*",
+            f"{S}/groups/*/transforms/*",
+            f"{S}/groups/*/commands/*",
+        ],
+    ),
 }
+# Services that ask other services for their status (a query out, the replies back).
+ASKS_STATUS = {"foxglove"}
 OPERATOR = "operator"
 EVERYTHING = "arcas/**"
 
@@ -63,8 +81,8 @@ def access_control() -> dict[str, Any]:
         puts, reads = FLOWS[service]
         own = [f"{S}/alive/{service}/*"]
         status = [f"{S}/status/{service}/*"]
-        mine = [
-            _rule(f"{service}_puts", "ingress", ["put"], puts),
+        mine = [_rule(f"{service}_puts", "ingress", ["put"], puts)] if puts else []
+        mine += [
             # A publisher sends only once it knows a subscriber matches: it must hear of subscriptions.
             _rule(f"{service}_hears_subscribers", "egress", ["declare_subscriber"], [EVERYTHING]),
             _rule(f"{service}_alive", "ingress", ["liveliness_token"], own),
@@ -73,6 +91,11 @@ def access_control() -> dict[str, Any]:
             # queryable's key; only the status queryable exists to answer it.
             _rule(f"{service}_is_asked_status", "egress", ["query"], [EVERYTHING]),
         ]
+        if service in ASKS_STATUS:
+            mine += [
+                _rule(f"{service}_asks_status", "ingress", ["query"], [f"{S}/status/**"]),
+                _rule(f"{service}_is_answered", "egress", ["reply"], [f"{S}/status/**"]),
+            ]
         if reads:
             mine += [
                 _rule(f"{service}_subscribes", "ingress", ["declare_subscriber"], reads),

@@ -1,8 +1,9 @@
 """``arcas certs init DIR``: a site's certificate authority and the certificates signed by it.
 
 ``ca.pem`` (give it to headsets: the reference client's ``--ca``) and ``ca.key`` (keep it offline);
-``gateway.pem``/``gateway.key``, the headset gateway's TLS server certificate, and ``router.pem``/``.key``,
-the Zenoh router's, both valid for the names and addresses given with ``--host`` (plus localhost);
+``gateway.pem``/``gateway.key``, the headset gateway's TLS server certificate, ``router.pem``/``.key``,
+the Zenoh router's, and ``viewer.pem``/``.key`` for the views' wss:// (the foxglove service), all valid
+for the names and addresses given with ``--host`` (plus localhost);
 and one client certificate per service and for
 ``operator`` (common name = who it is), for mutual TLS on the bus. ECDSA P-256 keys, made with the
 ``cryptography`` package; nothing here is home-made crypto.
@@ -94,7 +95,13 @@ def init(directory: Path, hosts: Sequence[str]) -> dict[str, Path]:
     _write_key(directory / "ca.key", ca_key)
     (directory / "ca.pem").write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
     files = {"ca": directory / "ca.pem"}
-    who = [("gateway", True), ("router", True), *((name, False) for name in (*SERVICE_NAMES, "operator"))]
+    # Servers: the headset gateway, the router and the viewers' wss:// (foxglove); then the bus clients.
+    who = [
+        ("gateway", True),
+        ("router", True),
+        ("viewer", True),
+        *((name, False) for name in (*SERVICE_NAMES, "operator")),
+    ]
     for name, server in who:
         key = ec.generate_private_key(ec.SECP256R1())
         names = [*hosts, "localhost", "127.0.0.1"] if server else []

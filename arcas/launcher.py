@@ -38,6 +38,7 @@ DEFAULT_LIDAR = "sim://ped_scooter"
 
 
 GATEWAY_PORT = 7800
+FOXGLOVE_PORT = 8765
 WATCHDOG_S = 3.0
 
 
@@ -156,6 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="headset TCP port of tcp_gateway (default: %(default)s)",
     )
     parser.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=FOXGLOVE_PORT,
+        help="port of the Foxglove WebSocket server on loopback (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--no-foxglove",
+        action="store_true",
+        help="do not start the foxglove service (the live view for the Foxglove app)",
+    )
+    parser.add_argument(
         "--secure",
         type=Path,
         metavar="DIR",
@@ -249,6 +261,7 @@ def child_commands(
             **gateway_tls(args),
         },
         "calibration": {"ARCAS_CALIBRATION__STATE_DIR": str(state_dir / "calibration")},
+        "foxglove": {"ARCAS_FOXGLOVE__PORT": str(args.foxglove_port), "ARCAS_FOXGLOVE__HOST": "127.0.0.1"},
         # A restarted detector reloads the background it learned instead of learning it again.
         "detector": {"ARCAS_DETECTOR__MODEL_DIR": str(state_dir / "detector")},
     }
@@ -357,6 +370,8 @@ def taken_ports(args: argparse.Namespace) -> list[str]:
     router = _tcp_host_port(args.listen)
     if not args.no_router and router is not None:
         wanted.append(("the router", "tcp", router[0], router[1], "--listen"))
+    if "foxglove" in args.services:
+        wanted.append(("the Foxglove view", "tcp", "127.0.0.1", args.foxglove_port, "--foxglove-port"))
     if "tcp_gateway" in args.services:
         host = "0.0.0.0" if args.gateway_tls is not None else "127.0.0.1"
         wanted.append(("the headset gateway", "tcp", host, args.gateway_port, "--gateway-port"))
@@ -399,6 +414,8 @@ def show_the_bus(
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.no_foxglove:
+        args.services = [name for name in args.services if name != "foxglove"]
     problems = taken_ports(args)
     if problems:
         for problem in problems:
@@ -437,6 +454,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     listen = bus_endpoint(args)
     say(f"starting {', '.join(n for n, _, _ in commands)} on {listen} (site {args.site}); Ctrl-C stops")
+    if "foxglove" in args.services:
+        say(f"Foxglove: open ws://127.0.0.1:{args.foxglove_port} in the Foxglove app (docs/foxglove.md)")
     if args.metrics is not None:
         say(
             "metrics: "

@@ -8,4 +8,5 @@ SERVICE_NAMES = (
     "multi_headset_sync",
     "hazards",
     "tcp_gateway",
+    "foxglove",
 )

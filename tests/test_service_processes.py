@@ -42,7 +42,10 @@ def test_service_runs_is_alive_and_exits_0_on_sigterm(
 ) -> None:
     settings = BusSettings(site="test", connect=[router_endpoint])
     # The gateway serves TLS unless told plain TCP is meant (here: loopback)
-    extra = ["--allow-plaintext", "--host", "127.0.0.1", "--port", "0"] if name == "tcp_gateway" else []
+    extra = {
+        "tcp_gateway": ["--allow-plaintext", "--host", "127.0.0.1", "--port", "0"],
+        "foxglove": ["--port", "0"],
+    }.get(name, [])
     proc = processes.python(*service_argv(name, router_endpoint, instance="p1"), *extra)
     assert wait_until(lambda: _alive(settings, name, "p1"), 20.0), proc.stdout.read() if proc.poll() else ""
     status = _status(settings, name, "p1")

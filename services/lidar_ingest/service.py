@@ -166,6 +166,7 @@ class SensorRunner(threading.Thread):
         state: dict[str, Any] = {
             "model": self.pipeline.model.name if self.pipeline.model else "detecting",
             "source": self.sensor.source,
+            "pose": self.sensor.pose.model_dump(mode="json"),  # for viewers that do not take its clouds
             **self.pipeline.counts,
         }
         if len(self.latency_ms):

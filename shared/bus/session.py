@@ -183,6 +183,27 @@ class Bus:
         self._stack.callback(sub.undeclare)
         return name
 
+    def subscribe_until(self, key: str, inbox: Inbox, name: str) -> Callable[[], None]:
+        """Route samples on ``key`` into the inbox's existing queue ``name`` until the returned function is
+        called (at the latest when the bus closes): a subscription held only while someone needs it (the
+        foxglove service takes 460 KB clouds only while a viewer shows them)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            payload = sample.payload
+            if inbox.accepts(name, len(payload)):
+                inbox.push(RawSample(name, str(sample.key_expr), payload.to_bytes(), time.time()))
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        done = threading.Event()
+
+        def undeclare() -> None:
+            if not done.is_set():
+                done.set()
+                sub.undeclare()
+
+        self._stack.callback(undeclare)
+        return undeclare
+
     def subscribe_direct(self, key: str, handler: Callable[[RawSample], None], max_bytes: int) -> None:
         """Call ``handler`` on the Zenoh thread that delivers each sample on ``key``, with no queue and no
         thread hop in between (each hop costs a wake-up: about 0.4 ms on a busy 2-core box). For the one

@@ -1,0 +1,1 @@
+"""foxglove: the bus as Foxglove sees it, over Foxglove's WebSocket protocol."""

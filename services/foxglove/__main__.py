@@ -1,0 +1,5 @@
+import sys
+
+from services.foxglove.service import main
+
+sys.exit(main())
