@@ -330,7 +330,8 @@ def test_off_loopback_the_view_needs_tls_and_serves_wss_with_the_sites_certifica
     port = free_port()
     processes.python(
         "-m", "services.foxglove", "--bus.site", "fxs", "--bus.connect", router_endpoint,
-        "--port", str(port), "--tls-cert", str(files["viewer"]), "--tls-key", str(files["viewer"].with_suffix(".key")),
+        "--port", str(port),
+        "--tls-cert", str(files["viewer"]), "--tls-key", str(files["viewer"].with_suffix(".key")),
     )  # fmt: skip
     context = ssl.create_default_context(cafile=str(files["ca"]))
 
