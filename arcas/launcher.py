@@ -163,6 +163,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="port of the Foxglove WebSocket server on loopback (default: %(default)s)",
     )
     parser.add_argument(
+        "--record",
+        type=Path,
+        metavar="FILE.mcap",
+        help="record the whole bus into FILE.mcap while it runs (arcas record; a recorder restarted after "
+        "a crash writes FILE-1.mcap, …)",
+    )
+    parser.add_argument(
         "--no-foxglove",
         action="store_true",
         help="do not start the foxglove service (the live view for the Foxglove app)",
@@ -313,6 +320,14 @@ def child_commands(
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))
+    if args.record is not None:
+        recorder = [sys.executable, "-m", "arcas", "record", "--out", str(args.record), "--numbered"]
+        recorder += ["--connect", listen, "--site", args.site]
+        if args.secure is not None:
+            recorder += ["--secure", str(args.secure)]  # as the operator: it only reads
+        if args.zenoh_config is not None:
+            recorder += ["--zenoh-config", str(args.zenoh_config)]
+        commands.append(("recorder", recorder, {}))
     return commands
 
 
@@ -417,6 +432,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.no_foxglove:
         args.services = [name for name in args.services if name != "foxglove"]
     problems = taken_ports(args)
+    if args.record is not None and args.record.exists():
+        problems.append(f"{args.record} exists: choose another --record file or move it")
     if problems:
         for problem in problems:
             sys.stderr.write(f"arcas up: {problem}\n")
@@ -456,6 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     say(f"starting {', '.join(n for n, _, _ in commands)} on {listen} (site {args.site}); Ctrl-C stops")
     if "foxglove" in args.services:
         say(f"Foxglove: open ws://127.0.0.1:{args.foxglove_port} in the Foxglove app (docs/foxglove.md)")
+    if args.record is not None:
+        say(f"recording the bus into {args.record} (arcas replay {args.record} plays it back)")
     if args.metrics is not None:
         say(
             "metrics: "
@@ -469,7 +488,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for child in supervisor.children:
             if child.process is None:
                 supervisor.start(child)
-        expected_names = [name for name, _, _ in commands if name != "simulator"]  # not on the bus
+        expected_names = [n for n, _, _ in commands if n not in ("simulator", "recorder")]  # not on the bus
         tls = secure(args.secure, "operator")
         bus_settings = BusSettings(site=args.site, connect=[listen], config_file=args.zenoh_config, **tls)
         view = threading.Thread(

@@ -7,11 +7,14 @@ JSON sees exactly what it did before. The evaluations report their steps through
 
 from __future__ import annotations
 
+import json
+import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any
 
 from tqdm import tqdm
 
@@ -55,3 +58,28 @@ def elapsed(what: str, json_output: bool) -> Iterator[None]:
         finally:
             stop.set()
             thread.join(1.0)
+
+
+def run_until_stopped(
+    command: str,
+    what: str,
+    json_output: bool,
+    work: Callable[[threading.Event, tqdm | None], dict[str, Any]],
+    say: Callable[[dict[str, Any]], str],
+    errors: tuple[type[BaseException], ...],
+) -> int:
+    """A command that runs until done or Ctrl-C / SIGTERM (``arcas record``, ``arcas replay``): ``work``
+    gets the stop flag and a counter bar (None off a terminal) and returns its summary, printed as JSON
+    with ``--json`` or as ``say``'s line; an error of ``errors`` is one line on stderr and exit 1."""
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    show = wanted(json_output)
+    try:
+        with tqdm(desc=what, unit=" msg", file=sys.stderr, leave=False, disable=not show) as progress:
+            summary = work(stop, progress if show else None)
+    except errors as exc:
+        sys.stderr.write(f"{command}: {exc}\n")
+        return 1
+    print(json.dumps(summary) if json_output else say(summary))
+    return 0

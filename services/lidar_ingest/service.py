@@ -4,6 +4,7 @@ packet batches and one cloud per revolution."""
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from collections.abc import Sequence
@@ -15,7 +16,9 @@ from services.lidar_ingest.clock import LiveClock
 from services.lidar_ingest.pipeline import Output, SensorPipeline, batch_message, model_by_name, scan_to_cloud
 from services.lidar_ingest.settings import LidarIngestSettings, SensorSettings
 from services.lidar_ingest.sources import UdpSource, parse_source, replay
-from shared.schemas import PacketBatch, PointCloud
+from shared.bus import RawSample
+from shared.errors import SchemaError
+from shared.schemas import PacketBatch, PointCloud, decode
 from shared.service import Handler, ServiceContext, main_for
 from shared.service.timings import Timings
 from shared.velodyne import DATA_PACKET_BYTES, MODELS
@@ -25,6 +28,7 @@ NAME = "lidar_ingest"
 log = logging.getLogger(__name__)
 
 RETRY_AFTER_ERROR_S = 1.0
+BUS_BACKLOG_BATCHES = 4096  # about 2 minutes of one VLP-16 at 32 packets a batch
 
 
 def _timestamp_us(payload: bytes) -> int:
@@ -66,13 +70,27 @@ class SensorRunner(threading.Thread):
         )
         if self.source.kind == "udp":  # bind now so a bad address fails at start, not in the thread
             self.udp = UdpSource(self.source.host, self.source.port, sensor.rcvbuf_bytes, sensor.sensor_ip)
+        self.batches: queue.Queue[bytes] | None = None
+        if self.source.kind == "bus":  # a replayed recording: its batches, in order, none dropped
+            self.batches = queue.Queue(maxsize=BUS_BACKLOG_BATCHES)
+            ctx.bus.subscribe_direct(
+                topics.lidar_packets(sensor.id), self._on_batch, PacketBatch.wire_limits.max_bytes
+            )
+
+    def _on_batch(self, sample: RawSample) -> None:
+        assert self.batches is not None
+        try:
+            self.batches.put(sample.payload, timeout=1.0)  # back-pressure on the replay, not a drop
+        except queue.Full:
+            self._reject("backlog_full", "packet batch dropped: the decoder fell behind the replay")
 
     def _reject(self, reason: str, detail: str = "") -> None:
         self.ctx.board.reject(reason, f"{self.sensor.id}: {detail}")
 
     def _publish(self, out: Output, trigger_recv_s: float | None) -> None:
         model = self.pipeline.model
-        if out.batch is not None and self.ctx.settings.publish_packets and model is not None:
+        republish = self.ctx.settings.publish_packets and self.batches is None  # bus: they are on it already
+        if out.batch is not None and republish and model is not None:
             self.packet_pub.put(batch_message(self.sensor.id, model, *out.batch))
             self.ctx.board.count("packets_published", len(out.batch[0]))
         for scan in out.scans:
@@ -94,6 +112,8 @@ class SensorRunner(threading.Thread):
             try:
                 if self.udp is not None:
                     self._run_udp(self.udp)
+                elif self.batches is not None:
+                    self._run_bus(self.batches)
                 else:
                     self._run_replay()
                     if not self.sensor.loop:
@@ -140,6 +160,23 @@ class SensorRunner(threading.Thread):
             if out.scans:
                 self.stage_ms["assemble_decode"].add((time.perf_counter() - fed) * 1e3)
             self._publish(out, datagram.recv_s)
+
+    def _run_bus(self, batches: queue.Queue[bytes]) -> None:
+        while not self.ctx.stop.is_set():
+            self.ctx.watchdog.beat(self.name)
+            try:
+                payload = batches.get(timeout=0.1)
+            except queue.Empty:  # the replay paused or ended: do not sit on a started revolution's batch
+                continue
+            try:
+                batch = decode(payload, PacketBatch)
+            except SchemaError as exc:
+                self._reject(exc.reason, f"packet batch: {exc.detail}")
+                continue
+            received = time.time()
+            for row, stamp in zip(batch.payloads, batch.stamps_s, strict=True):
+                self.ctx.board.count("datagrams_received")
+                self._publish(self._feed(row.tobytes(), float(stamp)), received)
 
     def _run_replay(self) -> None:
         assert self.source.path is not None

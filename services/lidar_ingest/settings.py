@@ -27,7 +27,9 @@ class SensorSettings(BaseModel):
         description="refuse packets whose product byte disagrees with model (else decode and warn)",
     )
     source: str = Field(
-        default="udp://0.0.0.0:2368", description="udp://HOST:PORT or pcap://PATH (pcap/pcapng)"
+        default="udp://0.0.0.0:2368",
+        description="udp://HOST:PORT, pcap://PATH (pcap/pcapng) or bus:// (this sensor's recorded packet "
+        "batches played back on the bus; its packets are then not published again)",
     )
     sensor_ip: str | None = Field(
         default=None,

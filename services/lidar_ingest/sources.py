@@ -40,14 +40,17 @@ class Datagram:
 
 @dataclass(frozen=True)
 class SourceUrl:
-    kind: str  # "udp" or "pcap"
+    kind: str  # "udp", "pcap" or "bus"
     host: str = "0.0.0.0"
     port: int = DEFAULT_DATA_PORT
     path: Path | None = None
 
 
 def parse_source(url: str) -> SourceUrl:
-    """``udp://[HOST][:PORT]`` or ``pcap://PATH`` (pcap and pcapng alike)."""
+    """``udp://[HOST][:PORT]``, ``pcap://PATH`` (pcap and pcapng alike) or ``bus://`` (the sensor's own
+    packet batches on the bus: a recording replayed, ``arcas replay --keys 'arcas/*/lidar/*/packets'``)."""
+    if url == "bus://":
+        return SourceUrl("bus")
     parsed = urlparse(url)
     if parsed.scheme == "udp":
         try:
@@ -62,7 +65,7 @@ def parse_source(url: str) -> SourceUrl:
         if parse_qs(parsed.query):
             raise ConfigError(f"LiDAR source {url!r}: set replay options as settings, not in the URL")
         return SourceUrl("pcap", path=path)
-    raise ConfigError(f"LiDAR source {url!r} must be udp://HOST:PORT or pcap://PATH")
+    raise ConfigError(f"LiDAR source {url!r} must be udp://HOST:PORT, pcap://PATH or bus://")
 
 
 # ---- capture files -------------------------------------------------------------------------------
