@@ -286,3 +286,90 @@ def test_an_arcas_up_run_recorded_replays_byte_for_byte_and_its_packets_give_the
     for c in matched:
         twin = again[round(c.end_stamp_s, 6)]
         assert twin.complete and np.array_equal(twin.points, c.points), c.scan_index
+
+
+# ---- arcas decode into files other tools open ------------------------------------------------------
+
+
+def _decoded_scans(path: Path) -> list[np.ndarray]:
+    from services.lidar_ingest.offline import decode_capture
+    from services.lidar_ingest.pipeline import scan_points
+
+    return [scan_points(scan) for scan in decode_capture(path)]
+
+
+@pytest.mark.parametrize("fmt", ["pcd", "ply", "npy", "mcap"])
+def test_decode_writes_a_file_per_revolution_that_independent_readers_read(
+    fmt: str, processes: Processes, tmp_path: Path
+) -> None:
+    from tests.velodyne_data import capture
+
+    source = capture("vlp16_rustlidar_example.pcap")
+    proc = processes.python(
+        "-m", "arcas", "decode", str(source), "--format", fmt, "--out", str(tmp_path), "--json"
+    )
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    summary = json.loads(out.strip().splitlines()[-1])
+    files = sorted(tmp_path.glob(f"scan_*.{fmt}"))
+    expected = _decoded_scans(source)
+    assert len(files) == summary["revolutions"] == len(expected) >= 2
+    for path, want in list(zip(files, expected, strict=True))[:3]:
+        if fmt == "pcd":
+            from pypcd4 import PointCloud as Pcd
+
+            pcd = Pcd.from_path(path)
+            got = {name: pcd.numpy((name,))[:, 0] for name in ("x", "y", "z", "intensity", "ring", "time")}
+        elif fmt == "ply":
+            from plyfile import PlyData
+
+            vertex = PlyData.read(str(path))["vertex"]
+            got = {name: vertex[name] for name in ("x", "y", "z", "intensity", "ring", "time")}
+        elif fmt == "npy":
+            array = np.load(path)
+            got = {name: array[name] for name in array.dtype.names}
+            assert array.dtype == want.dtype and np.array_equal(array, want)
+            got["time"] = array["time_s"]
+        else:
+            got = _mcap_cloud(path)
+        for name in ("x", "y", "z", "intensity", "ring"):
+            assert np.allclose(got[name], want[name]), (path.name, name)
+        if "time" in got:
+            assert np.allclose(got["time"], want["time_s"])
+
+
+def _mcap_cloud(path: Path) -> dict[str, np.ndarray]:
+    """The one PointCloud of a file, decoded with the schema the file carries."""
+    import base64
+
+    from services.foxglove.core import CLOUD_DTYPE
+    from tests.foxglove_ws import decoder_of
+
+    with path.open("rb") as f:
+        [(schema, channel, message)] = list(make_reader(f).iter_messages())
+    assert schema.name == "foxglove.PointCloud" and channel.message_encoding == "protobuf"
+    decode_fn = decoder_of(
+        {"encoding": "protobuf", "schemaName": schema.name, "schema": base64.b64encode(schema.data).decode()}
+    )
+    body = decode_fn(message.data)
+    assert body["frame_id"] == "lidar/capture" and body["point_stride"] == CLOUD_DTYPE.itemsize
+    data = np.frombuffer(base64.b64decode(body["data"]), CLOUD_DTYPE)
+    return {name: data[name] for name in CLOUD_DTYPE.names}
+
+
+def test_decode_into_one_mcap_holds_every_revolution_for_foxglove(
+    processes: Processes, tmp_path: Path
+) -> None:
+    from tests.velodyne_data import capture
+
+    source = capture("vlp16_rustlidar_example.pcap")
+    target = tmp_path / "capture.mcap"
+    proc = processes.python("-m", "arcas", "decode", str(source), "--format", "mcap", "--out", str(target))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    with target.open("rb") as f:
+        messages = list(make_reader(f).iter_messages())
+    expected = _decoded_scans(source)
+    assert len(messages) == len(expected)
+    assert {c.topic for _, c, _ in messages} == {"/arcas/capture/cloud"}
+    assert [m.log_time for _, _, m in messages] == sorted(m.log_time for _, _, m in messages)

@@ -142,14 +142,18 @@ def decimate(points: np.ndarray, max_points: int) -> np.ndarray:
 
 def point_cloud(cloud: schemas.PointCloud, max_points: int) -> PointCloud:
     """One revolution as a ``foxglove.PointCloud`` in its sensor's frame."""
-    kept = decimate(cloud.points, max_points)
+    return points_message(cloud.points, sensor_frame(cloud.sensor_id), cloud.stamp_s, max_points)
+
+
+def points_message(points: np.ndarray, frame_id: str, stamp_s: float, max_points: int) -> PointCloud:
+    """``POINT_DTYPE`` points as a ``foxglove.PointCloud`` (x, y, z, intensity, ring)."""
     return PointCloud(
-        timestamp=stamp(cloud.stamp_s),
-        frame_id=sensor_frame(cloud.sensor_id),
+        timestamp=stamp(stamp_s),
+        frame_id=frame_id,
         pose=_pose(),
         point_stride=CLOUD_DTYPE.itemsize,
         fields=CLOUD_FIELDS,
-        data=kept.tobytes(),
+        data=decimate(points, max_points).tobytes(),
     )
 
 

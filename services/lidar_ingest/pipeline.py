@@ -241,7 +241,8 @@ class SensorPipeline:
         return out
 
 
-def scan_to_cloud(scan: Scan, sensor_id: str, model: LaserModel, pose: Pose) -> PointCloud:
+def scan_points(scan: Scan) -> np.ndarray:
+    """A revolution's points as the cloud message carries them (``POINT_DTYPE``, times from its start)."""
     p = scan.points
     points = np.empty(len(p), POINT_DTYPE)
     points["x"], points["y"], points["z"] = p.xyz[:, 0], p.xyz[:, 1], p.xyz[:, 2]
@@ -250,6 +251,11 @@ def scan_to_cloud(scan: Scan, sensor_id: str, model: LaserModel, pose: Pose) -> 
     points["return_type"] = p.return_type
     points["azimuth_deg"] = p.azimuth / 100.0
     points["time_s"] = p.time_s - scan.start_s
+    return points
+
+
+def scan_to_cloud(scan: Scan, sensor_id: str, model: LaserModel, pose: Pose) -> PointCloud:
+    points = scan_points(scan)
     return PointCloud(
         stamp_s=scan.start_s,
         frame_id=sensor_id,
