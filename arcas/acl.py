@@ -50,7 +50,6 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
     "foxglove": (
         [],
         [
-            f"{S}/lidar/*/cloud",
             f"{S}/detections/*",
             f"{S}/tracks",
             f"{S}/hazards",
@@ -65,6 +64,8 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
 }
 # Services that ask other services for their status (a query out, the replies back).
 ASKS_STATUS = {"foxglove"}
+# Queryables beside the status: (who answers, who asks, key).
+LATEST = [("lidar_ingest", "foxglove", f"{S}/lidar/*/latest")]
 OPERATOR = "operator"
 EVERYTHING = "arcas/**"
 
@@ -96,6 +97,17 @@ def access_control() -> dict[str, Any]:
                 _rule(f"{service}_asks_status", "ingress", ["query"], [f"{S}/status/**"]),
                 _rule(f"{service}_is_answered", "egress", ["reply"], [f"{S}/status/**"]),
             ]
+        for answers, asks, key in LATEST:
+            if service == answers:
+                mine += [
+                    _rule(f"{service}_serves_latest", "ingress", ["declare_queryable", "reply"], [key]),
+                    _rule(f"{service}_is_asked_latest", "egress", ["query"], [key]),
+                ]
+            if service == asks:
+                mine += [
+                    _rule(f"{service}_asks_latest", "ingress", ["query"], [key]),
+                    _rule(f"{service}_is_answered_latest", "egress", ["reply"], [key]),
+                ]
         if reads:
             mine += [
                 _rule(f"{service}_subscribes", "ingress", ["declare_subscriber"], reads),

@@ -46,7 +46,7 @@ def usage() -> str:
 
 
 # Packages of the optional extras (pyproject.toml), for a one-line answer when one is missing.
-EXTRAS = {"matplotlib": "plot", "motmetrics": "eval", "velodyne_decoder": "bench"}
+EXTRAS = {"matplotlib": "plot", "motmetrics": "eval", "velodyne_decoder": "bench", "websockets": "bench"}
 
 # Old names, still taken for one release with a warning.
 RENAMED = {"detect": "detect_capture"}  # two letters from the detector service

@@ -5,6 +5,7 @@ one edit. Layout (``<site>`` defaults to ``demo``)::
 
     arcas/<site>/lidar/<sensor>/packets          raw Velodyne payloads, batched
     arcas/<site>/lidar/<sensor>/cloud            one revolution
+    arcas/<site>/lidar/<sensor>/latest           the latest revolution, asked for (a queryable)
     arcas/<site>/detections/<sensor>             detections of one revolution, site frame
     arcas/<site>/tracks                          fused tracks, site frame
     arcas/<site>/headsets/<headset>/pose         headset pose in its own SLAM frame
@@ -69,6 +70,9 @@ class Topics:
 
     def lidar_cloud(self, sensor: str) -> str:
         return f"{self.prefix}/lidar/{_chunk_or_any(sensor, 'sensor id')}/cloud"
+
+    def lidar_latest(self, sensor: str) -> str:
+        return f"{self.prefix}/lidar/{_chunk_or_any(sensor, 'sensor id')}/latest"
 
     def detections(self, sensor: str) -> str:
         return f"{self.prefix}/detections/{_chunk_or_any(sensor, 'sensor id')}"

@@ -222,6 +222,11 @@ class Site:
         self.pose = _poses("w1", time.time())[-1]
         self.clouds_put: list[float] = []
 
+    def serve(self, bus) -> None:
+        """Answer for the latest cloud as lidar_ingest does (the view pulls clouds)."""
+        self.latest: bytes | None = None
+        bus.serve_latest(self.topics.lidar_latest("s1"), lambda: self.latest, PointCloud)
+
     def counters(self, bus) -> dict:
         return bus.get_json(self.topics.status("foxglove", "*"), 2.0)[0][1]["counters"]
 
@@ -239,7 +244,9 @@ class Site:
             bus.publisher(t.tracks(), TrackList).put(self.tracks.model_copy(update={"stamp_s": now}))
             bus.publisher(t.hazards(), SiteHazards).put(self.hazards)
             if clouds:
-                bus.publisher(t.lidar_cloud("s1"), PointCloud).put(cloud(28_000, stamp=now))
+                self.latest = bus.publisher(t.lidar_cloud("s1"), PointCloud).put_encoded(
+                    cloud(28_000, stamp=now)
+                )
                 self.clouds_put.append(now)
             time.sleep(0.1)
 
@@ -259,6 +266,7 @@ def test_the_service_serves_the_scene_tf_stats_and_every_message_as_json(process
     }  # fmt: skip
     with open_bus(site.settings) as bus:
         assert wait_until(lambda: bool(bus.alive_keys(site.topics.alive("foxglove", "*"), 1.0)), 20.0)
+        site.serve(bus)
         with FoxgloveClient(f"ws://127.0.0.1:{site.port}") as viewer:
             site.advertised(bus, viewer, wanted | {"/arcas/s1/cloud"})
             channels = viewer.topics()
@@ -281,12 +289,23 @@ def test_the_service_serves_the_scene_tf_stats_and_every_message_as_json(process
         assert site.counters(bus).get("clouds_received", 0) == 0  # nobody showed the cloud: never taken
 
 
+def core_stamp(t: float) -> str:
+    """A stamp as the protobuf decoder writes a Timestamp (RFC 3339, nanoseconds)."""
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    stamp = Timestamp()
+    ts = core.stamp(t)
+    stamp.seconds, stamp.nanos = ts.sec, ts.nsec
+    return stamp.ToJsonString()
+
+
 def test_clouds_are_taken_only_while_shown_and_a_slow_viewer_gets_the_newest(
     processes, router_endpoint
 ) -> None:
     site = Site(processes, router_endpoint)
     with open_bus(site.settings) as bus:
         assert wait_until(lambda: bool(bus.alive_keys(site.topics.alive("foxglove", "*"), 1.0)), 20.0)
+        site.serve(bus)
         with FoxgloveClient(f"ws://127.0.0.1:{site.port}", rcvbuf=64 * 1024) as viewer:
             site.advertised(bus, viewer, {"/arcas/s1/cloud"})
             assert site.counters(bus).get("clouds_received", 0) == 0
@@ -306,6 +325,7 @@ def test_clouds_are_taken_only_while_shown_and_a_slow_viewer_gets_the_newest(
             during = [t for t, _ in viewer.received["/arcas/s1/cloud"] if t / 1e9 >= start]
             assert len(during) <= 0.6 * len(published), (len(during), len(published))  # dropped, not queued
             assert during[-1] / 1e9 >= published[-1] - 0.3  # and the last it got is the newest
+            assert viewer.received["/arcas/s1/cloud"][-1][1]["timestamp"] == core_stamp(published[-1])
             viewer.unsubscribe_all()
             viewer.pump(1.0)
             stopped = site.counters(bus)["clouds_received"]
@@ -351,3 +371,16 @@ def _answers(fn) -> bool:
         return True
     except OSError:
         return False
+
+
+def test_the_shipped_layout_is_the_one_the_code_builds_and_names_the_channels_served() -> None:
+    import json
+
+    from services.foxglove.layout import layout
+    from tests.conftest import REPO
+
+    shipped = (REPO / "docs" / "foxglove-layout.json").read_text()
+    assert shipped == layout().to_json() + "\n"  # python -m services.foxglove.layout > docs/foxglove-layout.json
+    text = json.dumps(json.loads(shipped))
+    for topic in ("/arcas/scene", "/arcas/vlp16/cloud", "/arcas/stats.tracks", "/arcas/demo/tracks"):
+        assert topic in text

@@ -57,6 +57,7 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "uptest", "--state-dir", str(tmp_path),
         "--gateway-port", str(free_port()), "--view", "lines", "--metrics", str(metrics),
+        "--foxglove-port", str(free_port()),
     )  # fmt: skip
     assert wait_until(lambda: _alive(settings) == EXPECTED, 40.0), launcher.poll()
     # every service on its own /metrics port, consecutive from --metrics
@@ -150,7 +151,7 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
         extra = ["--secure", str(tmp_path / "certs")]
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "demotest", "--state-dir", str(tmp_path),
-        "--gateway-port", str(free_port()), "--view", "lines", *extra,
+        "--gateway-port", str(free_port()), "--foxglove-port", str(free_port()), "--view", "lines", *extra,
     )  # fmt: skip
     lines: list[str] = []
 
@@ -268,6 +269,7 @@ def test_up_refuses_to_start_on_a_taken_port_and_says_who_holds_it(tmp_path: Pat
                     "lines",
                 ),
                 *("--gateway-port", str(free_port()), "--state-dir", str(tmp_path)),
+                *("--foxglove-port", str(free_port())),
             ],
             cwd=REPO,
             capture_output=True,

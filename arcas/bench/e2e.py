@@ -37,6 +37,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -92,7 +93,95 @@ def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float, certs: Pa
     server.close()
 
 
-def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = False) -> dict[str, object]:
+class FoxgloveViewer:
+    """A viewer as the Foxglove app is one, in a process of its own (its reading must not share this
+    process's interpreter with the timing callbacks): connects to the foxglove service, subscribes to
+    every channel it advertises (the clouds too) and reads whatever comes until stopped."""
+
+    def __init__(self, port: int, clouds: bool = True) -> None:
+        spawn = mp.get_context("spawn")  # not fork: this process runs the router's threads
+        self.stop = spawn.Event()
+        self.on = spawn.Event()  # subscribed to everything while set, to nothing while clear
+        self.on.set()
+        self._messages, self._bytes = spawn.Value("q", 0), spawn.Value("q", 0)
+        self.process = spawn.Process(
+            target=_view,
+            args=(port, clouds, self.stop, self.on, self._messages, self._bytes),
+            name="foxglove-viewer",
+            daemon=True,
+        )
+
+    def start(self) -> None:
+        self.process.start()
+
+    def join(self, timeout_s: float) -> None:
+        self.stop.set()
+        self.process.join(timeout_s)
+        if self.process.is_alive():
+            self.process.kill()
+
+    @property
+    def messages(self) -> int:
+        return int(self._messages.value)
+
+    @property
+    def bytes(self) -> int:
+        return int(self._bytes.value)
+
+
+def _view(port: int, clouds: bool, stop: Any, on: Any, messages: Any, received: Any) -> None:
+    from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
+
+    # The Foxglove app runs on someone's laptop, not on the edge box: here it takes only the CPU the
+    # pipeline leaves, so what is measured is the service's cost, not the stand-in viewer's.
+    os.nice(19)
+    advertised: set[int] = set()
+    subscribed: set[int] = set()
+    for _ in range(100):
+        try:
+            with connect(
+                f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None
+            ) as ws:
+                while not stop.is_set():
+                    want = advertised if on.is_set() else set()
+                    if want - subscribed:
+                        subs = [{"id": c, "channelId": c} for c in want - subscribed]
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    if subscribed - want:
+                        ws.send(
+                            json.dumps({"op": "unsubscribe", "subscriptionIds": sorted(subscribed - want)})
+                        )
+                    subscribed = set(want)
+                    try:
+                        frame = ws.recv(timeout=0.1)
+                    except TimeoutError:
+                        continue
+                    if isinstance(frame, str):
+                        body = json.loads(frame)
+                        if body.get("op") == "advertise":
+                            advertised.update(
+                                c["id"]
+                                for c in body["channels"]
+                                if clouds or not c["topic"].endswith("/cloud")
+                            )
+                    elif on.is_set():
+                        messages.value += 1
+                        received.value += len(frame)
+            return
+        except OSError:
+            time.sleep(0.2)
+
+
+def run(
+    rate_hz: float,
+    duration_s: float,
+    streams: int = 1,
+    secure_bus: bool = False,
+    foxglove: bool = False,
+    viewer_clouds: bool = True,
+    toggle_s: float | None = None,
+) -> dict[str, object]:
     from arcas.certs import init
     from arcas.paths import default_router_config
     from services.calibration.core import site_transform_message
@@ -110,6 +199,8 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
     sensor_ids = ["vlp16", *(f"vlp16_{k}" for k in range(1, streams))]  # stream 0 is the one timed
     gw_port = free_port()
     relay_port = free_port()
+    fox_port = free_port()
+    viewer = FoxgloveViewer(fox_port, viewer_clouds) if foxglove else None
     if certs is None:
         router = zenoh.open(zenoh_config("router", endpoint))
     else:
@@ -171,6 +262,9 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
                 "--allow-plaintext",
             ]
         )
+        if viewer is not None:  # the live view and one Foxglove app showing everything
+            start([*py, "services.foxglove", *common, *identity("foxglove"), "--port", str(fox_port)])
+            viewer.start()
         with (
             open_bus(BusSettings(site=SITE, connect=[endpoint], **secure(certs, "operator"))) as bus,
             open_bus(
@@ -283,6 +377,12 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
                 await client.close()
 
             measure_from = time.time() + 6.0
+            switches: list[tuple[float, bool]] = []  # (when, viewer on) for toggled windows
+            if viewer is not None and toggle_s is not None:
+                toggler = threading.Thread(
+                    target=_toggle, args=(viewer, toggle_s, duration_s + 6.0, switches), daemon=True
+                )
+                toggler.start()
             asyncio.run(headset_and_relay())
             status = {
                 s: bus.get_json(topics.status(s, "e2e"), 2.0)
@@ -292,6 +392,8 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
                 sub.undeclare()
             relay.join(20)
     finally:
+        if viewer is not None:
+            viewer.join(5)
         for proc in procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
@@ -313,6 +415,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
         "hazards": [],
     }
     total: list[float] = []
+    timed: list[tuple[float, float]] = []  # (revolution's end, its total)
     tracks_at = dict(tracks)
     for track_stamp, read_at in hazards:
         k = int(np.searchsorted(cloud_stamps, track_stamp, side="right")) - 1
@@ -330,6 +433,7 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
         if track_stamp in site_hazards:
             stages["hazards"].append((site_hazards[track_stamp] - tracks_at[track_stamp]) * 1e3)
         total.append((read_at - end_stamp) * 1e3)
+        timed.append((end_stamp, total[-1]))
 
     def pct(values: list[float], q: float) -> float | None:
         return round(float(np.percentile(values, q)), 3) if values else None
@@ -347,8 +451,22 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
     ingest_state = (status["lidar_ingest"][0][1]["state"] if status["lidar_ingest"] else {}).get(
         "sensors", {}
     )
+    windows = None
+    if viewer is not None and toggle_s is not None:
+        windows = {}
+        for state in (True, False):
+            values = [ms for end, ms in timed if _viewer_state(switches, end, settle_s=0.5) is state]
+            windows["viewer_on" if state else "viewer_off"] = {
+                "p50_ms": pct(values, 50),
+                "p90_ms": pct(values, 90),
+                "revolutions": len(values),
+            }
     return {
         "secure": secure_bus,
+        "toggled": windows,
+        "foxglove": None
+        if viewer is None
+        else {"viewer_messages": viewer.messages, "viewer_bytes": viewer.bytes},
         "rate_hz": rate_hz,
         "duration_s": duration_s,
         "p50_ms": pct(total, 50),
@@ -379,6 +497,62 @@ def run(rate_hz: float, duration_s: float, streams: int = 1, secure_bus: bool = 
     }
 
 
+def _toggle(viewer: FoxgloveViewer, every_s: float, for_s: float, switches: list[tuple[float, bool]]) -> None:
+    """The viewer on and off every ``every_s`` seconds, each switch noted with its time."""
+    end, state = time.monotonic() + for_s, True
+    while time.monotonic() < end:
+        (viewer.on.set if state else viewer.on.clear)()
+        switches.append((time.time(), state))
+        time.sleep(every_s)
+        state = not state
+
+
+def _viewer_state(switches: list[tuple[float, bool]], at: float, settle_s: float) -> bool | None:
+    """Whether the viewer was on at ``at``; None within ``settle_s`` of a switch (neither)."""
+    state = None
+    for when, on in switches:
+        if when > at:
+            break
+        state = on if at - when >= settle_s else None
+    return state
+
+
+def with_and_without_foxglove(
+    rate_hz: float, duration_s: float, pairs: int, secure_bus: bool, clouds: bool = True
+) -> dict[str, object]:
+    """Alternating runs without and with the foxglove service (and a viewer): the end-to-end p50 and p90
+    of each, and the difference of their medians."""
+    runs: dict[str, list[dict[str, object]]] = {"without": [], "with": []}
+    for _ in range(pairs):
+        runs["without"].append(run(rate_hz, duration_s, 1, secure_bus, foxglove=False))
+        runs["with"].append(run(rate_hz, duration_s, 1, secure_bus, foxglove=True, viewer_clouds=clouds))
+        seen = runs["with"][-1]["foxglove"]
+        if not isinstance(seen, dict) or not seen["viewer_messages"]:
+            raise SystemExit("arcas bench e2e: the Foxglove viewer received nothing: no cost was measured")
+
+    def median(name: str, key: str) -> float | None:
+        values = [float(r[key]) for r in runs[name] if r[key] is not None]  # type: ignore[arg-type]
+        return round(float(np.median(values)), 3) if values else None
+
+    out: dict[str, object] = {
+        "rate_hz": rate_hz,
+        "duration_s": duration_s,
+        "pairs": pairs,
+        "viewer_clouds": clouds,
+    }
+    for name in runs:
+        out[f"p50_ms_{name}"] = median(name, "p50_ms")
+        out[f"p90_ms_{name}"] = median(name, "p90_ms")
+        out[f"runs_{name}"] = [
+            {k: r[k] for k in ("p50_ms", "p90_ms", "stages", "revolutions_timed", "foxglove")}
+            for r in runs[name]
+        ]
+    with_p50, without_p50 = out["p50_ms_with"], out["p50_ms_without"]
+    if isinstance(with_p50, float) and isinstance(without_p50, float):
+        out["foxglove_cost_p50_ms"] = round(with_p50 - without_p50, 3)
+    return out
+
+
 def _state(status: dict[str, list[tuple[str, dict]]], service: str) -> dict:
     replies = status.get(service) or []
     return replies[0][1].get("state", {}) if replies else {}
@@ -406,9 +580,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="on the secure bus: mutual TLS and access control (arcas up --secure)",
     )
+    parser.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="the cost of the live view: the run without the foxglove service, then with it and a viewer "
+        "subscribed to every channel, --pairs times, alternating",
+    )
+    parser.add_argument("--pairs", type=int, default=1, help="with --foxglove: pairs of runs (default 1)")
+    parser.add_argument(
+        "--toggle",
+        type=float,
+        metavar="S",
+        help="with --foxglove: one run with the service, its viewer subscribed and unsubscribed every S "
+        "seconds; revolutions timed in each state (the machine's drift between runs cancels out)",
+    )
+    parser.add_argument(
+        "--viewer-without-clouds",
+        action="store_true",
+        help="with --foxglove: the viewer subscribes to every channel but the clouds",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     with elapsed(f"bench e2e, {args.duration:g} s measured", args.json):
-        result = run(args.rate, args.duration, args.streams, args.secure)
+        if args.foxglove and args.toggle:
+            result = run(
+                args.rate, args.duration, 1, args.secure, True, not args.viewer_without_clouds, args.toggle
+            )
+        elif args.foxglove:
+            result = with_and_without_foxglove(
+                args.rate, args.duration, args.pairs, args.secure, not args.viewer_without_clouds
+            )
+        else:
+            result = run(args.rate, args.duration, args.streams, args.secure)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0

@@ -501,9 +501,10 @@ Output = tuple[str, Any]  # (Foxglove topic, a foxglove.messages object or a JSO
 
 
 class BusView:
-    """Turns each ARCAS message on a key into what the Foxglove channels carry. ``wanted(topic)`` says
-    whether anyone reads a channel: nothing is built for a channel nobody reads (the live service asks
-    its WebSocket clients; a recording wants everything)."""
+    """Turns each ARCAS message on a key into what the Foxglove channels carry. ``wanted(topic, cls)``
+    says whether anyone reads a channel (``cls``: the message class of a JSON channel, for its schema;
+    None for Foxglove's own): nothing is built for a channel nobody reads (the live service asks its
+    WebSocket clients; a recording wants everything)."""
 
     def __init__(self, settings: SceneSettings | None = None) -> None:
         self.scene = BusScene(settings)
@@ -514,7 +515,7 @@ class BusView:
         key: str,
         message: schemas.Message,
         now_s: float,
-        wanted: Any = lambda topic: True,
+        wanted: Any = lambda topic, message_cls: True,
     ) -> list[Output]:
         scene = self.scene
         out: list[Output] = []
@@ -522,7 +523,7 @@ class BusView:
             tf = scene.on_sensor_pose(message.sensor_id, message.sensor_pose, message.stamp_s)
             if tf is not None:
                 out.append((TF_TOPIC, tf))
-            if wanted(cloud_topic(message.sensor_id)):
+            if wanted(cloud_topic(message.sensor_id), None):
                 out.append((cloud_topic(message.sensor_id), point_cloud(message, scene.settings.max_points)))
             return out  # no JSON: the points are on the cloud channel
         if isinstance(message, schemas.PacketBatch):
@@ -537,21 +538,21 @@ class BusView:
             scene.on_hazards(message)
             for headset_id in message.headset_ids:
                 topic = json_topic(f"{key.rsplit('/', 1)[0]}/headsets/{headset_id}/hazards")
-                if wanted(topic):  # what the hazards stage would put on that key, built from this
+                if wanted(topic, schemas.HazardList):  # what the hazards stage would put on that key
                     out.append((topic, as_json(hazard_list(message, headset_id))))
         elif isinstance(message, schemas.TrackList):
             self.last_tracks_s = now_s
-            if wanted(SCENE_TOPIC):
+            if wanted(SCENE_TOPIC, None):
                 out.append((SCENE_TOPIC, scene.scene(message, message.stamp_s)))
-            if wanted(STATS_TOPIC):
+            if wanted(STATS_TOPIC, None):
                 out.append((STATS_TOPIC, self.stats(message, now_s)))
-        if wanted(json_topic(key)):
+        if wanted(json_topic(key), type(message)):
             out.append((json_topic(key), as_json(message)))
         return out
 
-    def idle(self, now_s: float, after_s: float, wanted: Any = lambda topic: True) -> list[Output]:
+    def idle(self, now_s: float, after_s: float, wanted: Any = lambda topic, cls: True) -> list[Output]:
         """With no track list for ``after_s``: the headsets and hazards still move (no LiDAR needed)."""
-        if now_s - self.last_tracks_s < after_s or not wanted(SCENE_TOPIC):
+        if now_s - self.last_tracks_s < after_s or not wanted(SCENE_TOPIC, None):
             return []
         return [(SCENE_TOPIC, self.scene.scene(None, now_s))]
 

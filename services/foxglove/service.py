@@ -2,8 +2,18 @@
 
 The server is foxglove-sdk's (``foxglove.start_server``): it speaks the protocol, keeps per-viewer queues
 of ``message_backlog`` messages and drops the oldest for a viewer that falls behind, so a slow viewer
-never holds the bus. Nothing is built for a channel no viewer subscribes to (``has_sinks``), and the
-clouds — 460 KB a revolution — are taken from the bus only while someone shows them.
+never holds the bus. Nothing is built for a channel no viewer subscribes to (``has_sinks``).
+
+Out of the pipeline's way: every sample is handled ``defer_s`` after it arrived, once the stages have
+sent that revolution's hazards, status is asked for right after a track list, and the process runs
+niced (``nice``, 10). On this 2-core box the view's work done while the stages ran cost them 1.3 ms at
+the p50; deferred, a viewer showing everything costs nothing measurable (``arcas bench e2e --foxglove
+--toggle 2``: the viewer on and off within one run).
+
+Clouds are pulled, not subscribed to: 460 KB a revolution delivered to a second subscriber while the
+detector works on it cost the pipeline 2–3 ms (``arcas bench e2e --foxglove``, 3 pairs). Instead, while
+a viewer shows a sensor's cloud, the latest revolution is asked of lidar_ingest (``lidar/<id>/latest``)
+``cloud_delay_s`` after each track list, once the pipeline is done with it.
 """
 
 from __future__ import annotations
@@ -12,7 +22,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import foxglove
@@ -51,7 +61,6 @@ NAME = "foxglove"
 log = logging.getLogger(__name__)
 
 CLOUDS = "clouds"  # the inbox queue clouds come into while subscribed
-RECONCILE_S = 0.2  # how soon a viewer's new cloud subscription reaches the bus
 
 
 class Channels:
@@ -138,8 +147,6 @@ def setup(ctx: ServiceContext[FoxgloveSettings]) -> dict[str, Handler]:
     ctx.board.set_state(address=address)
     channels = Channels(context, settings.max_channels)
     view = BusView(settings.scene())
-    cloud_subscriptions: dict[str, Callable[[], None]] = {}  # sensor -> its undeclare, while shown
-    cloud_taken_s: dict[str, float] = {}
     lock = threading.Lock()  # the view is changed on the loop and (sensor poses) from the status thread
 
     def wanted(topic: str, message_cls: type[Message] | None = None) -> bool:
@@ -157,24 +164,25 @@ def setup(ctx: ServiceContext[FoxgloveSettings]) -> dict[str, Handler]:
 
     def handler(message_cls: type[Message], counter: str) -> Handler:
         def handle(sample: RawSample) -> None:
+            # Out of the pipeline's way: a sample is handled no sooner than defer_s after it arrived, by
+            # when the stages have sent that revolution's hazards (on a 2-core box the view's work, done
+            # while they run, cost them 1.3 ms at the p50: arcas bench e2e --foxglove --toggle 2).
+            wait = sample.received_s + settings.defer_s - time.time()
+            if wait > 0:
+                time.sleep(wait)
             message = decode_or_count(sample, message_cls, ctx.board)
             if message is None:
                 return
             ctx.board.count(counter)
-            if isinstance(message, PointCloud):
-                last = cloud_taken_s.get(message.sensor_id, 0.0)
-                if sample.received_s - last < 1.0 / settings.cloud_hz:
-                    ctx.board.count("clouds_skipped")
-                    return
-                cloud_taken_s[message.sensor_id] = sample.received_s
             if isinstance(message, TrackList):
                 for sensor_id in message.sensors:
                     channels.cloud(sensor_id)  # advertised: a viewer can ask for it
             with lock:
-                outputs = view.outputs(
-                    sample.key, message, sample.received_s, lambda topic: wanted(topic, message_cls)
-                )
+                outputs = view.outputs(sample.key, message, sample.received_s, wanted)
             log_all(outputs, int(sample.received_s * 1e9))
+            if isinstance(message, TrackList):
+                fetcher.due.set()  # this revolution's tracks are out: its cloud can be fetched
+                poller.due.set()  # and the services can be asked for their status
 
         return handle
 
@@ -193,20 +201,11 @@ def setup(ctx: ServiceContext[FoxgloveSettings]) -> dict[str, Handler]:
     # No subscription to headsets/*/hazards: each HazardList is built here from SiteHazards, and a
     # subscriber would make the hazards stage publish one per headset for nobody else.
 
-    # Clouds: one queue, fed by a subscription per sensor held only while a viewer shows its cloud.
+    # Clouds: one queue, fed by the fetcher while a viewer shows a sensor's cloud.
     ctx.inbox.add_queue(CLOUDS, depth=2, max_sample_bytes=PointCloud.wire_limits.max_bytes)
     handlers[CLOUDS] = handler(PointCloud, "clouds_received")
-
-    def reconcile_clouds() -> None:
-        with channels.lock:
-            shown = {sensor_id: channel.has_sinks() for sensor_id, channel in channels.clouds.items()}
-        for sensor_id, wanted_now in shown.items():
-            if wanted_now and sensor_id not in cloud_subscriptions:
-                key = topics.lidar_cloud(sensor_id)
-                cloud_subscriptions[sensor_id] = ctx.bus.subscribe_until(key, ctx.inbox, CLOUDS)
-            elif not wanted_now and sensor_id in cloud_subscriptions:
-                cloud_subscriptions.pop(sensor_id)()
-        ctx.board.set_state(clouds_shown=sorted(cloud_subscriptions))
+    fetcher = CloudFetcher(ctx, channels)
+    poller = StatusPoller(ctx, channels, view, lock)
 
     def every_second() -> None:
         now = time.time()
@@ -218,17 +217,61 @@ def setup(ctx: ServiceContext[FoxgloveSettings]) -> dict[str, Handler]:
     def idle() -> None:
         now = time.time()
         with lock:
-            outputs = view.idle(now, settings.idle_scene_s, lambda topic: wanted(topic))
+            outputs = view.idle(now, settings.idle_scene_s, wanted)
         log_all(outputs, int(now * 1e9))
+        if now - view.last_tracks_s > settings.idle_scene_s:
+            fetcher.due.set()  # no tracks (no tracker running): clouds at the idle rate still
 
-    poller = StatusPoller(ctx, channels, view, lock)
     poller.start()
+    fetcher.start()
     ctx.on_shutdown(poller.join)
+    ctx.on_shutdown(fetcher.join)
     ctx.on_shutdown(server.stop)
-    ctx.every(RECONCILE_S, reconcile_clouds)
     ctx.every(1.0, every_second)
     ctx.every(settings.idle_scene_s, idle)
     return handlers
+
+
+class CloudFetcher(threading.Thread):
+    """Asks lidar_ingest for each shown sensor's latest revolution, ``cloud_delay_s`` after ``due`` is set
+    (a track list came), at most ``cloud_hz`` a second per sensor; the reply goes to the loop's inbox."""
+
+    def __init__(self, ctx: ServiceContext[FoxgloveSettings], channels: Channels) -> None:
+        super().__init__(name="foxglove-clouds", daemon=True)
+        self.ctx, self.channels = ctx, channels
+        self.due = threading.Event()
+        self.fetched_s: dict[str, float] = {}
+
+    def run(self) -> None:
+        ctx, settings = self.ctx, self.ctx.settings
+        while not ctx.stop.is_set():
+            if not self.due.wait(0.1):
+                continue
+            self.due.clear()
+            if ctx.stop.wait(settings.cloud_delay_s):
+                return
+            with self.channels.lock:
+                shown = [s for s, channel in self.channels.clouds.items() if channel.has_sinks()]
+            ctx.board.set_state(clouds_shown=shown)
+            for sensor_id in shown:
+                now = time.monotonic()
+                if now - self.fetched_s.get(sensor_id, -1e9) < 1.0 / settings.cloud_hz:
+                    continue
+                self.fetched_s[sensor_id] = now
+                self.fetch(sensor_id)
+
+    def fetch(self, sensor_id: str) -> None:
+        ctx = self.ctx
+        key = ctx.bus.topics.lidar_latest(sensor_id)
+        try:
+            for reply in ctx.bus.session.get(key, timeout=1.0):
+                if reply.ok is None:
+                    continue
+                payload = reply.ok.payload
+                if ctx.inbox.accepts(CLOUDS, len(payload)):
+                    ctx.inbox.push(RawSample(CLOUDS, str(reply.ok.key_expr), payload.to_bytes(), time.time()))
+        except Exception as exc:  # a closing session: the stop flag ends this thread next
+            log.debug("fetching %s failed: %r", key, exc)
 
 
 class StatusPoller(threading.Thread):
@@ -241,11 +284,21 @@ class StatusPoller(threading.Thread):
     ) -> None:
         super().__init__(name="foxglove-status", daemon=True)
         self.ctx, self.channels, self.view, self.lock = ctx, channels, view, lock
+        self.due = threading.Event()
 
     def run(self) -> None:
         ctx = self.ctx
         selector = ctx.bus.topics.status("*", "*")
-        while not ctx.stop.wait(ctx.settings.status_interval_s):
+        last = 0.0
+        while not ctx.stop.is_set():
+            # Right after a track list has been handled (the pipeline is between revolutions), at most
+            # once per interval; on the interval alone when no track list comes.
+            self.due.wait(ctx.settings.status_interval_s)
+            if time.monotonic() - last < ctx.settings.status_interval_s:
+                self.due.clear()
+                continue
+            self.due.clear()
+            last = time.monotonic()
             try:
                 replies = ctx.bus.get_json(selector, timeout_s=min(2.0, ctx.settings.status_interval_s * 2))
             except Exception as exc:  # a closing session: the loop's stop flag ends this thread next

@@ -36,6 +36,19 @@ class FoxgloveSettings(ServiceSettings):
         default=30_000, ge=100, description="points per cloud message at most (decimated)"
     )
     cloud_hz: float = Field(default=10.0, gt=0, le=20, description="clouds per second per sensor at most")
+    defer_s: float = Field(
+        default=0.015,
+        ge=0,
+        le=0.5,
+        description="each message is handled this long after it arrived: once the pipeline's stages have "
+        "sent that revolution's hazards (a view's work while they run slows them on a small box)",
+    )
+    cloud_delay_s: float = Field(
+        default=0.005,
+        ge=0,
+        le=0.5,
+        description="a cloud is fetched this long after its track list was handled (itself defer_s late)",
+    )
     message_backlog: int = Field(
         default=32,
         ge=4,
@@ -53,6 +66,12 @@ class FoxgloveSettings(ServiceSettings):
     )
     cone_range_m: float = Field(default=6.0, gt=0, description="length of a headset's drawn view cone")
     max_channels: int = Field(default=1024, ge=16, description="JSON channels (one per key) at most")
+    nice: int = Field(
+        default=10,
+        ge=0,
+        le=19,
+        description="CPU niceness added at start: on a busy edge box the pipeline's stages run first",
+    )
 
     @model_validator(mode="after")
     def _tls_off_loopback(self) -> FoxgloveSettings:

@@ -65,6 +65,8 @@ class SensorRunner(threading.Thread):
         self.cloud_pub = ctx.bus.publisher(
             topics.lidar_cloud(sensor.id), PointCloud, congestion="block", priority="data_high", express=True
         )
+        self.latest_cloud: bytes | None = None  # answered to those who pull (the foxglove view)
+        ctx.bus.serve_latest(topics.lidar_latest(sensor.id), lambda: self.latest_cloud, PointCloud)
         self.packet_pub = ctx.bus.publisher(
             topics.lidar_packets(sensor.id), PacketBatch, congestion="block", priority="data_low"
         )
@@ -98,7 +100,7 @@ class SensorRunner(threading.Thread):
             built = time.perf_counter()
             cloud = scan_to_cloud(scan, self.sensor.id, model, self.sensor.pose)
             put = time.perf_counter()
-            self.cloud_pub.put(cloud)
+            self.latest_cloud = self.cloud_pub.put_encoded(cloud)
             done = time.perf_counter()
             self.stage_ms["build"].add((put - built) * 1e3)
             self.stage_ms["encode_put"].add((done - put) * 1e3)

@@ -66,6 +66,14 @@ class TypedPublisher:
         status: Any = self._publisher.matching_status  # a MatchingStatus (the 1.x stub says bool)
         return bool(getattr(status, "matching", status))
 
+    def put_encoded(self, message: Message) -> bytes:
+        """``put``, returning the payload (kept by a producer that also answers for its latest)."""
+        if not isinstance(message, self.message_cls):
+            raise TypeError(f"{self.key} carries {self.message_cls.__name__}, got {type(message).__name__}")
+        payload = encode(message)
+        self._publisher.put(payload)
+        return payload
+
     def put_fields(self, fields: dict[str, Any]) -> int:
         """Publish a message given as its ``model_dump(mode="python")``, built by the producer without
         the objects (the tracker's track list, from its arrays)."""
@@ -183,27 +191,6 @@ class Bus:
         self._stack.callback(sub.undeclare)
         return name
 
-    def subscribe_until(self, key: str, inbox: Inbox, name: str) -> Callable[[], None]:
-        """Route samples on ``key`` into the inbox's existing queue ``name`` until the returned function is
-        called (at the latest when the bus closes): a subscription held only while someone needs it (the
-        foxglove service takes 460 KB clouds only while a viewer shows them)."""
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            payload = sample.payload
-            if inbox.accepts(name, len(payload)):
-                inbox.push(RawSample(name, str(sample.key_expr), payload.to_bytes(), time.time()))
-
-        sub = self.session.declare_subscriber(key, on_sample)
-        done = threading.Event()
-
-        def undeclare() -> None:
-            if not done.is_set():
-                done.set()
-                sub.undeclare()
-
-        self._stack.callback(undeclare)
-        return undeclare
-
     def subscribe_direct(self, key: str, handler: Callable[[RawSample], None], max_bytes: int) -> None:
         """Call ``handler`` on the Zenoh thread that delivers each sample on ``key``, with no queue and no
         thread hop in between (each hop costs a wake-up: about 0.4 ms on a busy 2-core box). For the one
@@ -222,6 +209,23 @@ class Bus:
     def declare_alive(self, service: str, instance: str) -> None:
         token = self.session.liveliness().declare_token(self.topics.alive(service, instance))
         self._stack.callback(token.undeclare)
+
+    def serve_latest(self, key: str, latest: Callable[[], bytes | None], message_cls: type[Message]) -> None:
+        """Answer queries on ``key`` with ``latest()`` (nothing while it is None): a consumer that wants
+        only some of a stream (a view showing one cloud in ten) pulls when it suits it instead of taking
+        every sample when it is published."""
+        encoding = zenoh.Encoding(zenoh_encoding_string(message_cls))
+
+        def reply(query: zenoh.Query) -> None:
+            try:
+                payload = latest()
+                if payload is not None:
+                    query.reply(key, payload, encoding=encoding)
+            except Exception as exc:  # never into Zenoh's thread
+                log.warning("reply on %s failed: %r", key, exc)
+
+        queryable = self.session.declare_queryable(key, reply)
+        self._stack.callback(queryable.undeclare)
 
     def serve_status(self, board: StatusBoard) -> None:
         """Answer ``status/<service>/<instance>`` queries with the board's snapshot as JSON."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -157,6 +158,8 @@ def serve(name: str, settings: S, setup: Setup[S], stop: threading.Event | None 
     inbox = Inbox()
     watchdog = Watchdog(settings.watchdog_s)
     board.watch_with(watchdog.stalled)
+    if settings.nice:
+        os.nice(settings.nice)  # before any thread exists (the session's among them): niceness is per thread
     with open_bus(settings.bus, stop) as bus:
         ctx = ServiceContext(name, settings, bus, board, inbox, stop, watchdog)
         metrics = serve_metrics(board, settings.metrics)  # before setup: a taken port fails first

@@ -63,6 +63,12 @@ class ServiceSettings(BaseSettings):
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     log_format: Literal["text", "json"] = Field(default="text", description="json: one JSON object a line")
     metrics: MetricsSettings = Field(default_factory=MetricsSettings)
+    nice: int = Field(
+        default=0,
+        ge=0,
+        le=19,
+        description="CPU niceness added at start, to every thread (a best-effort view yields to the rest)",
+    )
 
     @field_validator("instance")
     @classmethod

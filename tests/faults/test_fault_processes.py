@@ -132,7 +132,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
         [
             *(sys.executable, "-m", "arcas", "up", "--view", "lines", "--no-headsets"),
             *("--state-dir", str(state), "--listen", listen),
-            *("--gateway-port", str(gateway_port), "--watchdog", "2"),
+            *("--gateway-port", str(gateway_port), "--watchdog", "2", "--foxglove-port", str(free_port())),
         ],
         cwd=REPO,
         env=env,
@@ -210,7 +210,7 @@ def test_supervision_needs_no_bus_and_signals_still_stop_the_launcher(tmp_path: 
         [
             *(sys.executable, "-m", "arcas", "up", "--no-router", "--view", "lines", "--no-headsets"),
             *("--state-dir", str(tmp_path), "--listen", f"tcp/127.0.0.1:{free_port()}"),
-            *("--gateway-port", str(free_port())),
+            *("--gateway-port", str(free_port()), "--foxglove-port", str(free_port())),
         ],
         cwd=REPO,
         stdout=subprocess.PIPE,
