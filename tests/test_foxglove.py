@@ -380,7 +380,9 @@ def test_the_shipped_layout_is_the_one_the_code_builds_and_names_the_channels_se
     from tests.conftest import REPO
 
     shipped = (REPO / "docs" / "foxglove-layout.json").read_text()
-    assert shipped == layout().to_json() + "\n"  # python -m services.foxglove.layout > docs/foxglove-layout.json
+    assert (
+        shipped == layout().to_json() + "\n"
+    )  # python -m services.foxglove.layout > docs/foxglove-layout.json
     text = json.dumps(json.loads(shipped))
     for topic in ("/arcas/scene", "/arcas/vlp16/cloud", "/arcas/stats.tracks", "/arcas/demo/tracks"):
         assert topic in text
