@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import signal
@@ -17,6 +18,7 @@ from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
 from shared.topics import Topics, parse_alive_key
 from tests.conftest import REPO, Processes, free_port, wait_until
+from tests.foxglove_ws import FoxgloveClient
 from tests.test_metrics import consecutive_free_ports, scrape
 
 EXPECTED = {"router", *SERVICE_NAMES}
@@ -149,9 +151,10 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
     if secure:
         init(tmp_path / "certs", ["127.0.0.1"])
         extra = ["--secure", str(tmp_path / "certs")]
+    fox_port = free_port()
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "demotest", "--state-dir", str(tmp_path),
-        "--gateway-port", str(free_port()), "--foxglove-port", str(free_port()), "--view", "lines", *extra,
+        "--gateway-port", str(free_port()), "--foxglove-port", str(fox_port), "--view", "lines", *extra,
     )  # fmt: skip
     lines: list[str] = []
 
@@ -175,6 +178,22 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
     assert rmse < 0.15
     if secure:
         assert shown(f"on tls/{endpoint.removeprefix('tcp/')}")
+    # The same demo in the Foxglove app: a client of its WebSocket protocol at the address printed
+    assert shown(f"Foxglove: open ws://127.0.0.1:{fox_port}")
+    with FoxgloveClient(f"ws://127.0.0.1:{fox_port}") as viewer:
+        wanted = {"/arcas/scene", "/tf", "/arcas/vlp16/cloud", "/arcas/demotest/tracks", "/arcas/stats"}
+        assert viewer.wait_for(lambda v: wanted <= set(v.topics()), 20.0), sorted(viewer.topics())
+        viewer.subscribe(sorted(wanted))
+        assert viewer.wait_for(lambda v: wanted - {"/tf"} <= set(v.received), 20.0), sorted(viewer.received)
+        viewer.pump(2.5)  # /tf comes once a second
+    entities = [e for _, m in viewer.received["/arcas/scene"] for e in m.get("entities", [])]
+    headsets = [e for e in entities if e["id"] == "headset/pedestrian"]
+    assert any(e["id"].startswith("track/") for e in entities) and headsets
+    assert len(headsets[-1]["lines"][0]["points"]) > 10  # its view cone
+    cloud = viewer.received["/arcas/vlp16/cloud"][-1][1]
+    assert cloud["frame_id"] == "lidar/vlp16" and len(base64.b64decode(cloud["data"])) > 10_000 * 14
+    frames = {t["child_frame_id"] for _, m in viewer.received.get("/tf", []) for t in m["transforms"]}
+    assert {"lidar/vlp16", "headset/pedestrian"} <= frames  # the sensor's pose, the calibrated headset
     launcher.send_signal(signal.SIGINT)
     assert launcher.wait(20) == 0
     assert (tmp_path / "calibration").is_dir() and list((tmp_path / "calibration").glob("pedestrian__*.json"))
