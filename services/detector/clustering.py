@@ -8,6 +8,8 @@ pedestrian at 35 m (4-5 points) is still one.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from scipy.spatial import cKDTree
@@ -38,10 +40,7 @@ def cluster(
     np.minimum.at(cell_range, inverse, range_m)
     radius = eps_m + eps_per_m * cell_range
     pairs = cKDTree(centres).query_pairs(float(radius.max()) + cell_m, output_type="ndarray")
-    if len(pairs):
-        d = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
-        pairs = pairs[d < np.maximum(radius[pairs[:, 0]], radius[pairs[:, 1]]) + cell_m]
-    roots = components(len(cells), pairs.astype(np.int64).reshape(-1, 2))
+    roots = joined_components(centres, radius, pairs.astype(np.int64).reshape(-1, 2), cell_m)
     _, cell_labels = np.unique(roots, return_inverse=True)  # numbered by each group's first cell
     labels = cell_labels.reshape(-1)[inverse]
     sizes = np.bincount(labels)
@@ -62,6 +61,24 @@ def grid_cells(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
     unique, inverse = np.unique(flat, return_inverse=True)
     cells = np.stack([unique >> 32, (unique & 0xFFFFFFFF) - (1 << 31)], axis=1)
     return cells, inverse.reshape(-1)
+
+
+@numba.njit(cache=True, nogil=True)
+def joined_components(
+    centres: np.ndarray, radius: np.ndarray, pairs: np.ndarray, slack: float
+) -> np.ndarray:  # pragma: no cover - compiled
+    """``components`` of the candidate ``pairs`` that are closer than the larger of their two radii plus
+    ``slack``: the distance test in the same loop (as numpy over 17k candidate pairs it took 1.2 ms, six
+    times the search that found them)."""
+    kept = np.empty((len(pairs), 2), np.int64)
+    n = 0
+    for k in range(len(pairs)):
+        a, b = pairs[k, 0], pairs[k, 1]
+        dx, dy = centres[a, 0] - centres[b, 0], centres[a, 1] - centres[b, 1]
+        if math.sqrt(dx * dx + dy * dy) < max(radius[a], radius[b]) + slack:
+            kept[n, 0], kept[n, 1] = a, b
+            n += 1
+    return components(len(centres), kept[:n])
 
 
 @numba.njit(cache=True, nogil=True)
