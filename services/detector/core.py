@@ -219,10 +219,17 @@ class Detector:
                 boxes[i] = fit_box(xyz[m], float(g), origin[:2], tracked)
         # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
         # completed box are part of it
+        reach: np.ndarray | None = None  # each cluster's points: their centre and the farthest one from it
         for i in range(len(members)):
             car = boxes[i]
             if car is None or car.object_class != "car":
                 continue
+            if reach is None:
+                reach = _reach(xyz, members)
+            # a cluster whose every point is beyond the car's corners cannot be inside it: not worth the
+            # share's arithmetic (most pairs, when a revolution has a dozen objects)
+            corner = float(np.hypot(car.size[0] / 2 + PIECE_MARGIN_M, car.size[1] / 2 + PIECE_MARGIN_M))
+            apart = np.hypot(reach[:, 0] - car.center[0], reach[:, 1] - car.center[1]) - reach[:, 2] > corner
             # (its points tell, not its box: a roof seen apart from the side face, completed from the
             # track to a whole car, has its box's centre a car's width off)
             absorbed = [
@@ -231,7 +238,10 @@ class Detector:
                 if (other := boxes[j]) is not None
                 and (
                     _inside(other.center, car, margin_m=0.0)
-                    or _share_inside(xyz[members[j], :2], car, margin_m=PIECE_MARGIN_M) >= PIECE_SHARE
+                    or (
+                        not apart[j]
+                        and _share_inside(xyz[members[j], :2], car, margin_m=PIECE_MARGIN_M) >= PIECE_SHARE
+                    )
                 )
             ]
             if absorbed:
@@ -285,6 +295,17 @@ def _seen_length(xy: np.ndarray, car: ExpectedCar) -> float:
 
 PIECE_MARGIN_M = 0.1
 PIECE_SHARE = 0.9  # of a smaller cluster's points inside a car's box: a piece of that car
+
+
+def _reach(xyz: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
+    """(K, 3): each cluster's centre in the ground plane and its points' largest distance from it."""
+    out = np.empty((len(members), 3))
+    for k, m in enumerate(members):
+        xy = xyz[m, :2]
+        centre = xy.mean(axis=0)
+        out[k, :2] = centre
+        out[k, 2] = float(np.sqrt(((xy - centre) ** 2).sum(axis=1).max()))
+    return out
 
 
 def _share_inside(xy: np.ndarray, box: FittedBox, margin_m: float) -> float:
