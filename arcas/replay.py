@@ -49,6 +49,14 @@ def selected(messages: Iterator[Recorded], keys: list[str] | None) -> Iterator[R
             yield message
 
 
+def channels(path: Path, keys: list[str] | None) -> list[tuple[str, str]]:
+    """The (key, Zenoh encoding) pairs of the bus messages to replay, in the order first met."""
+    seen: dict[tuple[str, str], None] = {}
+    for message in selected(read(path), keys):
+        seen.setdefault((message.key, message.zenoh_encoding))
+    return list(seen)
+
+
 def replay(args: argparse.Namespace, stop: threading.Event, progress: tqdm | None = None) -> dict[str, Any]:
     settings = site_settings(args)
     site = args.site if args.site_given else None
@@ -57,7 +65,21 @@ def replay(args: argparse.Namespace, stop: threading.Event, progress: tqdm | Non
     started = time.monotonic()
     with open_bus(settings, stop) as bus:
         publishers: dict[tuple[str, str], zenoh.Publisher] = {}
+
+        def declare(key: str, encoding: str) -> zenoh.Publisher:
+            publisher = publishers[(key, encoding)] = bus.session.declare_publisher(
+                key,
+                encoding=zenoh.Encoding(encoding),
+                congestion_control=zenoh.CongestionControl.BLOCK,  # a replay loses nothing
+            )
+            return publisher
+
         try:
+            # Every publisher first, then a pause: a new Zenoh publisher drops what it puts until it has
+            # heard which subscribers match (the first 200 batches of a --speed 0 replay went that way).
+            for key, encoding in channels(args.file, args.keys):
+                declare(on_site(key, site), encoding)
+            stop.wait(args.settle)
             while not stop.is_set():
                 result = ReadResult()
                 for message in pace(selected(read(args.file, result), args.keys), args.speed, stop.wait):
@@ -65,12 +87,8 @@ def replay(args: argparse.Namespace, stop: threading.Event, progress: tqdm | Non
                         break
                     key = on_site(message.key, site)
                     publisher = publishers.get((key, message.zenoh_encoding))
-                    if publisher is None:
-                        publisher = publishers[(key, message.zenoh_encoding)] = bus.session.declare_publisher(
-                            key,
-                            encoding=zenoh.Encoding(message.zenoh_encoding),
-                            congestion_control=zenoh.CongestionControl.BLOCK,  # a replay loses nothing
-                        )
+                    if publisher is None:  # a channel the first pass did not reach (a file cut there)
+                        publisher = declare(key, message.zenoh_encoding)
                     publisher.put(message.payload)
                     sent += 1
                     sent_bytes += len(message.payload)
@@ -103,6 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     parser.add_argument(
         "--keys", action="append", metavar="KEYEXPR", help="replay only keys matching this (repeatable)"
+    )
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="seconds between declaring the publishers and the first message (they learn their "
+        "subscribers meanwhile; default 1)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_site_options(parser)
