@@ -91,6 +91,12 @@ def test_a_cloud_is_decimated_evenly_and_keeps_xyz_intensity_ring(n: int, limit:
     assert [f["name"] for f in message["fields"]] == ["x", "y", "z", "intensity", "ring"]
 
 
+def test_a_cloud_topic_names_its_sensor_and_no_other_topic_does() -> None:
+    assert core.sensor_of_cloud_topic(core.cloud_topic("vlp16")) == "vlp16"
+    for topic in ("/arcas/demo/tracks", "/arcas/demo/lidar/vlp16/cloud", "/arcas/scene", "/tf"):
+        assert core.sensor_of_cloud_topic(topic) is None
+
+
 def test_the_headset_frame_hangs_under_the_site_by_the_inverse_of_the_calibration() -> None:
     scene = core.BusScene()
     site_to_headset = RigidTransform.from_yaw(1.1, (3.0, -2.0, 0.4))

@@ -195,7 +195,7 @@ def test_ctrl_c_finishes_the_file_and_kill_9_leaves_it_readable(
                 assert "cut short" in out
 
 
-def _collect(bus, key: str, inbox: Inbox) -> list[tuple[str, bytes]]:
+def _collect(inbox: Inbox) -> list[tuple[str, bytes]]:
     out = []
     while (sample := inbox.get(0.5)) is not None:
         out.append((sample.key, sample.payload))
@@ -243,7 +243,7 @@ def test_an_arcas_up_run_recorded_replays_byte_for_byte_and_its_packets_give_the
         assert replay.returncode == 0, out
         assert json.loads(out.strip().splitlines()[-1])["messages"] == len(recorded)
         time.sleep(1.0)
-        got = _collect(bus, "arcas/copy/**", everything)
+        got = _collect(everything)
         want = [(m.key.replace("arcas/rec/", "arcas/copy/", 1), m.payload) for m in recorded]
         assert got == want
 
@@ -276,7 +276,7 @@ def test_an_arcas_up_run_recorded_replays_byte_for_byte_and_its_packets_give_the
             again[round(c.end_stamp_s, 6)] = c
         ingest.send_signal(signal.SIGTERM)
         ingest.communicate(timeout=20)
-        assert _collect(bus, topics.lidar_packets("vlp16"), packets_inbox) == [
+        assert _collect(packets_inbox) == [
             (topics.lidar_packets("vlp16"), m.payload) for m in recorded if m.key.endswith("/packets")
         ]  # the replayed batches only: the ingest did not publish them again
     originals = [decode(m.payload, PointCloud) for m in recorded if m.key.endswith("/cloud")]

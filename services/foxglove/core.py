@@ -492,6 +492,12 @@ def cloud_topic(sensor_id: str) -> str:
     return f"/arcas/{sensor_id}/cloud"
 
 
+def sensor_of_cloud_topic(topic: str) -> str | None:
+    """The sensor id of a ``cloud_topic``, None for any other topic."""
+    middle = topic.removeprefix("/arcas/").removesuffix("/cloud")
+    return middle if topic == cloud_topic(middle) and "/" not in middle else None
+
+
 def json_topic(key: str) -> str:
     """The JSON channel of a Zenoh key: the key with a leading slash (``/arcas/demo/tracks``)."""
     return "/" + key.lstrip("/")

@@ -38,6 +38,7 @@ from services.foxglove.core import (
     cloud_topic,
     json_schema,
     json_topic,
+    sensor_of_cloud_topic,
 )
 from services.foxglove.settings import FoxgloveSettings
 from shared.bus import RawSample, decode_or_count
@@ -107,8 +108,9 @@ class Channels:
             return self.tf
         if topic == STATS_TOPIC:
             return self.stats
-        if topic.endswith("/cloud") and topic.count("/") == 3:
-            return self.cloud(topic.split("/")[2])
+        sensor_id = sensor_of_cloud_topic(topic)
+        if sensor_id is not None:
+            return self.cloud(sensor_id)
         return self.json_channel(topic, message_cls)
 
 
