@@ -137,6 +137,9 @@ class _Samples:
     final_state: str = "uncalibrated"
     wearer_track_id: int = -1  # the LiDAR track id the wearer has in this run
     ego_track_ids: set[int] = field(default_factory=set)  # every track the core took for the wearer
+    # why the core was not calibrated: the reason of every refusing message (about one per attempt,
+    # each second), by its kind (the text before the first colon)
+    refusals: dict[str, int] = field(default_factory=dict)
 
 
 def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig | None = None) -> _Samples:
@@ -216,6 +219,9 @@ def run_device(sequence: Path, device: str, seed: int, config: CalibrationConfig
                 if out.first_calibrated_s is None:
                     out.first_calibrated_s = t - start
             status = transform.status
+            if transform.failure_reason and transform.status != "calibrated":
+                kind = transform.failure_reason.split(":")[0]
+                out.refusals[kind] = out.refusals.get(kind, 0) + 1
             if transform.quality is not None:
                 current = transform
                 if transform.quality.ego_track_id is not None:
@@ -282,6 +288,14 @@ def _summary(samples: list[_Samples]) -> dict[str, float]:
     }
 
 
+def _merged(counts: list[dict[str, int]]) -> dict[str, int]:
+    merged: dict[str, int] = {}
+    for c in counts:
+        for kind, n in c.items():
+            merged[kind] = merged.get(kind, 0) + n
+    return dict(sorted(merged.items(), key=lambda item: -item[1]))
+
+
 def evaluate_advio(
     folder: Path,
     seed: int = 1,
@@ -308,10 +322,12 @@ def evaluate_advio(
         )
         summary["recalibrations"] = sum(r.recalibrations for r in runs)
         summary["final_state"] = {device: r.final_state for device, r in zip(devices, runs, strict=False)}
+        summary["refusals"] = _merged([r.refusals for r in runs])
         per_sequence[seq.name] = summary
         everything += runs
         if float(summary["oracle_p50_m"]) < FEASIBLE_ORACLE_P50_M:  # type: ignore[arg-type]
             feasible += runs
     total: dict[str, object] = dict(_summary(everything))
+    total["refusals"] = _merged([r.refusals for r in everything])
     total["calibrated_share_feasible"] = _summary(feasible)["calibrated_share"] if feasible else float("nan")
     return {"sequences": per_sequence, "total": total}

@@ -125,6 +125,8 @@ class Alignment:
     inlier_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool), repr=False)
     src: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)  # the paired samples
     dst: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    # the src stream's stamps of the pairs, oldest first (empty when the pairs came without times)
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     @property
     def pairs(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -325,7 +327,7 @@ def align_streams(
         if valid.sum() < limits.min_samples:
             raise AlignmentRefused(NO_OVERLAP, f"{int(valid.sum())} paired samples at offset {offset:+.3f} s")
         result = robust_fit(src_points[valid], values[valid], mode, limits, np.random.default_rng(rng_seed))
-        return dataclasses.replace(result, time_offset_s=offset)
+        return dataclasses.replace(result, time_offset_s=offset, times=src_times[valid])
 
     if not search_offset or limits.max_time_offset_s <= 0 or is_straight(src_points, limits):
         # Along a straight walk a clock offset is indistinguishable from a shift along the line.

@@ -100,6 +100,8 @@ def test_a_drifting_frame_gives_the_errors_it_must(tmp_path: Path) -> None:
     assert np.allclose(once[later], v * np.abs(t[later] - centre), atol=0.02)
     assert np.allclose(oracle[later], v * (advio.ORACLE_WINDOW_S / 2 + 0.05), atol=0.02)
     assert s.first_calibrated_s is None  # a straight walk is refused, whatever the frame does
+    # and counted by reason, about one per attempt a second: a straight walk, or walkers it cannot tell apart
+    assert s.refusals.get("straight_line", 0) + s.refusals.get("ambiguous_ego", 0) >= 60, s.refusals
 
 
 def test_eval_calibration_advio_prints_the_keys_other_tools_read(
@@ -120,7 +122,8 @@ def test_eval_calibration_advio_prints_the_keys_other_tools_read(
     }  # fmt: skip
     assert total_keys <= set(report["total"])
     sequence = report["sequences"]["advio-99"]
-    assert {"first_calibrated_s", "recalibrations", "final_state"} <= set(sequence)
+    assert {"first_calibrated_s", "recalibrations", "final_state", "refusals"} <= set(sequence)
+    assert report["total"]["refusals"] == sequence["refusals"]  # one sequence: its counts are the total
     assert sequence["final_state"] == {"arkit": "calibrated"}
     assert eval_calibration.main(["--advio", str(tmp_path / "none")]) == 2
 

@@ -368,3 +368,88 @@ def test_the_wearer_is_told_apart_by_a_cost_that_drift_does_not_saturate() -> No
     wearer, other = (robust_fit(src, headset, "4dof", limits) for src in (walk, mirrored))
     assert msac_cost(other, limits) < margin * msac_cost(wearer, limits)  # by MSAC: ambiguous
     assert core._identity_cost(other) > margin * core._identity_cost(wearer)  # the wearer
+
+
+def _fit_with_residuals(offsets: np.ndarray, rate_hz: float = 10.0):
+    """An identity fit whose pairs sit ``offsets`` (N,) metres apart along x, at ``rate_hz``, oldest first."""
+    from shared.alignment import Alignment
+
+    n = len(offsets)
+    src = np.c_[np.arange(n) * 0.1, np.sin(np.arange(n) * 0.1), np.full(n, 1.6)]
+    dst = src + np.c_[offsets, np.zeros(n), np.zeros(n)]
+    inliers = np.abs(offsets) < 0.4
+    return Alignment(
+        RigidTransform.identity(), "4dof", 0.01, (1.0, 1.0, 0.0), n, int(inliers.sum()), 20.0,
+        0.0, inliers, src, dst, np.arange(n) / rate_hz,
+    )  # fmt: skip
+
+
+def test_consensus_is_counted_at_twice_the_inlier_threshold_and_an_imprecise_fit_places_nothing() -> None:
+    core = CalibrationCore()
+    cfg = core.config
+    assert cfg.consensus_m > cfg.limits.inlier_threshold_m
+    # 70 % of the pairs 0.6 m off (a drifting frame): outliers of the fit, yet a consensus
+    drifting = _fit_with_residuals(np.r_[np.full(70, 0.6), np.zeros(30)])
+    assert core._refuse(drifting) is None
+    # half the pairs a metre off: no consensus
+    split = _fit_with_residuals(np.r_[np.full(50, 1.0), np.zeros(50)])
+    assert (core._refuse(split) or "").startswith("no_consensus: 50%")
+    # a consensus, but 30 % of the (older) pairs 3 m off: 3 × RMS = 3 × √(0.3 × 9) = 4.93 m > 4 m
+    scattered = _fit_with_residuals(np.r_[np.full(30, 3.0), np.zeros(70)])
+    assert core._uncertainty(scattered) == pytest.approx(3 * np.sqrt(0.3 * 9.0))
+    assert (core._refuse(scattered) or "").startswith("imprecise")
+
+
+def test_the_uncertainty_is_the_fit_s_latest_residual_when_that_is_worse() -> None:
+    """A window fitted to a drifting frame places its newest pairs worst, and those are where the
+    wearer is now: the uncertainty is 3 × the RMS of the last second's pairs when above the whole's."""
+    core = CalibrationCore()
+    late = _fit_with_residuals(np.r_[np.full(110, 0.1), np.full(10, 0.5)])  # the newest 10 pairs 0.5 m off
+    # the last second, both ends in: those 10 and the one before (11.9 - 10.9 s)
+    assert core._uncertainty(late) == pytest.approx(3 * np.sqrt((10 * 0.25 + 0.01) / 11))
+    early = _fit_with_residuals(np.r_[np.full(10, 0.5), np.full(110, 0.1)])  # the same pairs, oldest worst
+    assert core._uncertainty(early) == pytest.approx(3 * np.sqrt((10 * 0.25 + 110 * 0.01) / 120))
+
+
+def test_a_drifting_wearer_is_solved_on_its_own_track_whatever_fits_the_window_better() -> None:
+    """Once the wearer's track is known, a stranger whose stretch fits a drifted window better (here: one
+    who walks exactly the headset's drifted path, 8 m aside) is not taken for it, nor does it block the
+    recalibration on the wearer's own track."""
+    from evaluation.advio import _track
+
+    core = CalibrationCore()
+    circle = lambda t: np.c_[6 * np.cos(0.2 * t), 6 * np.sin(0.2 * t), np.full(len(t), 1.6)]  # noqa: E731
+    drift = lambda t: np.c_[0.25 * np.sin(0.5 * t) * (t > 20), np.zeros((len(t), 2))]  # noqa: E731
+    rng = np.random.default_rng(3)
+
+    def feed(t0: float, t1: float) -> list[FrameTransform]:
+        out: list[FrameTransform] = []
+        for t in np.arange(t0, t1, 0.05):
+            ts = np.array([t])
+            headset = (circle(ts) + drift(ts))[0]
+            out += core.on_pose(_pose("hs", float(t), headset, 0.0))
+            if round(t * 20) % 2 == 0:
+                wearer = circle(ts)[0] + rng.normal(0, 0.03, 3)
+                tracks = [_track(4, wearer)]
+                if t > 20:  # from here on the stranger walks the drifted path
+                    tracks.append(_track(9, headset + np.array([-8.0, 0.0, 0.0])))
+                out += core.on_tracks(
+                    TrackList.model_construct(stamp_s=float(t), frame_id="site", tracks=tracks, sensors=[])
+                )
+        return out
+
+    assert last_calibrated(feed(0.0, 34.0)).quality.ego_track_id == 4  # type: ignore[union-attr]
+    st = core.headsets["hs"]  # the drift flagged now, with a whole solve window of the stranger behind
+    st.status, st.collect_start_s, st.last_attempt_s = "drifting", 34.0 - core.config.solve_window_s, -np.inf
+    out = feed(34.0, 50.0)
+    assert not any("ambiguous_ego" in (m.failure_reason or "") for m in out)
+    again = last_calibrated(out)
+    assert again.quality is not None and again.quality.ego_track_id == 4
+
+
+def test_the_uncertainty_limit_is_a_setting_of_the_service() -> None:
+    from services.calibration.service import core_from
+    from services.calibration.settings import CalibrationSettings
+
+    assert CalibrationSettings().max_uncertainty_m == CalibrationConfig().max_uncertainty_m
+    assert core_from(CalibrationSettings(max_uncertainty_m=2.5)).config.max_uncertainty_m == 2.5

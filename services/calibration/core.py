@@ -67,7 +67,7 @@ class CalibrationConfig:
     max_track_age_s: float = 1.0
     max_headsets: int = 64  # headsets followed at once; a pose from one more is refused
     forget_after_s: float = 600.0  # a headset silent this long leaves the table (its transform stays stored)
-    refine_every_s: float = 3.0
+    refine_every_s: float = 1.0  # a drifting frame moves the right transform by decimetres a second
     refine_pairs: int = 600
     # An AR headset's SLAM frame drifts (real ARKit: metres over a few hundred metres walked), so no one
     # rigid transform fits a long walk: a walk is solved over its latest ``solve_window_s``, and once
@@ -77,7 +77,17 @@ class CalibrationConfig:
     refine_window_s: float = 12.0
     rigid_rmse_m: float = 0.1  # every pair since calibration fits one transform this well: the frame is rigid
     min_inlier_share: float = 0.6  # fewer of the pairs within the inlier threshold: no consensus
-    uncertainty_factor: float = 3.0  # uncertainty_m = this × the RMS residual over every pair
+    uncertainty_factor: float = 3.0  # uncertainty_m = this × the RMS residual (below)
+    # ...over every pair, or over the pairs of the fit's last this many seconds if those are worse: a
+    # drifting frame's window fit places the newest poses, the ones hazards are drawn at, worst
+    uncertainty_recent_s: float = 1.0
+    # A fit has consensus when ``min_inlier_share`` of its pairs are within ``consensus_m``: over a 12 s
+    # window a real AR frame's drift leaves a third of the pairs of the right fit beyond the 0.4 m inlier
+    # threshold (ADVIO), so the share is counted at twice it; the inliers still make the fit
+    consensus_m: float = 0.8
+    # a transform more uncertain than this places nothing (a hazard box a lane's width off, or worse, is
+    # no hazard): the headset is told it is collecting instead
+    max_uncertainty_m: float = 4.0
     min_uncertainty_m: float = 0.05
     # both frames are gravity aligned (a headset's SLAM frame is): a transform tilted more than this is
     # a wrong one, whatever its residual
@@ -406,6 +416,15 @@ class CalibrationCore:
             )
         if not candidates:
             return self._maybe_fail(st, now, "no_ego_track: no track followed the walk")
+        # Drifting, the wearer's track is known from the calibration before: identity is a property of
+        # the whole walk, not of the last seconds the transform is solved over (ADVIO: a distractor's
+        # stretch fitted a drifted window better than the wearer's own track, and the transform went
+        # 50 m off). While that track is still seen, only it is solved on.
+        known = st.quality.ego_track_id if st.status == "drifting" and st.quality is not None else None
+        if any(tid == known for tid, _, _ in candidates):
+            candidates = [c for c in candidates if c[0] == known]
+        else:
+            known = None
         straight = is_straight(points, replace(limits, straight_line_ratio=cfg.ego_turn_ratio))
         # Screen every candidate at zero clock offset, then search the offset for the best two only.
         screened: list[tuple[float, int, np.ndarray, np.ndarray]] = []
@@ -451,16 +470,7 @@ class CalibrationCore:
         if refused is not None:
             return self._maybe_fail(st, now, refused)
         margin = cfg.straight_ego_margin if straight else cfg.ego_margin
-        # Drifting, the wearer's track is known from the calibration before: identity is a property of
-        # the whole walk, not of the last seconds the transform is solved over (ADVIO: a distractor's
-        # stretch fitted a drifted window better than the wearer's own track, and the transform went
-        # 50 m off). While that track is still seen, only it is solved on.
-        known = st.quality.ego_track_id if st.status == "drifting" and st.quality is not None else None
-        if known is not None and known in identity and ego_id != known:
-            return self._maybe_fail(
-                st, now, f"ambiguous_ego: track {ego_id} fits better than the wearer's own {known}"
-            )
-        if known is not None and known == ego_id and not self._places_recent(st, best.transform, ego_id, now):
+        if known is not None and not self._places_recent(st, best, ego_id, now):
             return self._maybe_fail(st, now, "drifting: no transform places the wearer of the last seconds")
         if runner_up is not None and runner_up < margin * best_cost and known is None:
             why = " (a straight walk: turn once)" if straight else ""
@@ -491,12 +501,18 @@ class CalibrationCore:
     def _refuse(self, result: Alignment) -> str | None:
         """Why a fit with an acceptable residual is still wrong, or None: too few inliers, or tilted."""
         cfg = self.config
-        share = result.inliers / max(result.samples, 1)
+        if len(result.src):
+            share = float(np.mean(self._residuals(result) <= cfg.consensus_m))
+        else:
+            share = result.inliers / max(result.samples, 1)
         if share < cfg.min_inlier_share:
-            return f"no_consensus: {share:.0%} of the pairs within {cfg.limits.inlier_threshold_m} m"
+            return f"no_consensus: {share:.0%} of the pairs within {cfg.consensus_m} m"
         tilt = float(np.degrees(np.arccos(np.clip(result.transform.rotation[2, 2], -1.0, 1.0))))
         if tilt > cfg.max_tilt_deg:
             return f"tilted: {tilt:.1f}° between two gravity-aligned frames"
+        uncertainty = self._uncertainty(result)
+        if uncertainty > cfg.max_uncertainty_m:
+            return f"imprecise: uncertainty {uncertainty:.2f} m over {cfg.max_uncertainty_m} m"
         return None
 
     def _identity_cost(self, result: Alignment) -> float:
@@ -504,18 +520,26 @@ class CalibrationCore:
         frame drifts stays within a metre or so where a walker a few metres aside does not."""
         if not len(result.src):
             return result.rmse_m**2
-        residual = np.linalg.norm(result.transform.apply(result.src) - result.dst, axis=1)
-        return float(np.mean(np.minimum(residual, self.config.ego_identity_m) ** 2))
+        return float(np.mean(np.minimum(self._residuals(result), self.config.ego_identity_m) ** 2))
 
     def _uncertainty(self, result: Alignment) -> float:
-        """``uncertainty_factor`` × the RMS residual over every pair of the fit, outliers included."""
+        """``uncertainty_factor`` × the RMS residual over every pair of the fit, outliers included, or
+        over its pairs of the last ``uncertainty_recent_s`` if that is larger."""
         cfg = self.config
-        if len(result.src):
-            residual = np.linalg.norm(result.transform.apply(result.src) - result.dst, axis=1)
-            rms = float(np.sqrt(np.mean(residual**2)))
-        else:
-            rms = result.rmse_m
+        rms = self._rms(result)
+        if len(result.src) and len(result.times) == len(result.src):
+            recent = self._residuals(result)[result.times >= result.times[-1] - cfg.uncertainty_recent_s]
+            rms = max(rms, float(np.sqrt(np.mean(recent**2))))
         return max(cfg.min_uncertainty_m, cfg.uncertainty_factor * rms)
+
+    @staticmethod
+    def _residuals(result: Alignment) -> np.ndarray:
+        """Every pair's distance after the fit, outliers included."""
+        return np.asarray(np.linalg.norm(result.transform.apply(result.src) - result.dst, axis=1))
+
+    def _rms(self, result: Alignment) -> float:
+        """The RMS residual over every pair of the fit (the inliers' RMSE when it kept no pairs)."""
+        return float(np.sqrt(np.mean(self._residuals(result) ** 2))) if len(result.src) else result.rmse_m
 
     def _maybe_fail(self, st: HeadsetCalibration, now: float, reason: str) -> list[FrameTransform]:
         start = st.collect_start_s if st.collect_start_s is not None else now
@@ -676,26 +700,27 @@ class CalibrationCore:
         if result is None or result.rmse_m > cfg.max_rmse_m or self._refuse(result) is not None:
             return []
         assert history is not None and ego is not None
-        if not self._places_recent(st, result.transform, ego, now):
+        if not self._places_recent(st, result, ego, now):
             return []
         st.residuals.clear()
         st.pairs = deque(result.pairs, maxlen=self.config.refine_pairs)
         return self._take(st, result, now, "drift_refits")
 
-    def _places_recent(
-        self, st: HeadsetCalibration, transform: RigidTransform, track_id: int, now: float
-    ) -> bool:
+    def _places_recent(self, st: HeadsetCalibration, result: Alignment, track_id: int, now: float) -> bool:
         """Whether ``transform`` puts the headset of the last ``drift_hold_s`` within ``drift_threshold_m``
         (median) of ``track_id``: what a fit must do to end a drift, not only fit the window before it."""
         cfg = self.config
         history = self.track_history.get(track_id, ())
-        to_site = transform.inverse()
+        to_site = result.transform.inverse()
         recent = [
             float(np.linalg.norm(to_site.apply(h) - p))
             for t, p in history
             if t >= now - cfg.drift_hold_s and (h := self._headset_at(st, t + st.time_offset_s)) is not None
         ]
-        return bool(recent) and float(np.median(recent)) <= cfg.drift_threshold_m
+        # a drifting frame's fit is never better than its RMS over the window (ADVIO: 0.3-0.9 m): the wearer
+        # of the last seconds placed as well as the window is the fit of a frame that stopped drifting
+        gate = max(cfg.drift_threshold_m, self._rms(result))
+        return bool(recent) and float(np.median(recent)) <= gate
 
     def _windowed_fit(
         self, st: HeadsetCalibration, history: deque[tuple[float, np.ndarray]], now: float

@@ -24,6 +24,7 @@ def core_from(settings: CalibrationSettings) -> CalibrationCore:
         mode=settings.mode,
         min_walk_s=settings.min_walk_s,
         max_rmse_m=settings.max_rmse_m,
+        max_uncertainty_m=settings.max_uncertainty_m,
         drift_threshold_m=settings.drift_threshold_m,
         limits=dataclasses.replace(CalibrationConfig().limits, min_path_m=settings.min_path_m),
         max_headsets=settings.max_headsets,

@@ -29,6 +29,11 @@ class CalibrationSettings(ServiceSettings):
         gt=0,
         description="a fit with a larger residual (over its inliers) is refused",
     )
+    max_uncertainty_m: float = Field(
+        default=CalibrationConfig().max_uncertainty_m,
+        gt=0,
+        description="a transform with a larger reported uncertainty places no hazard (the headset collects)",
+    )
     drift_threshold_m: float = Field(
         default=0.35, gt=0, description="residual that flags drift and recalibrates"
     )

@@ -44,8 +44,9 @@ class TransformQuality(BaseModel):
     uncertainty_m: float | None = Field(
         default=None,
         ge=0.0,
-        description="how far off the wearer's placement may be with this transform (about 95 %): twice the "
-        "RMS residual over every pair of the fit's window, outliers included",
+        description="how far off the wearer's placement may be with this transform (about 90 % of the time "
+        "on real AR tracking): 3 × the RMS residual over every pair of the fit, outliers included, or over "
+        "its last second's pairs when those are worse; calibration refuses a transform above 4 m",
     )
     samples: int = Field(ge=0)
     path_length_m: float = Field(ge=0.0)
