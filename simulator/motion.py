@@ -125,7 +125,7 @@ def agents_of(scene: Scene, seed: int) -> list[AgentMotion]:
     if scene.recorded is not None:
         from simulator.recorded import schedule
 
-        motions += schedule(scene.recorded, seed, np.asarray(scene.sensors[0].position_m[:2]))
+        motions += schedule(scene.recorded, seed, np.asarray(scene.sensors[0].position_m[:2]), scene.static)
     return motions
 
 

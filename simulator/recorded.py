@@ -30,6 +30,7 @@ from __future__ import annotations
 import functools
 import re
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +38,7 @@ import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
 from shared.errors import DataFileError
-from simulator.scene import Agent, Distribution, Ground, RecordedAgents
+from simulator.scene import Agent, Distribution, Ground, Pole, RecordedAgents, StaticBox
 
 LEAD_S = 2.0
 HEADING_MIN_SPEED_MPS = 0.2
@@ -47,6 +48,10 @@ ABSENT_AT = np.array([0.0, 0.0, -1000.0])  # where an agent is while it is not i
 VRU_KINDS = {"cyclists": "cyclist", "pedestrians": "pedestrian"}
 VRU_SUBSETS = ("moving", "starting", "stopping", "waiting")
 MIN_SAMPLES = 5
+# a placed recording keeps this far from every static object (a person's half-width and a little): a
+# road user does not walk through a parked car, and one inside it is no test of a detector
+KEEP_OUT_M = 0.6
+PLACEMENT_TRIES = 50
 
 
 @dataclass(frozen=True)
@@ -270,12 +275,39 @@ def half_of(recording: Recording) -> str:
     return "ab"[zlib.crc32(recording.source.encode()) % 2]
 
 
-def schedule(spec: RecordedAgents, seed: int, sensor_xy: np.ndarray) -> list[RecordedTrajectory]:
+def clearance_m(points: np.ndarray, static: Sequence[StaticBox | Pole]) -> np.ndarray:
+    """Each ground point's (N, 2) distance to the nearest static object's footprint (0 inside one)."""
+    out = np.full(len(points), np.inf)
+    for obj in static:
+        if isinstance(obj, Pole):
+            d = np.linalg.norm(points - np.asarray(obj.position_m), axis=1) - obj.radius_m
+        else:
+            yaw = np.radians(obj.yaw_deg)
+            c, s = np.cos(yaw), np.sin(yaw)
+            local = (points - np.asarray(obj.center_m[:2])) @ np.array([[c, -s], [s, c]])
+            outside = np.maximum(np.abs(local) - np.asarray(obj.size_m[:2]) / 2, 0.0)
+            d = np.linalg.norm(outside, axis=1)
+        out = np.minimum(out, np.maximum(d, 0.0))
+    return out
+
+
+def _clear(placed: RecordedTrajectory, static: Sequence[StaticBox | Pole]) -> bool:
+    """Whether the placed path, lead-in and lead-out included, keeps ``KEEP_OUT_M`` from every object."""
+    if not static:
+        return True
+    t = np.arange(placed.start_s - LEAD_S, placed.start_s + placed.path.duration_s + LEAD_S, 0.2)
+    return bool(np.all(clearance_m(placed._planar(t)[0], static) >= KEEP_OUT_M))
+
+
+def schedule(
+    spec: RecordedAgents, seed: int, sensor_xy: np.ndarray, static: Sequence[StaticBox | Pole] = ()
+) -> list[RecordedTrajectory]:
     """``spec.concurrent`` slots over ``spec.horizon_s``: each slot replays recordings one after another
     (the next one's lead-in starts as the last one's lead-out ends), the first from ``first_at_s``.
     Each (kind, subset) is drawn as often as another, then a recording within it; its midpoint is
-    placed in the ring round the sensor at a random bearing, turned by a random angle. Deterministic
-    per seed."""
+    placed in the ring round the sensor at a random bearing, turned by a random angle, drawn again
+    until the path keeps clear of the ``static`` objects (``PLACEMENT_TRIES``; a recording that fits
+    nowhere is left out). Deterministic per seed."""
     pool = [
         r
         for r in load_folder(spec.path()).recordings
@@ -299,16 +331,19 @@ def schedule(spec: RecordedAgents, seed: int, sensor_xy: np.ndarray) -> list[Rec
         while t < spec.horizon_s:
             group = groups[int(rng.integers(len(groups)))]  # each manoeuvre as often, whatever its count
             recording = group[int(rng.integers(len(group)))]
-            bearing = float(rng.uniform(-np.pi, np.pi))
-            radius = float(np.sqrt(rng.uniform(inner**2, outer**2)))  # uniform over the ring's area
-            anchor = sensor_xy + radius * np.array([np.cos(bearing), np.sin(bearing)])
-            placed = place(
-                recording,
-                f"rec-{slot:02d}-{len(out):04d}",
-                t + LEAD_S,
-                anchor,
-                float(rng.uniform(-np.pi, np.pi)),
-            )
-            out.append(placed)
+            for _ in range(PLACEMENT_TRIES):
+                bearing = float(rng.uniform(-np.pi, np.pi))
+                radius = float(np.sqrt(rng.uniform(inner**2, outer**2)))  # uniform over the ring's area
+                anchor = sensor_xy + radius * np.array([np.cos(bearing), np.sin(bearing)])
+                placed = place(
+                    recording,
+                    f"rec-{slot:02d}-{len(out):04d}",
+                    t + LEAD_S,
+                    anchor,
+                    float(rng.uniform(-np.pi, np.pi)),
+                )
+                if _clear(placed, static):
+                    out.append(placed)
+                    break
             t = placed.start_s + recording.duration_s + LEAD_S
     return out

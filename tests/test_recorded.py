@@ -17,14 +17,16 @@ from simulator.motion import agents_of
 from simulator.recorded import (
     ABSENT_AT,
     BODY_CUTOFF_HZ,
+    KEEP_OUT_M,
     LEAD_S,
     Recording,
     SmoothPath,
+    clearance_m,
     load_folder,
     place,
     schedule,
 )
-from simulator.scene import DEFAULT_TRAJECTORIES, Ground, RecordedAgents, load_scene
+from simulator.scene import DEFAULT_TRAJECTORIES, Ground, Pole, RecordedAgents, StaticBox, load_scene
 from tests.conftest import REPO
 
 SHARED = DEFAULT_TRAJECTORIES
@@ -130,6 +132,28 @@ def test_the_schedule_is_deterministic_and_keeps_its_slots_full() -> None:
     halves = {x.recording.source for x in schedule(spec.model_copy(update={"split": "a"}), 5, np.zeros(2))}
     others = {x.recording.source for x in schedule(spec.model_copy(update={"split": "b"}), 5, np.zeros(2))}
     assert halves and others and not halves & others
+
+
+def test_clearance_to_a_turned_box_and_a_pole_is_the_distance_to_their_footprints() -> None:
+    car = StaticBox(center_m=(10.0, 0.0, 0.75), size_m=(4.0, 2.0, 1.5), yaw_deg=90.0)  # x 9..11, y -2..2
+    pole = Pole(position_m=(-5.0, 0.0), radius_m=0.2)
+    points = np.array([[10.0, 1.9], [11.0, 3.0], [13.0, 6.0], [-5.0, 3.0], [0.0, 0.0]])
+    # inside; 1 m past the end (11, 2); (2, 4) off that corner; 3 m from the pole's axis; nearer the pole
+    expected = [0.0, 1.0, np.hypot(2.0, 4.0), 2.8, 4.8]
+    assert np.allclose(clearance_m(points, [car, pole]), expected)
+
+
+def test_recorded_road_users_are_placed_clear_of_parked_cars_and_poles() -> None:
+    """A recording dropped at random once put a waiting cyclist inside the parked car of ``real_motion``
+    (seed 1: 43 revolutions "missed" that no detector could find). Every placed path, lead-in and lead-out
+    included, now keeps its distance from every static object."""
+    scene = load_scene("real_motion")
+    for seed in (1, 2, 3):
+        placed = [m for m in agents_of(scene, seed) if hasattr(m, "recording")]
+        assert len(placed) >= scene.recorded.concurrent  # type: ignore[union-attr]
+        for m in placed:
+            t = np.arange(m.start_s - LEAD_S, m.start_s + m.path.duration_s + LEAD_S, 0.1)
+            assert clearance_m(m._planar(t)[0], scene.static).min() >= KEEP_OUT_M - 0.05
 
 
 def test_only_agents_in_the_scene_return_points_and_hits_keep_the_scenes_numbers() -> None:
