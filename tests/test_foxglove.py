@@ -286,7 +286,9 @@ def test_the_service_serves_the_scene_tf_stats_and_every_message_as_json(process
             viewer.pump(0.5)
             got = viewer.received
             assert wanted <= set(got), sorted(got)
-            last_scene = got["/arcas/scene"][-1][1]
+            # the last whole scene (a track list's: it deletes what came before; an update on a pose or
+            # hazards alone adds to it and may come last)
+            last_scene = [m for _, m in got["/arcas/scene"] if m.get("deletions")][-1]
             assert {e["id"] for e in last_scene["entities"]} >= {"track/1", "track/2", "headset/w1"}
             assert [t["track_id"] for t in got["/arcas/fx/tracks"][-1][1]["tracks"]] == [1, 2]
             assert got["/arcas/stats"][-1][1]["tracks"] == 2
