@@ -14,6 +14,7 @@ transform raises ``AlignmentRefused`` with a stable reason instead of returning 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -183,13 +184,16 @@ def path_length(points: np.ndarray, step_m: float = 0.25) -> float:
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return 0.0
+    # a greedy walk from each kept point, so a loop; over Python floats it is ~10x faster than numpy's
+    # per-element arithmetic (calibration measures every walk and candidate track each second)
+    rows = points.tolist()
     total = 0.0
-    last = points[0]
-    for p in points[1:]:
-        d = float(np.linalg.norm(p - last))
+    last = rows[0]
+    for row in rows[1:]:
+        d = math.dist(row, last)
         if d >= step_m:
             total += d
-            last = p
+            last = row
     return total
 
 

@@ -150,3 +150,24 @@ def test_limits_are_configurable() -> None:
     truth = RigidTransform.from_yaw(0.1, [0, 0, 0])
     with pytest.raises(AlignmentRefused):
         robust_fit(points, truth.apply(points), "4dof", AlignmentLimits(min_samples=50))
+
+
+def test_path_length_counts_only_moves_of_a_step_from_the_last_kept_point() -> None:
+    from shared.alignment import path_length
+
+    # closed cases: a straight 10 m walk sampled every 0.1 m counts 0.3 m moves (0.25 m step: every third
+    # sample kept, the last 0.1 m left over); a walker jittering in place counts nothing
+    line = np.c_[np.linspace(0.0, 10.0, 101), np.zeros(101), np.zeros(101)]
+    assert path_length(line) == pytest.approx(9.9)
+    jitter = np.random.default_rng(2).normal(0.0, 0.03, (200, 3))
+    assert path_length(jitter) == 0.0
+    # and on random walks, the greedy rule as written out step by step
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        walk = np.cumsum(rng.normal(0.0, 0.15, (rng.integers(2, 300), 3)), axis=0)
+        total, last = 0.0, walk[0]
+        for p in walk[1:]:
+            if (d := float(np.linalg.norm(p - last))) >= 0.25:
+                total, last = total + d, p
+        assert path_length(walk) == pytest.approx(total, rel=1e-12)
+    assert path_length(np.zeros((0, 3))) == 0.0
