@@ -453,3 +453,32 @@ def test_the_uncertainty_limit_is_a_setting_of_the_service() -> None:
 
     assert CalibrationSettings().max_uncertainty_m == CalibrationConfig().max_uncertainty_m
     assert core_from(CalibrationSettings(max_uncertainty_m=2.5)).config.max_uncertainty_m == 2.5
+
+
+def test_a_slam_scale_failure_is_flagged_within_10_s_and_not_trusted_after() -> None:
+    """ARKit's scale failure (ADVIO 20-21, held out: a quarter off): from t0 the headset's walk shrinks to
+    3/4 about where it was. No rigid transform fits that for long: drift is flagged within 10 s, and no
+    transform is trusted for the rest of the walk once the window is mostly scaled."""
+    from evaluation.advio import _track
+
+    core = CalibrationCore()
+    site_from_slam = RigidTransform.from_yaw(0.8, [3.0, -2.0, 0.0])
+    walk = lambda t: np.c_[6 * np.cos(0.2 * t) + 0.05 * t, 6 * np.sin(0.2 * t), np.full(len(t), 1.6)]  # noqa: E731
+    t0, p0 = 25.0, walk(np.array([25.0]))[0]
+    rng = np.random.default_rng(1)
+    out: list[tuple[float, FrameTransform]] = []
+    for t in np.arange(0.0, 90.0, 0.05):
+        t = float(t)
+        true = walk(np.array([t]))[0]
+        seen = p0 + 0.75 * (true - p0) if t > t0 else true
+        out += [
+            (t, m) for m in core.on_pose(_pose("hs", t, site_from_slam.inverse().apply(seen[None])[0], 0.0))
+        ]
+        if round(t * 20) % 2 == 0:
+            tracks = [_track(4, true + rng.normal(0, 0.03, 3))]
+            listed = TrackList.model_construct(stamp_s=t, frame_id="site", tracks=tracks, sensors=[])
+            out += [(t, m) for m in core.on_tracks(listed)]
+    assert any(m.status == "calibrated" for t, m in out if t < t0)
+    flagged = min(t for t, m in out if t > t0 and m.status == "drifting")
+    assert flagged - t0 <= 10.0
+    assert not any(m.status == "calibrated" for t, m in out if t > t0 + 15.0)
