@@ -499,7 +499,8 @@ class CalibrationCore:
         return [message]
 
     def _refuse(self, result: Alignment) -> str | None:
-        """Why a fit with an acceptable residual is still wrong, or None: too few inliers, or tilted."""
+        """Why a fit with an acceptable residual is still wrong, or None: no consensus, tilted, or too
+        uncertain to place anything."""
         cfg = self.config
         if len(result.src):
             share = float(np.mean(self._residuals(result) <= cfg.consensus_m))
@@ -526,9 +527,12 @@ class CalibrationCore:
         """``uncertainty_factor`` × the RMS residual over every pair of the fit, outliers included, or
         over its pairs of the last ``uncertainty_recent_s`` if that is larger."""
         cfg = self.config
-        rms = self._rms(result)
-        if len(result.src) and len(result.times) == len(result.src):
-            recent = self._residuals(result)[result.times >= result.times[-1] - cfg.uncertainty_recent_s]
+        if not len(result.src):
+            return max(cfg.min_uncertainty_m, cfg.uncertainty_factor * result.rmse_m)
+        residual = self._residuals(result)
+        rms = float(np.sqrt(np.mean(residual**2)))
+        if len(result.times) == len(residual):
+            recent = residual[result.times >= result.times[-1] - cfg.uncertainty_recent_s]
             rms = max(rms, float(np.sqrt(np.mean(recent**2))))
         return max(cfg.min_uncertainty_m, cfg.uncertainty_factor * rms)
 
@@ -707,8 +711,9 @@ class CalibrationCore:
         return self._take(st, result, now, "drift_refits")
 
     def _places_recent(self, st: HeadsetCalibration, result: Alignment, track_id: int, now: float) -> bool:
-        """Whether ``transform`` puts the headset of the last ``drift_hold_s`` within ``drift_threshold_m``
-        (median) of ``track_id``: what a fit must do to end a drift, not only fit the window before it."""
+        """Whether the fit puts the headset of the last ``drift_hold_s`` within ``drift_threshold_m``, or
+        its own RMS if larger (median), of ``track_id``: what a fit must do to end a drift, not only fit
+        the window before it."""
         cfg = self.config
         history = self.track_history.get(track_id, ())
         to_site = result.transform.inverse()
