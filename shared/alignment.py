@@ -14,6 +14,7 @@ transform raises ``AlignmentRefused`` with a stable reason instead of returning 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -236,25 +237,43 @@ def is_straight(points: np.ndarray, limits: AlignmentLimits) -> bool:
     return bool(spread[1] < limits.straight_line_ratio * spread[0])
 
 
+def _draw_minimal_sets(rng: np.random.Generator, n: int, k: int, iterations: int) -> np.ndarray:
+    return np.array([rng.choice(n, size=k, replace=False) for _ in range(iterations)])
+
+
+@functools.lru_cache(maxsize=2048)
+def _minimal_sets(n: int, k: int, iterations: int, seed: int) -> np.ndarray:
+    """The minimal sets a generator seeded ``seed`` draws for ``n`` samples, drawn once: calibration
+    fits the same sizes with the same seed many times a second (each clock offset tried, each track)."""
+    picks = _draw_minimal_sets(np.random.default_rng(seed), n, k, iterations)
+    picks.flags.writeable = False
+    return picks
+
+
 def robust_fit(
     src: np.ndarray,
     dst: np.ndarray,
     mode: ModeChoice = "auto",
     limits: AlignmentLimits | None = None,
-    rng: np.random.Generator | None = None,
+    rng: np.random.Generator | int | None = None,
 ) -> Alignment:
-    """RANSAC over minimal sets, then least squares on the inliers until they stop changing."""
+    """RANSAC over minimal sets, then least squares on the inliers until they stop changing. ``rng``: a
+    generator, or the seed of one (None: 0); with a seed the minimal sets are drawn once per size."""
     limits = limits or AlignmentLimits()
     src = np.asarray(src, dtype=np.float64)
     dst = np.asarray(dst, dtype=np.float64)
     chosen = choose_mode(dst, limits, mode)
     length = check_geometry(dst, chosen, limits)
     check_geometry(src, chosen, limits)
-    rng = rng or np.random.default_rng(0)
+
     n = len(src)
     thr2 = limits.inlier_threshold_m**2
     k = 3 if chosen == "6dof" else 2
-    picks = np.array([rng.choice(n, size=k, replace=False) for _ in range(limits.ransac_iterations)])
+    picks = (
+        _minimal_sets(n, k, limits.ransac_iterations, 0 if rng is None else rng)
+        if rng is None or isinstance(rng, int)
+        else _draw_minimal_sets(rng, n, k, limits.ransac_iterations)
+    )
     rot, t, _ = _batched_fit(src[picks], dst[picks], np.ones(picks.shape), chosen)
     pred = np.einsum("bij,nj->bni", rot, src) + t[:, None, :]
     r2 = ((pred - dst[None]) ** 2).sum(axis=2)
@@ -330,7 +349,7 @@ def align_streams(
         values, valid = interpolate(dst_times, dst_points, src_times + offset, limits.max_pair_gap_s)
         if valid.sum() < limits.min_samples:
             raise AlignmentRefused(NO_OVERLAP, f"{int(valid.sum())} paired samples at offset {offset:+.3f} s")
-        result = robust_fit(src_points[valid], values[valid], mode, limits, np.random.default_rng(rng_seed))
+        result = robust_fit(src_points[valid], values[valid], mode, limits, rng_seed)
         return dataclasses.replace(result, time_offset_s=offset, times=src_times[valid])
 
     if not search_offset or limits.max_time_offset_s <= 0 or is_straight(src_points, limits):

@@ -171,3 +171,23 @@ def test_path_length_counts_only_moves_of_a_step_from_the_last_kept_point() -> N
                 total, last = total + d, p
         assert path_length(walk) == pytest.approx(total, rel=1e-12)
     assert path_length(np.zeros((0, 3))) == 0.0
+
+
+def test_a_seeded_fit_draws_the_same_minimal_sets_as_a_generator_of_that_seed() -> None:
+    """Seeded fits reuse their minimal sets (drawn once per size): the same fit as a fresh generator's."""
+    from shared.alignment import RigidTransform, robust_fit
+
+    rng = np.random.default_rng(11)
+    src = rng.uniform(-5.0, 5.0, (80, 3))
+    dst = RigidTransform.from_yaw(0.4, [1.0, 2.0, 0.0]).apply(src) + rng.normal(0.0, 0.05, src.shape)
+    dst[::7] += 3.0  # outliers, so that the draws matter
+    for seed in (0, 3):
+        cached = [robust_fit(src, dst, "4dof", None, seed) for _ in range(2)]
+        fresh = robust_fit(src, dst, "4dof", None, np.random.default_rng(seed))
+        for got in cached:
+            assert np.array_equal(got.transform.rotation, fresh.transform.rotation)
+            assert np.array_equal(got.inlier_mask, fresh.inlier_mask)
+    default = robust_fit(src, dst, "4dof")  # no rng: seed 0
+    assert np.array_equal(
+        default.inlier_mask, robust_fit(src, dst, "4dof", None, np.random.default_rng(0)).inlier_mask
+    )
