@@ -265,15 +265,14 @@ def robust_fit(
     chosen = choose_mode(dst, limits, mode)
     length = check_geometry(dst, chosen, limits)
     check_geometry(src, chosen, limits)
-
     n = len(src)
     thr2 = limits.inlier_threshold_m**2
     k = 3 if chosen == "6dof" else 2
-    picks = (
-        _minimal_sets(n, k, limits.ransac_iterations, 0 if rng is None else rng)
-        if rng is None or isinstance(rng, int)
-        else _draw_minimal_sets(rng, n, k, limits.ransac_iterations)
-    )
+    rng = 0 if rng is None else rng
+    if isinstance(rng, int):
+        picks = _minimal_sets(n, k, limits.ransac_iterations, rng)
+    else:
+        picks = _draw_minimal_sets(rng, n, k, limits.ransac_iterations)
     rot, t, _ = _batched_fit(src[picks], dst[picks], np.ones(picks.shape), chosen)
     pred = np.einsum("bij,nj->bni", rot, src) + t[:, None, :]
     r2 = ((pred - dst[None]) ** 2).sum(axis=2)
