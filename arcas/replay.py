@@ -58,7 +58,9 @@ def channels(path: Path, keys: list[str] | None) -> list[tuple[str, str]]:
 
 
 def replay(args: argparse.Namespace, stop: threading.Event, progress: tqdm | None = None) -> dict[str, Any]:
-    settings = site_settings(args)
+    # Copies, not shared memory: a replay exits when it is done, and the messages still in flight from
+    # its shared memory then would be lost (a --speed 0 replay lost its last ~400 batches that way).
+    settings = site_settings(args, shared_memory=False)
     site = args.site if args.site_given else None
     loops, sent, sent_bytes = 0, 0, 0
     result = ReadResult()

@@ -195,6 +195,41 @@ def test_ctrl_c_finishes_the_file_and_kill_9_leaves_it_readable(
                 assert "cut short" in out
 
 
+def test_a_replay_that_exits_at_once_reaches_a_slow_subscriber_whole(
+    processes: Processes, router_endpoint: str, tmp_path: Path
+) -> None:
+    # 600 batch-sized messages (40 KB: over Zenoh's shared-memory threshold) replayed as fast as possible
+    # to a subscriber that takes 2 ms each: the replay is gone long before the last is read. Sent from
+    # shared memory, the ~400 still in flight when it exited were lost.
+    n, t0 = 600, 1_800_000_000_000_000_000
+    samples = [
+        Recorded(
+            "arcas/src/lidar/s1/packets", k.to_bytes(4, "little") + bytes(40_000), "zenoh/bytes", t0 + k, t0
+        )
+        for k in range(n)
+    ]
+    path = tmp_path / "burst.mcap"
+    write(path, samples)
+    seen: list[int] = []
+
+    def slowly(sample) -> None:
+        time.sleep(0.002)
+        seen.append(int.from_bytes(sample.payload.to_bytes()[:4], "little"))
+
+    with open_bus(BusSettings(site="burst", connect=[router_endpoint])) as bus:
+        subscriber = bus.session.declare_subscriber("arcas/burst/lidar/s1/packets", slowly)
+        time.sleep(0.5)
+        replay = processes.python(
+            "-m", "arcas", "replay", str(path), "--speed", "0", "--connect", router_endpoint,
+            "--site", "burst",
+        )  # fmt: skip
+        out, _ = replay.communicate(timeout=60)
+        assert replay.returncode == 0, out
+        assert wait_until(lambda: len(seen) >= n, 20.0), f"{n - len(seen)} of {n} never arrived"
+        subscriber.undeclare()
+    assert seen == list(range(n))
+
+
 def _collect(inbox: Inbox) -> list[tuple[str, bytes]]:
     out = []
     while (sample := inbox.get(0.5)) is not None:

@@ -105,6 +105,9 @@ def test_zenoh_config_carries_reconnect_settings(tmp_path: Path) -> None:
     assert '"period_max_ms":1000' in conf.get_json("connect/retry").replace(" ", "")
     assert conf.get_json("transport/unicast/max_links") == "2"  # from the JSON5 file
     assert conf.get_json("scouting/multicast/enabled") == "false"
+    assert conf.get_json("transport/shared_memory/enabled") == "true"  # left as Zenoh has it
+    off = s.bus.model_copy(update={"shared_memory": False})
+    assert zenoh_config(off).get_json("transport/shared_memory/enabled") == "false"
 
 
 def test_broken_zenoh_config_file_is_a_config_error(tmp_path: Path) -> None:

@@ -40,6 +40,12 @@ class BusSettings(BaseModel):
         default=-1, description="how long to wait for the first connection; -1 waits forever"
     )
     exit_on_connect_failure: bool = Field(default=False)
+    shared_memory: bool = Field(
+        default=True,
+        description="hand large payloads to processes on this host through shared memory (Zenoh's "
+        "transport optimisation). A process that publishes and then exits must turn it off: what is still "
+        "in flight from its shared memory when it exits is lost to the subscribers that had not read it",
+    )
     retry: RetrySettings = Field(default_factory=RetrySettings)
     tls_ca: Path | None = Field(
         default=None, description="site CA (PEM): the peer's certificate must be signed by it"
@@ -101,6 +107,8 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         "mode": settings.mode,
         "scouting/multicast/enabled": settings.multicast_scouting,
     }
+    if not settings.shared_memory:
+        values["transport/shared_memory/enabled"] = False
     if settings.connect:
         values["connect/endpoints"] = settings.connect
     if settings.listen:
