@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from arcas.progress import bar
 from shared.errors import ConfigError, DataFileError
 from simulator.scene import load_scene
+from simulator.shapes import SHAPES
 
 Evaluate = Callable[..., dict[str, object]]  # (scene, seeds, duration, **options)
 
@@ -49,10 +50,18 @@ def run_evaluation(
         choices=("all", "a", "b"),
         help="replay only one half of the recordings (split by file), e.g. tune on a and report on b",
     )
+    parser.add_argument(
+        "--shapes",
+        choices=SHAPES,
+        help="road users as articulated bodies, riders and cars, or as plain boxes (default: the scene's, "
+        "articulated in every shipped scene)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
         scene = load_scene(args.scene)
+        if args.shapes is not None:
+            scene = scene.model_copy(update={"shapes": args.shapes})
         recorded = {
             k: v
             for k, v in (("folder", args.trajectories), ("split", args.trajectory_split))

@@ -19,6 +19,10 @@ from shared.velodyne.encode import encode_packet
 from simulator.motion import AgentMotion
 from simulator.raycast import GROUND, cast
 from simulator.scene import SURFACE_REFLECTIVITY, Pole, Scene, SensorSpec, StaticBox
+from simulator.shapes import BOX, MAX_PARTS, PART_COLUMNS
+
+MIXED_EDGE_M = 0.3  # two surfaces this far apart in depth make an edge a beam can straddle
+PACKETS_PER_POSE = 8  # a shape's gait is posed once per 8 packets (10.6 ms of a VLP-16: 1/100 of a stride)
 
 RETURN_MODE_BYTE = {
     "strongest": ReturnModeByte.STRONGEST,
@@ -59,6 +63,7 @@ class SimulatedLidar:
         self.deg_per_s = sensor.rpm * 6.0
         self._offsets = self.model.firing_offsets_s(self.dual)  # (12, 32)
         self._offsets32 = self._offsets.astype(np.float32)
+        self._order_key = self._offsets  # (12, 32) firing times within a packet: a laser's firing order
         yaw = np.deg2rad(sensor.yaw_deg)
         self._rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1.0]])
         self._pos = np.asarray(sensor.position_m, np.float64)
@@ -73,7 +78,12 @@ class SimulatedLidar:
             [[a.agent.size[0] / 2, a.agent.size[1] / 2, a.agent.size[2] / 2] for a in trajectories],
             np.float64,
         ).reshape(-1, 3)
-        self._agent_refl = np.array([a.agent.reflectivity for a in trajectories], np.float64)
+        self._agent_refl = np.array(
+            [a.body.reflectivity if a.body is not None else a.agent.reflectivity for a in trajectories],
+            np.float64,
+        )
+        self._shaped = any(a.body is not None for a in trajectories)
+        self._still_parts: dict[int, np.ndarray] = {}  # cars: one pose for the whole drive
 
     def _static_geometry(self) -> None:
         boxes = [s for s in self.scene.static if isinstance(s, StaticBox)]
@@ -151,10 +161,13 @@ class SimulatedLidar:
             centre, _, heading = self.trajectories[k].state(block_times - self.epoch_s, self.scene.ground)
             agent_pose[:, j, :3], agent_pose[:, j, 3] = centre, heading
         ray_block = np.repeat(np.arange(count * 12, dtype=np.int32), 32)
+        ray_group = ray_block // (12 * PACKETS_PER_POSE)
+        parts = self._posed_parts(here, times[::PACKETS_PER_POSE])
 
         n = count * 12 * 32
         true_range = np.zeros(n)
         hit = np.zeros(n, np.int32)
+        part_refl = np.zeros(n)
         cast(
             origins_site.reshape(n, 3),
             dirs_site.reshape(n, 3),
@@ -164,35 +177,49 @@ class SimulatedLidar:
             self._cylinders,
             agent_pose,
             self._agent_half[here].reshape(-1, 3),
+            ray_group,
+            parts,
             float(self.spec.max_range_m),
             true_range,
             hit,
+            part_refl,
         )
         if here and len(here) < len(self.trajectories):  # back to the scene's agent numbers
             hit = np.where(hit >= 0, np.asarray(here, np.int32)[np.clip(hit, 0, None)], hit)
 
+        # what each return's surface reflects: a shape's part, else the agent's, ground's or object's
+        refl = np.where(
+            part_refl >= 0,
+            part_refl,
+            np.where(
+                hit >= 0,
+                self._agent_refl[np.clip(hit, 0, None)] if len(self._agent_refl) else 0.0,
+                np.where(hit == GROUND, self._ground_refl, self._static_refl[np.clip(-3 - hit, 0, None)]),
+            ),
+        )
+        hit = np.where((hit >= 0) & (part_refl == 0.0), -1, hit)  # a window: the beam ends, no return
+        true_range = np.where(hit == -1, 0.0, true_range)
+        true_range = self._mixed_pixels(true_range, hit, count)
         measured = (
             true_range + self.rng.normal(0.0, self.spec.range_noise_m, n)
             if self.spec.range_noise_m
             else true_range.copy()
         )
         keep = hit != -1
+        # Far returns are weak, dark ones weaker: the received power falls as reflectivity / range², so
+        # a surface's reach scales with √reflectivity against the reference one the ranges are rated for.
+        reach = np.sqrt(np.maximum(refl, 1.0) / self.spec.reference_reflectivity)
         thin = np.clip(
-            (true_range - self.spec.sparse_from_m) / (self.spec.max_range_m - self.spec.sparse_from_m),
+            (true_range / reach - self.spec.sparse_from_m)
+            / (self.spec.max_range_m - self.spec.sparse_from_m),
             0.0,
             1.0,
-        )  # far returns are weak: they thin out towards the rated range
+        )
         keep &= self.rng.random(n) >= np.maximum(self.spec.dropout, thin)
         keep &= measured > 0.3
         hit = np.where(keep, hit, -1)
         units = np.where(keep, np.rint(measured / self.model.distance_resolution_m), 0).astype(np.int64)
         units = np.clip(units, 0, 65535).astype(np.uint16)
-
-        refl = np.where(
-            hit >= 0,
-            self._agent_refl[np.clip(hit, 0, None)] if len(self._agent_refl) else 0.0,
-            np.where(hit == GROUND, self._ground_refl, self._static_refl[np.clip(-3 - hit, 0, None)]),
-        )
         refl = np.clip(refl * self.rng.uniform(0.85, 1.15, n), 0, 255)
         refl = np.where(keep, refl, 0).astype(np.uint8)
 
@@ -211,6 +238,57 @@ class SimulatedLidar:
         ]
         points = origins_site + dirs_site * np.where(keep, measured, 0.0)[..., None]
         return SimulatedPackets(times, payloads, hit, points)
+
+    def _mixed_pixels(self, true_range: np.ndarray, hit: np.ndarray, count: int) -> np.ndarray:
+        """Ranges with mixed pixels: where two consecutive firings of one laser end on surfaces more than
+        ``MIXED_EDGE_M`` apart, the beam straddles the edge, and with the scene's share one of the two
+        comes back with a range between the front and the back surface (uniformly)."""
+        share = self.spec.mixed_pixel_share
+        if share <= 0.0:
+            return true_range
+        grid = true_range.reshape(count, 12, 32)
+        returned = hit.reshape(count, 12, 32) != -1
+        blocks = slice(0, 12, 2) if self.dual else slice(0, 12)  # a dual packet repeats each firing
+        laser = np.broadcast_to(self.model.channel_laser, (count, 12, 32))[:, blocks]
+        when = self._order_key[blocks][None] + np.arange(count)[:, None, None] * 1e3
+        order = np.lexsort((when.reshape(-1), laser.reshape(-1)))
+        index = np.arange(count * 12 * 32).reshape(count, 12, 32)[:, blocks].reshape(-1)[order]
+        same_laser = laser.reshape(-1)[order][1:] == laser.reshape(-1)[order][:-1]
+        a, b = index[:-1], index[1:]
+        flat, ok = grid.reshape(-1), returned.reshape(-1)
+        edge = same_laser & ok[a] & ok[b] & (np.abs(flat[a] - flat[b]) > MIXED_EDGE_M)
+        edge &= self.rng.random(len(a)) < share
+        a, b = a[edge], b[edge]
+        mixed = np.where(self.rng.random(len(a)) < 0.5, a, b)  # which of the two beams comes back mixed
+        near, far = np.minimum(flat[a], flat[b]), np.maximum(flat[a], flat[b])
+        out = true_range.copy()
+        out[mixed] = near + self.rng.random(len(a)) * (far - near)
+        return out
+
+    def _posed_parts(self, here: list[int], times: np.ndarray) -> np.ndarray:
+        """(groups, agents here, MAX_PARTS, PART_COLUMNS): each shape posed at each group's first packet;
+        no parts at all when the agents are boxes."""
+        if not self._shaped:
+            return np.zeros((len(times), len(here), 0, PART_COLUMNS))
+        out = np.zeros((len(times), len(here), MAX_PARTS, PART_COLUMNS))
+        for j, k in enumerate(here):
+            motion = self.trajectories[k]
+            body = motion.body
+            if body is None:  # a box among shapes: one box-shaped part, its own box
+                length, width, height = motion.agent.size
+                half = (length / 2, width / 2, height / 2)
+                out[:, j, 0] = (BOX, 0.0, 0.0, height / 2, *half, 0.0, self._agent_refl[k])
+                out[:, j, 1:, 0] = -1.0
+            elif body.kind == "car":
+                if k not in self._still_parts:
+                    self._still_parts[k] = body.parts(0.0, 0.0)
+                out[:, j] = self._still_parts[k]
+            else:
+                t = times - self.epoch_s
+                travelled, speed = motion.travelled(t), motion.speed(t)
+                for g in range(len(times)):
+                    out[g, j] = body.parts(float(travelled[g]), float(speed[g]))
+        return out
 
     def stream(self, start_s: float, duration_s: float, chunk: int = 64) -> Iterator[SimulatedPackets]:
         total = int(duration_s / self.packet_period_s)

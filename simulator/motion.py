@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
-from simulator.scene import Agent, Ground, Scene
+from simulator.scene import SURFACE_REFLECTIVITY, Agent, Ground, Scene
+from simulator.shapes import Body, draw_body, envelope
 
 
 @dataclass(frozen=True)
@@ -20,6 +22,7 @@ class Trajectory:
     start_s: float
     vertices: np.ndarray  # (V, 2)
     cumulative_m: np.ndarray  # (V,) arc length at each vertex
+    body: Body | None = None  # its shape (None: its box)
 
     @classmethod
     def of(cls, agent: Agent, rng: np.random.Generator) -> Trajectory:
@@ -68,6 +71,10 @@ class Trajectory:
         s = np.where(tau > t_brake, d_brake + v * braking - 0.5 * b * braking**2, s)
         return np.minimum(s, self.length_m)
 
+    def travelled(self, t: np.ndarray) -> np.ndarray:
+        """Distance walked or ridden by ``t`` (what a gait's phase follows)."""
+        return self.distance(t)
+
     def speed(self, t: np.ndarray) -> np.ndarray:
         tau = np.asarray(t, np.float64) - self.start_s
         a, b = self.agent.accel_mps2, self.agent.brake
@@ -107,16 +114,23 @@ class AgentMotion(Protocol):
     def agent(self) -> Agent: ...
     @property
     def subset(self) -> str | None: ...
+    @property
+    def body(self) -> Body | None: ...
+    def travelled(self, t: np.ndarray) -> np.ndarray: ...
     def present(self, t: np.ndarray) -> np.ndarray: ...
     def scored(self, t: np.ndarray) -> np.ndarray: ...
     def speed(self, t: np.ndarray) -> np.ndarray: ...
     def state(self, t: np.ndarray, ground: Ground) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
+_M = TypeVar("_M", bound=Any)  # a dataclass of motion: Trajectory or recorded.RecordedTrajectory
+
+
 def trial(scene: Scene, seed: int) -> list[Trajectory]:
-    """Every waypoint agent's trajectory for one seeded trial (deterministic per seed)."""
+    """Every waypoint agent's trajectory for one seeded trial (deterministic per seed), shaped as the
+    scene says."""
     rng = np.random.default_rng(seed)
-    return [Trajectory.of(agent, rng) for agent in scene.agents]
+    return with_bodies([Trajectory.of(agent, rng) for agent in scene.agents], scene, seed, 0)
 
 
 def agents_of(scene: Scene, seed: int) -> list[AgentMotion]:
@@ -125,8 +139,25 @@ def agents_of(scene: Scene, seed: int) -> list[AgentMotion]:
     if scene.recorded is not None:
         from simulator.recorded import schedule
 
-        motions += schedule(scene.recorded, seed, np.asarray(scene.sensors[0].position_m[:2]), scene.static)
+        placed = schedule(scene.recorded, seed, np.asarray(scene.sensors[0].position_m[:2]), scene.static)
+        shaped = with_bodies(placed, scene, seed, len(motions))
+        motions += shaped
     return motions
+
+
+def with_bodies(motions: list[_M], scene: Scene, seed: int, first: int) -> list[_M]:
+    """Each motion with a body drawn for it (its own random stream per agent: the other draws of a
+    trial do not move) and its agent's box the tight box of that body; unchanged with boxes."""
+    if scene.shapes == "boxes":
+        return motions
+    out = []
+    for k, motion in enumerate(motions, start=first):
+        agent = motion.agent
+        surface = SURFACE_REFLECTIVITY[agent.surface] if agent.surface else None
+        body = draw_body(agent.kind, agent.size, surface, np.random.default_rng([seed, 0xB0D1, k]))
+        shaped = agent.model_copy(update={"size_m": envelope(body)})
+        out.append(dataclasses.replace(motion, agent=shaped, body=body))
+    return out
 
 
 def _corners(centre: np.ndarray, heading: float, length: float, width: float) -> np.ndarray:

@@ -1,5 +1,7 @@
 """Ray / scene intersection, compiled: ground plane, upright oriented boxes, vertical cylinders, and
-agents (oriented boxes) posed per firing block so they move during the revolution.
+agents posed per firing block so they move during the revolution. An agent is its box, or the
+primitives of its shape (``simulator.shapes``) inside that box: the box is tried first, so a ray that
+misses it costs one test.
 
 Hit codes: ``-1`` nothing within range, ``-2`` ground, ``-3 - k`` static object ``k`` (boxes first,
 then poles), ``k >= 0`` agent ``k``.
@@ -55,6 +57,96 @@ def _ray_cylinder(ox, oy, oz, dx, dy, dz, cx, cy, r, z0, z1, best):
     return t if z0 <= z <= z1 else best
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ray_capsule(ox, oy, oz, dx, dy, dz, ax, ay, az, bx, by, bz, r, best):
+    """Entry distance of a ray into the capsule a–b of radius r (a sphere when a = b), or best."""
+    bax, bay, baz = bx - ax, by - ay, bz - az
+    oax, oay, oaz = ox - ax, oy - ay, oz - az
+    baba = bax * bax + bay * bay + baz * baz
+    if baba > 1e-12:
+        bard = bax * dx + bay * dy + baz * dz
+        baoa = bax * oax + bay * oay + baz * oaz
+        rdoa = dx * oax + dy * oay + dz * oaz
+        oaoa = oax * oax + oay * oay + oaz * oaz
+        a = baba - bard * bard
+        b = baba * rdoa - baoa * bard
+        c = baba * oaoa - baoa * baoa - r * r * baba
+        h = b * b - a * c
+        if h < 0.0:
+            return best
+        if a > 1e-12:
+            t = (-b - np.sqrt(h)) / a
+            y = baoa + t * bard
+            if 0.0 < y < baba:
+                return t if 1e-6 < t < best else best
+        else:
+            y = -1.0 if baoa <= 0.0 else baba  # parallel to the axis: only an end can be met first
+        if y >= baba:  # the end cap at b
+            oax, oay, oaz = ox - bx, oy - by, oz - bz
+    b = dx * oax + dy * oay + dz * oaz
+    c = oax * oax + oay * oay + oaz * oaz - r * r
+    h = b * b - c
+    if h < 0.0:
+        return best
+    t = -b - np.sqrt(h)
+    return t if 1e-6 < t < best else best
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ray_disc_cylinder(ox, oy, oz, dx, dy, dz, ax, ay, az, bx, by, bz, r, best):
+    """Entry distance of a ray into the flat-ended cylinder a–b of radius r (a wheel), or best."""
+    bax, bay, baz = bx - ax, by - ay, bz - az
+    ocx, ocy, ocz = ox - ax, oy - ay, oz - az
+    baba = bax * bax + bay * bay + baz * baz
+    bard = bax * dx + bay * dy + baz * dz
+    baoc = bax * ocx + bay * ocy + baz * ocz
+    k2 = baba - bard * bard
+    k1 = baba * (ocx * dx + ocy * dy + ocz * dz) - baoc * bard
+    k0 = baba * (ocx * ocx + ocy * ocy + ocz * ocz) - baoc * baoc - r * r * baba
+    if abs(k2) < 1e-12:  # along the axis: through an end face if within the radius
+        if k0 > 0.0 or abs(bard) < 1e-12:
+            return best
+        t = ((0.0 if bard > 0.0 else baba) - baoc) / bard
+        return t if 1e-6 < t < best else best
+    h = k1 * k1 - k2 * k0
+    if h < 0.0:
+        return best
+    h = np.sqrt(h)
+    t = (-k1 - h) / k2
+    y = baoc + t * bard
+    if 0.0 < y < baba:
+        return t if 1e-6 < t < best else best
+    if abs(bard) < 1e-12:
+        return best
+    t = ((0.0 if y < 0.0 else baba) - baoc) / bard
+    if abs(k1 + k2 * t) < h:
+        return t if 1e-6 < t < best else best
+    return best
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ray_parts(lx, ly, lz, ux, uy, dz, parts, best):
+    """(distance, reflectivity) of the first primitive of a shape a ray meets, in the shape's frame."""
+    refl = -1.0
+    for p in range(parts.shape[0]):
+        kind = parts[p, 0]
+        if kind < 0.0:
+            break
+        if kind == 0.0:
+            t = _ray_capsule(lx, ly, lz, ux, uy, dz, parts[p, 1], parts[p, 2], parts[p, 3], parts[p, 4],
+                             parts[p, 5], parts[p, 6], parts[p, 7], best)  # fmt: skip
+        elif kind == 1.0:
+            t = _ray_disc_cylinder(lx, ly, lz, ux, uy, dz, parts[p, 1], parts[p, 2], parts[p, 3],
+                                   parts[p, 4], parts[p, 5], parts[p, 6], parts[p, 7], best)  # fmt: skip
+        else:
+            t = _ray_box(lx, ly, lz, ux, uy, dz, parts[p, 1], parts[p, 2], parts[p, 3], parts[p, 4],
+                         parts[p, 5], parts[p, 6], 1.0, 0.0, best)  # fmt: skip
+        if t < best:
+            best = t
+            refl = parts[p, 8]
+    return best, refl
+
+
 @numba.njit(cache=True, nogil=True)
 def cast(
     origins,
@@ -65,13 +157,19 @@ def cast(
     cylinders,
     agent_pose,
     agent_half,
+    ray_group,
+    agent_parts,
     max_range,
     out_range,
     out_hit,
+    out_refl,
 ):  # pragma: no cover - compiled
     """origins, dirs (R, 3); ray_block (R,) index into agent_pose (NB, A, 4: x, y, z, yaw);
     ground (3,): z0, slope_x, slope_y; boxes (B, 7): x, y, z, half l, half w, half h, yaw;
-    cylinders (C, 5): x, y, radius, z0, z1; agent_half (A, 3)."""
+    cylinders (C, 5): x, y, radius, z0, z1; agent_half (A, 3); ray_group (R,) index into agent_parts
+    (NG, A, P, 9: each agent's shape posed for that group of rays, in its own frame; P = 0: the agents
+    are their boxes). out_refl: the reflectivity of the part of a shape hit, -1 for anything else."""
+    shaped = agent_parts.shape[2] > 0
     z0, sx, sy = ground[0], ground[1], ground[2]
     n_boxes = boxes.shape[0]
     box_c = np.cos(boxes[:, 6])
@@ -127,8 +225,10 @@ def cast(
                 best = t
                 hit = -3 - n_boxes - k
         blk = ray_block[i]
+        refl = -1.0
         for k in range(agent_half.shape[0]):
             yaw = agent_pose[blk, k, 3]
+            c, s = np.cos(yaw), np.sin(yaw)
             t = _ray_box(
                 ox,
                 oy,
@@ -142,12 +242,23 @@ def cast(
                 agent_half[k, 0],
                 agent_half[k, 1],
                 agent_half[k, 2],
-                np.cos(yaw),
-                np.sin(yaw),
+                c,
+                s,
                 best,
             )
+            if t < best and shaped:  # inside the box: which part of the shape, if any
+                px = ox - agent_pose[blk, k, 0]
+                py = oy - agent_pose[blk, k, 1]
+                pz = oz - (agent_pose[blk, k, 2] - agent_half[k, 2])
+                t, part_refl = _ray_parts(
+                    c * px + s * py, -s * px + c * py, pz, c * dx + s * dy, -s * dx + c * dy, dz,
+                    agent_parts[ray_group[i], k], best,
+                )  # fmt: skip
+                if t < best:
+                    refl = part_refl
             if t < best:
                 best = t
                 hit = k
         out_range[i] = best if hit != NO_HIT else 0.0
         out_hit[i] = hit
+        out_refl[i] = refl if hit >= 0 else -1.0

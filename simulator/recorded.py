@@ -39,6 +39,7 @@ from scipy.interpolate import make_smoothing_spline
 
 from shared.errors import DataFileError
 from simulator.scene import Agent, Distribution, Ground, Pole, RecordedAgents, StaticBox
+from simulator.shapes import Body
 
 LEAD_S = 2.0
 HEADING_MIN_SPEED_MPS = 0.2
@@ -178,6 +179,7 @@ class RecordedTrajectory:
     yaw: float
     anchor: np.ndarray  # (2,)
     midpoint: np.ndarray  # (2,) the recording's own midpoint, in its frame
+    body: Body | None = None  # its shape (None: its box)
 
     @property
     def subset(self) -> str:
@@ -213,6 +215,18 @@ class RecordedTrajectory:
     def where_it_went(self, t: np.ndarray) -> np.ndarray:
         """(N, 2): where the agent would be had it walked on at its last velocity (after it left)."""
         return self._planar(t)[0]
+
+    def travelled(self, t: np.ndarray) -> np.ndarray:
+        """Distance covered by ``t`` since the lead-in began (what a gait's phase follows)."""
+        grid, covered = self._covered
+        return np.interp(np.asarray(t, np.float64) - self.start_s, grid, covered)
+
+    @functools.cached_property
+    def _covered(self) -> tuple[np.ndarray, np.ndarray]:
+        grid = np.arange(-LEAD_S, self.path.duration_s + LEAD_S + HEADING_STEP_S, HEADING_STEP_S)
+        xy, _ = self._planar(grid + self.start_s)
+        step = np.hypot(*np.diff(xy, axis=0).T)
+        return grid, np.concatenate([[0.0], np.cumsum(step)])
 
     def speed(self, t: np.ndarray) -> np.ndarray:
         _, v = self._planar(t)

@@ -114,6 +114,18 @@ class SensorSpec(_Model):
         default=50.0, gt=0, description="returns thin out linearly beyond this range"
     )
     max_range_m: float = Field(default=100.0, gt=0)
+    reference_reflectivity: float = Field(
+        default=float(SURFACE_REFLECTIVITY["clothing"]),
+        gt=0,
+        description="a surface this bright thins out from sparse_from_m to max_range_m; a darker one "
+        "sooner, a brighter one later (reach ∝ √reflectivity)",
+    )
+    mixed_pixel_share: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=1.0,
+        description="share of beams straddling a depth edge that return a range between the two surfaces",
+    )
 
     @field_validator("id")
     @classmethod
@@ -207,6 +219,10 @@ class Scene(_Model):
     agents: list[Agent] = Field(default_factory=list)
     conflicts: list[tuple[str, str]] = Field(default_factory=list, description="agent pairs meant to meet")
     recorded: RecordedAgents | None = Field(default=None, description="agents replaying recorded road users")
+    shapes: Literal["articulated", "boxes"] = Field(
+        default="boxes",
+        description="road users shaped as bodies, riders and cars (simulator.shapes), or as plain boxes",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> Scene:

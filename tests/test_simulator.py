@@ -61,7 +61,8 @@ def test_a_wall_at_a_known_distance_lands_at_that_range_on_every_ring() -> None:
 
 
 def test_ground_ranges_follow_each_laser_elevation() -> None:
-    scene = _scene()  # flat ground, sensor 2 m up
+    # flat ground, sensor 2 m up; concrete, bright enough to return to 38 m (asphalt thins out from 35 m)
+    scene = _scene(ground={"surface": "concrete"})
     sim = SimulatedLidar(scene, scene.sensors[0], [], seed=1)
     chunk = sim.packets(100.0, 75)
     # lasers pointing down far enough to meet the ground within the rated 100 m (not the -1° one)

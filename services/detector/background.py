@@ -6,11 +6,14 @@ azimuth (no 3D hashing), it is occlusion-aware by construction (an object in fro
 "closer than the wall"), and its size is fixed (16 × 1800 cells for a VLP-16 at 0.2°);
 ``arcas bench detector`` times it per revolution.
 
-Learning: for the first ``learn_s`` seconds each cell keeps the farthest range it saw (moving agents
-only ever shorten a beam, so they do not end up in the background). After that a point is foreground
-when it is closer than the background by more than ``margin``. Something that stops (a parked car, a
-waiting pedestrian) is absorbed only after staying put for ``absorb_after_s``; a cell that starts
-reading farther (a parked car drove off) follows after ``release_after_s``.
+Learning: for the first ``learn_s`` seconds each cell keeps the few ranges it reads again and again
+(``LEARN_MODES`` of them, each with how often it was read), and the background is the farthest one
+read at least ``min_support`` times: moving agents only ever shorten a beam, and a mixed pixel (a beam
+that straddled an edge, returning a range between the two surfaces) lands somewhere new each turn, so
+neither recurs at one range. A cell no range recurred in keeps the farthest it read. After that a
+point is foreground when it is closer than the background by more than ``margin``. Something that
+stops (a parked car, a waiting pedestrian) is absorbed only after staying put for ``absorb_after_s``;
+a cell that starts reading farther (a parked car drove off) follows after ``release_after_s``.
 """
 
 from __future__ import annotations
@@ -33,6 +36,10 @@ class BackgroundSettings:
     release_after_s: float = 1.0
     follow_rate: float = 0.05  # how fast a cell follows small changes of its static range
     neighbour_bins: int = 2  # azimuth bins either side whose background also explains a return
+    min_support: int = 3  # revolutions a range must be read in (within the margin) to be a surface
+
+
+LEARN_MODES = 4  # ranges kept per cell while learning: the static surface, and room for what passes
 
 
 class RangeImageBackground:
@@ -42,6 +49,8 @@ class RangeImageBackground:
         self.rings = rings
         shape = (rings, self.bins)
         self.range_m = np.full(shape, 0.0, np.float32)  # learning: the farthest seen so far
+        self._modes_m = np.zeros((LEARN_MODES, rings * self.bins), np.float32)  # learning: ranges read
+        self._support = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... and how often
         self.candidate_m = np.full(shape, NO_BACKGROUND, np.float32)
         self.candidate_since = np.full(shape, np.nan, np.float64)
         self.started_s: float | None = None
@@ -78,9 +87,16 @@ class RangeImageBackground:
             self.started_s = stamp_s
         if not self.learned:
             np.maximum.at(flat, cell, range_m.astype(np.float32))
+            self._learn(cell, range_m)
             if stamp_s - self.started_s >= self.settings.learn_s:
                 self.learned = True
+                recurring = np.where(self._support >= self.settings.min_support, self._modes_m, 0.0).max(
+                    axis=0
+                )
+                flat[:] = np.where(recurring > 0.0, recurring, flat)
                 flat[flat == 0.0] = NO_BACKGROUND  # never seen: no static surface on that beam
+                self._modes_m = np.zeros((0, 0), np.float32)  # not needed any more
+                self._support = np.zeros((0, 0), np.int32)
             return np.zeros(len(range_m), bool)
         background = flat[cell]
         margin = self.margin(background)
@@ -98,6 +114,23 @@ class RangeImageBackground:
             cell[closer | farther], range_m[closer | farther], farther[closer | farther], stamp_s
         )
         return closer
+
+    def _learn(self, cell: np.ndarray, range_m: np.ndarray) -> None:
+        """Count this revolution's reading of each cell (its farthest return) towards the range it
+        repeats, or start a new range in place of the least read one."""
+        frame = np.zeros(self.rings * self.bins, np.float32)
+        np.maximum.at(frame, cell, range_m.astype(np.float32))
+        seen = np.nonzero(frame > 0.0)[0]
+        value = frame[seen]
+        modes, support = self._modes_m[:, seen], self._support[:, seen]
+        matches = (support > 0) & (np.abs(modes - value) < self.margin(value))
+        matched = matches.any(axis=0)
+        slot = np.where(matched, matches.argmax(axis=0), support.argmin(axis=0))
+        column = np.arange(len(seen))
+        count = np.where(matched, support[slot, column] + 1, 1)
+        mean = np.where(matched, modes[slot, column] + (value - modes[slot, column]) / count, value)
+        self._modes_m[slot, seen] = mean
+        self._support[slot, seen] = count
 
     def _matches_neighbour(self, cell: np.ndarray, range_m: np.ndarray) -> np.ndarray:
         ring, az = np.divmod(cell, self.bins)

@@ -19,6 +19,7 @@ from services.detector.background import BackgroundSettings, RangeImageBackgroun
 from services.detector.boxes import ExpectedCar, FittedBox, fit_box, rectangle_yaw
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
+from services.detector.mixed import MixedPixelSettings, isolated
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
 from services.detector.priors import (
     NO_PRIORS,
@@ -65,6 +66,7 @@ class DetectorSettingsCore:
     max_height_m: float = 4.0  # foreground taller than this above ground is not a road user (trees, signs)
     background: BackgroundSettings = field(default_factory=BackgroundSettings)
     occlusion: OcclusionSettings = field(default_factory=OcclusionSettings)
+    mixed_pixels: MixedPixelSettings = field(default_factory=MixedPixelSettings)
 
 
 @dataclass
@@ -128,6 +130,15 @@ class Detector:
         elif state.background.frames % GROUND_EVERY_FRAMES == 0:  # the road does not change between turns
             state.ground.learn(site(~foreground))
         candidates = np.nonzero(foreground)[0]
+        if len(candidates):  # returns from beams that straddled an edge float between two surfaces
+            lone = isolated(
+                cell[candidates],
+                range_m[candidates],
+                background.rings,
+                background.bins,
+                self.settings.mixed_pixels,
+            )
+            candidates = candidates[~lone]
         xyz = site(candidates)
         if len(candidates):
             above = state.ground.above_ground(xyz)
