@@ -56,12 +56,24 @@ def run_evaluation(
         help="road users as articulated bodies, riders and cars, or as plain boxes (default: the scene's, "
         "articulated in every shipped scene)",
     )
+    parser.add_argument(
+        "--mixed-pixels",
+        type=float,
+        metavar="SHARE",
+        help="share of beams straddling a depth edge that return a range between the two surfaces, "
+        "on every sensor (default: the scene's, 0 in the shipped scenes)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
         scene = load_scene(args.scene)
         if args.shapes is not None:
             scene = scene.model_copy(update={"shapes": args.shapes})
+        if args.mixed_pixels is not None:
+            if not 0.0 <= args.mixed_pixels <= 1.0:
+                raise ConfigError(f"--mixed-pixels must be a share from 0 to 1, got {args.mixed_pixels}")
+            sensors = [s.model_copy(update={"mixed_pixel_share": args.mixed_pixels}) for s in scene.sensors]
+            scene = scene.model_copy(update={"sensors": sensors})
         recorded = {
             k: v
             for k, v in (("folder", args.trajectories), ("split", args.trajectory_split))

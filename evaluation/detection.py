@@ -1,8 +1,9 @@
 """Detection quality on simulated scenes: simulator -> decoder -> detector, in one process, against truth.
 
-An agent counts (for recall) in a revolution where it returned at least ``min_visible`` points and is
-within ``max_range_m`` of the sensor. Each detection is compared with the agents' true positions at its
-own time (the mean firing time of its points: agents move up to 0.6 m during one revolution) and matched
+An agent counts (for recall) in a revolution where it returned at least ``min_visible`` points more than
+0.2 m above the ground (lower ones are the road to any detector: feet, tyres) and is within
+``max_range_m`` of the sensor. Each detection is compared with the agents' true positions at its own
+time (the mean firing time of its points: agents move up to 0.6 m during one revolution) and matched
 one-to-one within ``gate_m``; a detection within ``max_range_m`` that matches no agent at all is a false
 positive (recall and precision are scored over the same disc around the sensor). Agents whose footprints
 intersect (the scenes do not steer a car round a pedestrian) are not scored while they do. The detector
@@ -24,7 +25,7 @@ from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
 from shared.schemas import DetectionList
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
-from simulator.lidar import SimulatedLidar
+from simulator.lidar import SimulatedLidar, visible_hits
 from simulator.motion import AgentMotion, agents_of, colliding
 from simulator.scene import Scene
 
@@ -89,7 +90,7 @@ def evaluate_seed(
     learn_s = detector.settings.background.learn_s
     for chunk in lidar.stream(0.0, duration_s):
         ray_times.append((chunk.times_s[:, None, None] + offsets[None]).reshape(-1))
-        ray_hits.append(chunk.hit.reshape(-1))
+        ray_hits.append(visible_hits(chunk, scene.ground))
         for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
             for scan in pipeline.feed(payload, float(stamp)).scans:
                 cloud = scan_to_cloud(scan, spec.id, model, pose)

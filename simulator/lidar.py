@@ -18,7 +18,7 @@ from shared.velodyne import MODELS, ReturnModeByte
 from shared.velodyne.encode import encode_packet
 from simulator.motion import AgentMotion
 from simulator.raycast import GROUND, cast
-from simulator.scene import SURFACE_REFLECTIVITY, Pole, Scene, SensorSpec, StaticBox
+from simulator.scene import SURFACE_REFLECTIVITY, Ground, Pole, Scene, SensorSpec, StaticBox
 from simulator.shapes import BOX, MAX_PARTS, PART_COLUMNS
 
 MIXED_EDGE_M = 0.3  # two surfaces this far apart in depth make an edge a beam can straddle
@@ -39,6 +39,18 @@ class SimulatedPackets:
     payloads: list[bytes]
     hit: np.ndarray  # (P, 12, 32) hit code per firing (see raycast), -1 where no return was produced
     points_site: np.ndarray  # (P, 12, 32, 3) the returned point in the site frame (before quantisation)
+
+
+ABOVE_GROUND_M = 0.2  # a return lower than this over the ground is ground to a detector (feet, wheels' foot)
+
+
+def visible_hits(chunk: SimulatedPackets, ground: Ground, above_m: float = ABOVE_GROUND_M) -> np.ndarray:
+    """(P·12·32,) the chunk's hit codes, -1 for returns within ``above_m`` of the ground: what an agent
+    shows a detector that takes the road away (an evaluation counts an agent visible by these)."""
+    points = chunk.points_site.reshape(-1, 3)
+    low = points[:, 2] - np.asarray(ground.height(points[:, 0], points[:, 1])) < above_m
+    hits = chunk.hit.reshape(-1)
+    return np.where((hits >= 0) & low, -1, hits)
 
 
 class SimulatedLidar:

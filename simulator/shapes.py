@@ -155,6 +155,7 @@ def _pedestrian(body: Body, travelled_m: float, speed_mps: float) -> np.ndarray:
         # torso: two vertical capsules side by side, a rounded chest as wide as the shoulders allow
         ty = sign * (w / 2 - 2 * arm_r - torso_r)
         rows.append((CAPSULE, 0.0, ty, leg + torso_r, 0.0, ty, shoulder_z - 0.3 * torso_r, torso_r, cloth))
+    rows.append((CAPSULE, 0.0, 0.0, shoulder_z, 0.0, 0.0, h - head_r, 0.05 * h / 1.75, SKIN))  # neck
     rows.append((CAPSULE, 0.0, 0.0, h - head_r, 0.0, 0.0, h - head_r, head_r, SKIN))
     return _rows(rows)
 

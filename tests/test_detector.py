@@ -203,6 +203,8 @@ def test_clustering_labels_are_scipys_connected_components(seed: int, n: int, sp
         ((0.5, 0.4, 1.7), "pedestrian"),
         ((1.7, 0.6, 1.7), "cyclist"),
         ((4.4, 1.8, 1.5), "car"),
+        ((1.8, 0.3, 0.8), "car"),  # a car's front below its windows (glass returns little)
+        ((1.7, 0.5, 0.9), "car"),
         ((12.0, 0.3, 3.0), "unknown"),
     ],
 )

@@ -226,3 +226,34 @@ def test_the_background_is_the_range_a_cell_reads_again_and_again_not_a_passing_
     assert learned[0] == pytest.approx(13.0, abs=0.01)  # the pole, not its mixed pixels
     assert learned[1] == pytest.approx(30.0, abs=0.01)
     assert learned[2] == pytest.approx(22.0) and learned[3] == pytest.approx(80.0)  # read too seldom: kept
+
+
+def test_a_low_face_no_longer_than_a_car_is_wide_is_its_front_and_the_car_grows_behind_it() -> None:
+    from services.detector.boxes import fit_box
+
+    rng = np.random.default_rng(5)
+    # a car's front at 25 m along +x, bumper to belt line (its windows gave nothing): 1.8 m across
+    face = np.column_stack(
+        [25.0 + rng.normal(0, 0.02, 30), np.linspace(-0.9, 0.9, 30), rng.uniform(0.3, 0.9, 30)]
+    )
+    box = fit_box(face, 0.0, np.zeros(2))
+    assert box.object_class == "car"
+    assert abs(np.cos(box.yaw)) == pytest.approx(1.0, abs=0.02)  # its length along the line of sight
+    assert box.center[0] == pytest.approx(25.0 + 4.5 / 2, abs=0.1) and box.size[:2] == pytest.approx(
+        (4.5, 1.8), abs=0.05
+    )
+
+
+def test_an_agent_is_visible_by_its_returns_above_the_ground_not_its_feet() -> None:
+    from simulator.lidar import visible_hits
+
+    # at 9 m the -9° laser of a sensor 1.5 m up meets the walker 7 cm above the road: its feet
+    agent = {"id": "a", "kind": "pedestrian", "path_m": [[9.0, -4.0], [9.0, 4.0]], "speed_mps": {"mean": 1.4}}
+    scene = _scene([agent])
+    lidar = SimulatedLidar(scene, scene.sensors[0], trial(scene, 1), 1)
+    chunk = lidar.packets(2.0, 75)
+    seen = visible_hits(chunk, scene.ground)
+    returned = chunk.hit.reshape(-1) == 0
+    low = chunk.points_site.reshape(-1, 3)[:, 2] < 0.2
+    assert np.sum(returned & low) > 0  # its feet return
+    assert np.array_equal(seen == 0, returned & ~low)

@@ -21,10 +21,12 @@ import numpy as np
 # bound: seen from one side an object shows a single face, a few centimetres thick.
 CLASS_SIZES = {
     "pedestrian": ((0.1, 0.9), (0.0, 1.0), (1.0, 2.2)),
-    "cyclist": ((1.0, 2.4), (0.0, 1.2), (1.0, 2.3)),
-    "car": ((2.2, 6.5), (0.0, 2.6), (1.0, 2.6)),
+    "cyclist": ((1.0, 2.4), (0.0, 1.2), (1.2, 2.3)),
+    # a car's windows return little or nothing: seen end-on it can be a low strip, bumper to belt line
+    "car": ((2.2, 6.5), (0.0, 2.6), (0.6, 2.6)),
 }
 NOMINAL_CAR = (4.5, 1.8)
+END_FACE_MAX_M = 2.3  # a car's face no longer than this is its front or back (a side is 4-5 m)
 NOMINAL_DEPTH_M = {"pedestrian": 0.45, "cyclist": 0.55}  # how deep such a body is along any beam
 
 
@@ -189,7 +191,10 @@ def fit_box(
         size = np.array([extent[0], extent[1], height])
     elif object_class == "car":  # grow the visible faces to a whole car, away from the sensor
         to_sensor_local = (sensor_xy - mean) @ rot.T - centre_local
-        for axis, nominal in zip(np.argsort(-extent), NOMINAL_CAR, strict=True):
+        axes = np.argsort(-extent)
+        if extent[axes[0]] <= END_FACE_MAX_M:  # no longer than a car is wide: its front or its back
+            axes = axes[::-1]
+        for axis, nominal in zip(axes, NOMINAL_CAR, strict=True):
             missing = nominal - extent[axis]
             if missing > 0:
                 centre_local[axis] -= np.sign(to_sensor_local[axis]) * missing / 2

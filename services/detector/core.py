@@ -19,7 +19,7 @@ from services.detector.background import BackgroundSettings, RangeImageBackgroun
 from services.detector.boxes import ExpectedCar, FittedBox, fit_box, rectangle_yaw
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
-from services.detector.mixed import MixedPixelSettings, isolated
+from services.detector.mixed import MixedPixelSettings, between_surfaces, isolated
 from services.detector.occlusion import OcclusionSettings, merge_shadowed, range_image
 from services.detector.priors import (
     NO_PRIORS,
@@ -130,15 +130,14 @@ class Detector:
         elif state.background.frames % GROUND_EVERY_FRAMES == 0:  # the road does not change between turns
             state.ground.learn(site(~foreground))
         candidates = np.nonzero(foreground)[0]
-        if len(candidates):  # returns from beams that straddled an edge float between two surfaces
-            lone = isolated(
-                cell[candidates],
-                range_m[candidates],
-                background.rings,
-                background.bins,
-                self.settings.mixed_pixels,
-            )
-            candidates = candidates[~lone]
+        if len(candidates) and self.settings.mixed_pixels.enabled:
+            # returns from beams that straddled an edge float between two surfaces
+            image = np.full(background.rings * background.bins, np.inf, np.float32)
+            image[cell] = range_m
+            c, r, mp = cell[candidates], range_m[candidates], self.settings.mixed_pixels
+            mixed = between_surfaces(c, r, image, background.bins, mp)
+            mixed |= isolated(c, r, background.rings, background.bins, mp)
+            candidates = candidates[~mixed]
         xyz = site(candidates)
         if len(candidates):
             above = state.ground.above_ground(xyz)

@@ -20,10 +20,33 @@ import numpy as np
 @dataclass(frozen=True)
 class MixedPixelSettings:
     enabled: bool = True
-    tolerance_m: float = 0.3  # a neighbour within this much of a return's range (plus the share below)
-    tolerance_per_m: float = 0.02  # ... grows with range: a surface seen slantwise spreads in range
+    tolerance_m: float = 0.15  # a neighbour within this much of a return's range (plus the share below)
+    tolerance_per_m: float = 0.01  # ... grows with range: a surface seen slantwise spreads in range
     azimuth_bins: int = 2  # the same ring's neighbours this many bins either side
     rings: int = 1  # the neighbouring rings this far up and down (same bin, ±1 bin)
+
+
+def between_surfaces(
+    cell: np.ndarray, range_m: np.ndarray, image: np.ndarray, bins: int, s: MixedPixelSettings
+) -> np.ndarray:
+    """Per foreground return: whether it lies between its two neighbours on the same ring (the nearest
+    return within ``azimuth_bins`` either side in the revolution's range ``image``, flat, inf where
+    none), away from both: a beam that straddled the edge between them."""
+    if len(cell) == 0 or not s.enabled:
+        return np.zeros(len(cell), bool)
+    ring, az = np.divmod(cell, bins)
+    sides = []
+    for direction in (-1, 1):
+        side = np.full(len(cell), np.inf, np.float32)
+        for step in range(s.azimuth_bins, 0, -1):  # the nearest bin with a return wins
+            value = image[ring * bins + (az + direction * step) % bins]
+            side = np.where(np.isfinite(value), value, side)
+        sides.append(side)
+    left, right = sides
+    tolerance = s.tolerance_m + s.tolerance_per_m * range_m
+    away = (np.abs(range_m - left) > tolerance) & (np.abs(range_m - right) > tolerance)
+    between = (range_m > np.minimum(left, right)) & (range_m < np.maximum(left, right))
+    return away & between & np.isfinite(left) & np.isfinite(right)
 
 
 def isolated(
