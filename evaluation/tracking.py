@@ -172,6 +172,8 @@ def evaluate(
                                             "track_id": hyp[hj].track_id, "age_s": hyp[hj].age_s,
                                             "pos_err_m": pos_err[-1], "vel_err_mps": vel_err[-1],
                                             "speed_mps": float(np.linalg.norm(gt_vel[gi])),
+                                            "velocity_mps": [float(v) for v in hyp[hj].velocity_mps[:2]],
+                                            "true_velocity_mps": [float(v) for v in gt_vel[gi]],
                                         }
                                     )  # fmt: skip
                     revolution += 1

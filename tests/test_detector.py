@@ -203,8 +203,8 @@ def test_clustering_labels_are_scipys_connected_components(seed: int, n: int, sp
         ((0.5, 0.4, 1.7), "pedestrian"),
         ((1.7, 0.6, 1.7), "cyclist"),
         ((4.4, 1.8, 1.5), "car"),
-        ((1.8, 0.3, 0.8), "car"),  # a car's front below its windows (glass returns little)
-        ((1.7, 0.5, 0.9), "car"),
+        ((1.8, 0.3, 0.7), "car"),  # a car's front below its windows (glass returns little)
+        ((1.7, 0.3, 0.95), "cyclist"),  # up to the belt line it is a cyclist seen in part: the track decides
         ((12.0, 0.3, 3.0), "unknown"),
     ],
 )
@@ -355,7 +355,7 @@ def test_a_car_seen_in_pieces_is_one_object_but_a_pedestrian_beside_it_stays_sep
 
 def test_a_far_object_between_two_ground_rings_still_gets_its_height() -> None:
     """A VLP-16 2 m up sees the ground at 23 m (-5°) and 38 m (-3°): nothing in between."""
-    from services.detector.boxes import fit_box
+    from services.detector.boxes import NOMINAL_CAR_HEIGHT_M, fit_box
     from services.detector.ground import GroundGrid
 
     ground = GroundGrid()
@@ -370,7 +370,9 @@ def test_a_far_object_between_two_ground_rings_still_gets_its_height() -> None:
     side = np.column_stack([np.full(40, 30.0), np.linspace(-1.5, 1.5, 40), np.full(40, -1.1)])
     side[:, 0] += rng.normal(0, 0.01, 40)
     box = fit_box(side, float(ground.height_at(side[:, :2].mean(axis=0, keepdims=True))[0]), np.zeros(2))
-    assert box.size[2] == pytest.approx(0.9, abs=0.05)
+    # from the coarse ground: its bottom on the road; 0.9 m seen, below a car's windows: a car's height
+    assert box.center[2] - box.size[2] / 2 == pytest.approx(-2.0, abs=0.05)
+    assert box.object_class == "car" and box.size[2] == pytest.approx(NOMINAL_CAR_HEIGHT_M)
     assert (
         GroundGrid().height_at(np.array([[1.0, 1.0]]))[0] != GroundGrid().height_at(np.array([[1.0, 1.0]]))[0]
     )

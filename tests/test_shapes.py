@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from services.detector.background import BackgroundSettings, RangeImageBackground
-from services.detector.mixed import MixedPixelSettings, isolated
+from services.detector.mixed import MixedPixelSettings, between_surfaces, isolated
 from simulator.lidar import SimulatedLidar
 from simulator.motion import trial
 from simulator.raycast import _ray_capsule, _ray_disc_cylinder
@@ -187,26 +187,45 @@ def test_dark_surfaces_are_lost_at_range_before_bright_ones() -> None:
 # ---- the detector's defences ----------------------------------------------------------------------------
 
 
-def test_a_lone_return_between_two_surfaces_is_a_mixed_pixel_and_an_objects_edge_is_not() -> None:
-    bins = 1800
-    ring = np.array([5] * 8 + [5, 6, 6])
-    az = np.array([*range(100, 108), 109, 100, 101])
-    rng = np.full(len(ring), 10.0)
-    rng[8] = 15.0  # beyond the object's edge, alone at its range
-    rng[10] = 10.1
+def _image(cells: np.ndarray, ranges: np.ndarray, bins: int = 1800) -> np.ndarray:
+    image = np.full(16 * bins, np.inf, np.float32)
+    image[cells] = ranges
+    return image
+
+
+def test_a_lone_return_far_from_every_surface_around_it_is_a_mixed_pixel() -> None:
+    bins, s = 1800, MixedPixelSettings()
+    # an object at 10 m on ring 5 (bins 100-107) and ring 6; a wall at 30 m on ring 5 beyond bin 110
+    ring = np.array([5] * 8 + [5] + [6, 6] + [5] * 5)
+    az = np.array([*range(100, 108), 109, 100, 101, *range(111, 116)])
+    rng = np.array([10.0] * 8 + [17.0] + [10.0, 10.1] + [30.0] * 5)  # bin 109: between the two, alone
     cell = ring * bins + az
-    lone = isolated(cell, rng, 16, bins, MixedPixelSettings())
-    assert lone.tolist() == [False] * 8 + [True, False, False]
-    assert not isolated(cell, rng, 16, bins, MixedPixelSettings(enabled=False)).any()
+    image = _image(cell, rng)
+    lone = isolated(cell, rng, image, 16, bins, s)
+    assert lone.tolist() == [False] * 8 + [True] + [False] * 7
+    assert not isolated(cell, rng, image, 16, bins, MixedPixelSettings(enabled=False)).any()
     # a thin pole far away: one return per ring, but the ring above sees it at the same range
-    pole = isolated(
-        np.array([3 * bins + 40, 4 * bins + 40]), np.array([40.0, 40.05]), 16, bins, MixedPixelSettings()
+    pole_cells, pole_ranges = np.array([3 * bins + 40, 4 * bins + 40]), np.array([40.0, 40.05])
+    assert not isolated(pole_cells, pole_ranges, _image(pole_cells, pole_ranges), 16, bins, s).any()
+
+
+def test_a_return_between_two_flat_surfaces_is_a_mixed_pixel_and_a_slanted_surface_is_not() -> None:
+    bins, s = 1800, MixedPixelSettings()
+    # ring 5: a surface at 10 m (bins 100-104), one return at 13 m (105), a wall at 20 m (106-110)
+    az = np.arange(100, 111)
+    edge = np.array([10.0] * 5 + [13.0] + [20.0] * 5)
+    cell = 5 * bins + az
+    assert (
+        between_surfaces(cell, edge, _image(cell, edge), bins, s).tolist()
+        == [False] * 5 + [True] + [False] * 5
     )
-    assert not pole.any()
+    # a car's side seen slantwise: every return 0.6 m beyond the one before, between its neighbours
+    slanted = 10.0 + 0.6 * np.arange(11)
+    assert not between_surfaces(cell, slanted, _image(cell, slanted), bins, s).any()
 
 
 def test_the_background_is_the_range_a_cell_reads_again_and_again_not_a_passing_or_mixed_one() -> None:
-    model = RangeImageBackground(1, BackgroundSettings(azimuth_bin_deg=90.0, learn_s=2.9))
+    model = RangeImageBackground(1, BackgroundSettings(azimuth_bin_deg=72.0, learn_s=2.9))
     rng = np.random.default_rng(0)
     # cell 0: a pole at 13 m whose beam comes back mixed (13..40 m) one time in three;
     # cell 1: a wall at 30 m that a walker crosses in front of now and then;
@@ -219,22 +238,28 @@ def test_the_background_is_the_range_a_cell_reads_again_and_again_not_a_passing_
             cells.append(2), ranges.append(22.0)
         if k % 10 == 3:
             cells.append(3), ranges.append(80.0)
-        az = np.array(cells) * 90.0 + 1.0
+        if 20 <= k < 27:  # cell 4 (no static surface): a car's side passing at 32 m for 0.7 s
+            cells.append(4), ranges.append(32.0 + 0.1 * (k % 2))
+        elif 10 <= k < 20:  # ... after its front came towards the sensor from 43 m
+            cells.append(4), ranges.append(43.0 - 0.7 * (k - 10))
+        az = np.array(cells) * 72.0 + 1.0
         model.update(np.zeros(len(cells), np.int64), az, np.array(ranges), k * 0.1)
     assert model.learned
     learned = model.range_m.reshape(-1)
     assert learned[0] == pytest.approx(13.0, abs=0.01)  # the pole, not its mixed pixels
     assert learned[1] == pytest.approx(30.0, abs=0.01)
     assert learned[2] == pytest.approx(22.0) and learned[3] == pytest.approx(80.0)  # read too seldom: kept
+    assert learned[4] == pytest.approx(43.0)  # read for a while only: not a surface; the farthest it read
 
 
 def test_a_low_face_no_longer_than_a_car_is_wide_is_its_front_and_the_car_grows_behind_it() -> None:
     from services.detector.boxes import fit_box
 
     rng = np.random.default_rng(5)
-    # a car's front at 25 m along +x, bumper to belt line (its windows gave nothing): 1.8 m across
+    # a car's front at 25 m along +x, its bumper and grille (its windows gave nothing): 1.8 m across and
+    # 0.75 m high. (Up to its belt line, 0.9 m, it is as much a cyclist seen in part: its track decides.)
     face = np.column_stack(
-        [25.0 + rng.normal(0, 0.02, 30), np.linspace(-0.9, 0.9, 30), rng.uniform(0.3, 0.9, 30)]
+        [25.0 + rng.normal(0, 0.02, 30), np.linspace(-0.9, 0.9, 30), rng.uniform(0.3, 0.75, 30)]
     )
     box = fit_box(face, 0.0, np.zeros(2))
     assert box.object_class == "car"

@@ -7,10 +7,12 @@ azimuth (no 3D hashing), it is occlusion-aware by construction (an object in fro
 ``arcas bench detector`` times it per revolution.
 
 Learning: for the first ``learn_s`` seconds each cell keeps the few ranges it reads again and again
-(``LEARN_MODES`` of them, each with how often it was read), and the background is the farthest one
-read at least ``min_support`` times: moving agents only ever shorten a beam, and a mixed pixel (a beam
-that straddled an edge, returning a range between the two surfaces) lands somewhere new each turn, so
-neither recurs at one range. A cell no range recurred in keeps the farthest it read. After that a
+(``LEARN_MODES`` of them, each with how often and over how long it was read), and the background is
+the farthest one read at least ``min_support`` times over at least half the learning: a static
+surface. Moving agents only ever shorten a beam, and come and go within a few turns; a mixed pixel (a
+beam that straddled an edge, returning a range between the two surfaces) lands somewhere new each
+turn: neither is read at one range all along. A cell with no such range keeps the farthest it read
+(something passing in front of a surface hides it only for a while). After that a
 point is foreground when it is closer than the background by more than ``margin``. Something that
 stops (a parked car, a waiting pedestrian) is absorbed only after staying put for ``absorb_after_s``;
 a cell that starts reading farther (a parked car drove off) follows after ``release_after_s``.
@@ -51,6 +53,8 @@ class RangeImageBackground:
         self.range_m = np.full(shape, 0.0, np.float32)  # learning: the farthest seen so far
         self._modes_m = np.zeros((LEARN_MODES, rings * self.bins), np.float32)  # learning: ranges read
         self._support = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... and how often
+        self._first = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... from which revolution
+        self._last = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... to which
         self.candidate_m = np.full(shape, NO_BACKGROUND, np.float32)
         self.candidate_since = np.full(shape, np.nan, np.float64)
         self.started_s: float | None = None
@@ -90,13 +94,14 @@ class RangeImageBackground:
             self._learn(cell, range_m)
             if stamp_s - self.started_s >= self.settings.learn_s:
                 self.learned = True
-                recurring = np.where(self._support >= self.settings.min_support, self._modes_m, 0.0).max(
-                    axis=0
+                static = (self._support >= self.settings.min_support) & (
+                    self._last - self._first >= self.frames // 2
                 )
-                flat[:] = np.where(recurring > 0.0, recurring, flat)
+                surface = np.where(static, self._modes_m, 0.0).max(axis=0)
+                flat[:] = np.where(surface > 0.0, surface, flat)
                 flat[flat == 0.0] = NO_BACKGROUND  # never seen: no static surface on that beam
                 self._modes_m = np.zeros((0, 0), np.float32)  # not needed any more
-                self._support = np.zeros((0, 0), np.int32)
+                self._support = self._first = self._last = np.zeros((0, 0), np.int32)
             return np.zeros(len(range_m), bool)
         background = flat[cell]
         margin = self.margin(background)
@@ -131,6 +136,8 @@ class RangeImageBackground:
         mean = np.where(matched, modes[slot, column] + (value - modes[slot, column]) / count, value)
         self._modes_m[slot, seen] = mean
         self._support[slot, seen] = count
+        self._first[slot[~matched], seen[~matched]] = self.frames
+        self._last[slot, seen] = self.frames
 
     def _matches_neighbour(self, cell: np.ndarray, range_m: np.ndarray) -> np.ndarray:
         ring, az = np.divmod(cell, self.bins)

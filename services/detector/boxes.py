@@ -21,12 +21,15 @@ import numpy as np
 # bound: seen from one side an object shows a single face, a few centimetres thick.
 CLASS_SIZES = {
     "pedestrian": ((0.1, 0.9), (0.0, 1.0), (1.0, 2.2)),
-    "cyclist": ((1.0, 2.4), (0.0, 1.2), (1.2, 2.3)),
+    "cyclist": ((1.0, 2.4), (0.0, 1.2), (1.0, 2.3)),
     # a car's windows return little or nothing: seen end-on it can be a low strip, bumper to belt line
     "car": ((2.2, 6.5), (0.0, 2.6), (0.6, 2.6)),
 }
 NOMINAL_CAR = (4.5, 1.8)
-END_FACE_MAX_M = 2.3  # a car's face no longer than this is its front or back (a side is 4-5 m)
+NOMINAL_CAR_HEIGHT_M = 1.45  # a car seen lower than this (below its windows) is completed to it
+UPPER_BODY_SHARE = 0.5  # a pedestrian's points above half its height: trunk, head (where it is)
+END_FACE_MAX_M = 2.3  # a low car face no longer than this is its front or back (a side is 4-5 m)
+LOW_CAR_M = 1.2  # a car seen no higher than this showed its body below the windows only
 NOMINAL_DEPTH_M = {"pedestrian": 0.45, "cyclist": 0.55}  # how deep such a body is along any beam
 
 
@@ -192,15 +195,25 @@ def fit_box(
     elif object_class == "car":  # grow the visible faces to a whole car, away from the sensor
         to_sensor_local = (sensor_xy - mean) @ rot.T - centre_local
         axes = np.argsort(-extent)
-        if extent[axes[0]] <= END_FACE_MAX_M:  # no longer than a car is wide: its front or its back
-            axes = axes[::-1]
+        if extent[axes[0]] <= END_FACE_MAX_M and height < LOW_CAR_M:
+            axes = axes[::-1]  # low (its windows gave nothing) and no longer than a car is wide: its end
         for axis, nominal in zip(axes, NOMINAL_CAR, strict=True):
             missing = nominal - extent[axis]
             if missing > 0:
                 centre_local[axis] -= np.sign(to_sensor_local[axis]) * missing / 2
                 extent[axis] = nominal
         size = np.array([extent[0], extent[1], height])
+    if object_class == "car" and height < NOMINAL_CAR_HEIGHT_M:
+        # its windows gave little or nothing: the top of a car seen to its belt line is not its roof
+        height = NOMINAL_CAR_HEIGHT_M
+        size[2] = height
     centre_xy = mean + centre_local @ rot
+    if object_class == "pedestrian" and known_car is None:
+        # a walker's legs and arms swing out ahead and behind; the trunk and head stay over the hips
+        upper = xyz[:, 2] >= bottom + UPPER_BODY_SHARE * height
+        if upper.sum() >= 3:
+            upper_local = (xy[upper] - mean) @ rot.T
+            centre_xy = mean + (upper_local.min(axis=0) + upper_local.max(axis=0)) / 2 @ rot
     if (
         object_class in NOMINAL_DEPTH_M
     ):  # only the near surface is seen: the centre lies further along the beam

@@ -136,7 +136,7 @@ class Detector:
             image[cell] = range_m
             c, r, mp = cell[candidates], range_m[candidates], self.settings.mixed_pixels
             mixed = between_surfaces(c, r, image, background.bins, mp)
-            mixed |= isolated(c, r, background.rings, background.bins, mp)
+            mixed |= isolated(c, r, image, background.rings, background.bins, mp)
             candidates = candidates[~mixed]
         xyz = site(candidates)
         if len(candidates):

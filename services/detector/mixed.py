@@ -24,58 +24,53 @@ class MixedPixelSettings:
     tolerance_per_m: float = 0.01  # ... grows with range: a surface seen slantwise spreads in range
     azimuth_bins: int = 2  # the same ring's neighbours this many bins either side
     rings: int = 1  # the neighbouring rings this far up and down (same bin, ±1 bin)
+    lone_factor: float = 2.0  # a lone return has no neighbour within this many tolerances of its range
 
 
 def between_surfaces(
     cell: np.ndarray, range_m: np.ndarray, image: np.ndarray, bins: int, s: MixedPixelSettings
 ) -> np.ndarray:
-    """Per foreground return: whether it lies between its two neighbours on the same ring (the nearest
-    return within ``azimuth_bins`` either side in the revolution's range ``image``, flat, inf where
-    none), away from both: a beam that straddled the edge between them."""
+    """Per foreground return: whether it lies between its two neighbours on the same ring, away from
+    both, while each neighbour lies flat on its own surface (its next neighbour outwards at about its
+    range): a beam that straddled the edge between two surfaces. ``image``: the revolution's ranges,
+    flat (ring × bins + azimuth bin), inf where no return. A return on a surface seen slantwise lies
+    between its neighbours too, but they go on stepping away in range: it is kept."""
     if len(cell) == 0 or not s.enabled:
         return np.zeros(len(cell), bool)
     ring, az = np.divmod(cell, bins)
-    sides = []
-    for direction in (-1, 1):
-        side = np.full(len(cell), np.inf, np.float32)
-        for step in range(s.azimuth_bins, 0, -1):  # the nearest bin with a return wins
-            value = image[ring * bins + (az + direction * step) % bins]
-            side = np.where(np.isfinite(value), value, side)
-        sides.append(side)
-    left, right = sides
     tolerance = s.tolerance_m + s.tolerance_per_m * range_m
+    flags = []
+    for direction in (-1, 1):
+        at = [image[ring * bins + (az + direction * step) % bins] for step in (1, 2, 3)]
+        # the nearest return on this side (one empty bin allowed), and the one beyond it
+        first = np.where(np.isfinite(at[0]), at[0], at[1])
+        beyond = np.where(np.isfinite(at[0]), at[1], at[2])
+        with np.errstate(invalid="ignore"):  # no return on either (inf - inf): not flat
+            flat = np.abs(beyond - first) < s.tolerance_m + s.tolerance_per_m * first
+        flags.append((first, flat))
+    (left, left_flat), (right, right_flat) = flags
     away = (np.abs(range_m - left) > tolerance) & (np.abs(range_m - right) > tolerance)
     between = (range_m > np.minimum(left, right)) & (range_m < np.maximum(left, right))
-    return away & between & np.isfinite(left) & np.isfinite(right)
+    return away & between & left_flat & right_flat
 
 
 def isolated(
-    cell: np.ndarray, range_m: np.ndarray, rings: int, bins: int, s: MixedPixelSettings
+    cell: np.ndarray, range_m: np.ndarray, image: np.ndarray, rings: int, bins: int, s: MixedPixelSettings
 ) -> np.ndarray:
-    """Per foreground return (its range-image ``cell`` = ring × bins + azimuth bin, and its range):
-    whether no other foreground return near it in the range image lies at about its range."""
-    n = len(cell)
-    if n == 0 or not s.enabled:
-        return np.zeros(n, bool)
-    order = np.argsort(cell, kind="stable")
-    sorted_cell, sorted_range = cell[order], range_m[order]
+    """Per foreground return: whether no return around it in the revolution's range ``image`` (flat,
+    inf where none) lies at about its range, on its ring (``azimuth_bins`` either side) or on the
+    rings next to it: a lone mixed pixel. Any real surface goes on beside or above a return of it, a
+    slanted one above it (a car's side), a flat one beside it (its roof)."""
+    if len(cell) == 0 or not s.enabled:
+        return np.zeros(len(cell), bool)
     ring, az = np.divmod(cell, bins)
-    tolerance = s.tolerance_m + s.tolerance_per_m * range_m
-    near = np.zeros(n, bool)
+    tolerance = s.lone_factor * (s.tolerance_m + s.tolerance_per_m * range_m)
+    near = np.zeros(len(cell), bool)
     shifts = [(0, d) for d in range(-s.azimuth_bins, s.azimuth_bins + 1) if d]
     shifts += [(dr, d) for dr in range(-s.rings, s.rings + 1) if dr for d in (-1, 0, 1)]
     for dr, da in shifts:
         other_ring = ring + dr
         inside = (other_ring >= 0) & (other_ring < rings)
-        other = other_ring * bins + (az + da) % bins
-        at = np.searchsorted(sorted_cell, other)
-        at = np.minimum(at, n - 1)
-        found = inside & (sorted_cell[at] == other)
-        near |= found & (np.abs(sorted_range[at] - range_m) < tolerance)
-    # a cell can hold two returns (two firings in one bin): each is the other's neighbour
-    same = np.zeros(n, bool)
-    dup = sorted_cell[1:] == sorted_cell[:-1]
-    close = dup & (np.abs(sorted_range[1:] - sorted_range[:-1]) < tolerance[order][1:])
-    same[order[1:][close]] = True
-    same[order[:-1][close]] = True
-    return ~(near | same)
+        other = image[np.clip(other_ring, 0, rings - 1) * bins + (az + da) % bins]
+        near |= inside & (np.abs(other - range_m) < tolerance)
+    return ~near
