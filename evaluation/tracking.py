@@ -27,7 +27,7 @@ from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
 from services.tracker.core import Tracker, TrackerSettingsCore
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
-from simulator.lidar import SimulatedLidar
+from simulator.lidar import SimulatedLidar, visible_hits
 from simulator.motion import AgentMotion, agents_of, colliding
 from simulator.scene import Scene
 
@@ -74,7 +74,7 @@ def evaluate(
         buffer_t, buffer_h = [], []
         for chunk in lidar.stream(0.0, duration_s):
             buffer_t.append((chunk.times_s[:, None, None] + offsets[None]).reshape(-1))
-            buffer_h.append(chunk.hit.reshape(-1))
+            buffer_h.append(visible_hits(chunk, scene.ground))  # returns above the road
             for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
                 for scan in pipeline.feed(payload, float(stamp)).scans:
                     _, tracks = perception(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))

@@ -282,3 +282,14 @@ def test_an_agent_is_visible_by_its_returns_above_the_ground_not_its_feet() -> N
     low = chunk.points_site.reshape(-1, 3)[:, 2] < 0.2
     assert np.sum(returned & low) > 0  # its feet return
     assert np.array_equal(seen == 0, returned & ~low)
+
+
+def test_the_evaluations_take_shapes_and_mixed_pixels_and_refuse_a_share_out_of_range(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from arcas.eval_detection import main
+
+    assert main(["--mixed-pixels", "1.5", "--seeds", "1"]) == 2
+    assert "--mixed-pixels must be a share from 0 to 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--shapes", "blobs"])

@@ -2,6 +2,7 @@
 # cyclist (VRU: moving, starting, stopping, waiting; ETH/UCY crowds) drawn per seed from the
 # trajectory folder (--trajectories DIR; default ../shared/testdata/trajectories beside the checkout).
 # An intersection's corners are buildings; parked cars and poles inside hide some of them at times.
+# The road users are shaped (bodies, riders on bicycles) and the sensor returns mixed pixels at edges.
 name: real_motion
 description: 15 recorded pedestrians and cyclists at a time round one VLP-16, with occluders
 ground: {z_m: 0.0, surface: asphalt}
@@ -17,7 +18,8 @@ static:
   - {kind: pole, position_m: [6.0, 6.0], radius_m: 0.1, height_m: 5.0}
   - {kind: pole, position_m: [9.0, -9.0], radius_m: 0.15, height_m: 3.0}
 sensors:
-  - {id: vlp16, model: VLP-16, position_m: [0.0, 0.0, 3.0], rpm: 600, return_mode: strongest}
+  - {id: vlp16, model: VLP-16, position_m: [0.0, 0.0, 3.0], rpm: 600, return_mode: strongest, mixed_pixel_share: 0.3}
+shapes: articulated
 recorded:
   concurrent: 15
   horizon_s: 60.0
