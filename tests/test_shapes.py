@@ -293,3 +293,22 @@ def test_the_evaluations_take_shapes_and_mixed_pixels_and_refuse_a_share_out_of_
     assert "--mixed-pixels must be a share from 0 to 1" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--shapes", "blobs"])
+
+
+def test_an_upright_object_on_a_track_faster_than_anyone_walks_is_a_rider() -> None:
+    from services.detector.priors import RIDER_SPEED_MPS, Priors, riding
+
+    def priors(speed: float, car: bool = False) -> Priors:
+        return Priors(np.array([[5.0, 0.0]]), np.zeros(1), np.array([[0.6, 0.5]]), np.array([car]),
+                      np.array([[speed, 0.0]]))  # fmt: skip
+
+    on_it = np.array([[0.0], [0.1]])  # two points: inside the footprint and 0.1 m from it
+    assert riding(on_it, priors(RIDER_SPEED_MPS + 0.5))
+    assert not riding(on_it, priors(1.4))  # a walker
+    assert not riding(on_it, priors(8.0, car=True))  # a car's track is not a rider's
+    assert not riding(np.array([[1.0]]), priors(4.0))  # beside the track, not on it
+    # a walker beside a scooter, both tracked: its points are on its own (slow) track, nearer on average
+    two = Priors(np.array([[5.0, 0.0], [5.0, 0.8]]), np.zeros(2), np.array([[0.6, 0.5], [0.5, 0.5]]),
+                 np.array([False, False]), np.array([[4.0, 0.0], [1.2, 0.0]]))  # fmt: skip
+    assert not riding(np.array([[0.2, 0.0], [0.5, 0.0]]), two)
+    assert riding(np.array([[0.0, 0.3], [0.0, 0.6]]), two)

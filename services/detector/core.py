@@ -27,6 +27,7 @@ from services.detector.priors import (
     deskew_seam,
     join_by_priors,
     known_car,
+    riding,
     split_by_priors,
 )
 from shared.files import inside
@@ -263,6 +264,12 @@ class Detector:
         for member, box in zip(members, boxes, strict=True):
             if box is None or box.size[2] > s.max_height_m:
                 continue
+            if (
+                box.object_class == "pedestrian"
+                and prior_distance is not None
+                and riding(prior_distance[member], priors)
+            ):  # upright, but faster than anyone walks: a rider (an e-scooter's deck is at the road)
+                box = dataclasses.replace(box, object_class="cyclist")
             out.append(
                 (
                     Detection(

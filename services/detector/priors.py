@@ -72,6 +72,21 @@ def priors_from(
     return Priors(pos, yaw, size, np.array([tr.object_class == "car" for tr in kept]), vel, t)
 
 
+RIDER_SPEED_MPS = 2.5  # faster than a brisk walk: someone upright going this fast rides something
+RIDER_MATCH_M = 0.3  # the object's points lie this close to the track's predicted footprint
+
+
+def riding(distance: np.ndarray, priors: Priors) -> bool:
+    """Whether an object (its points' ``distances`` to each prior's footprint, (P, N)) lies on a track
+    that is not a car and moves faster than anyone walks: the track its points are nearest on average
+    (a walker beside a scooter, both tracked, is on its own track)."""
+    if not len(priors) or not len(distance):
+        return False
+    k = int(distance.mean(axis=0).argmin())
+    speed = float(np.hypot(*priors.velocity_xy[k]))
+    return bool(distance[:, k].min() <= RIDER_MATCH_M and speed >= RIDER_SPEED_MPS and not priors.is_car[k])
+
+
 def revolution_priors(tracks: TrackList | None, cloud: PointCloud) -> Priors:
     """``priors_from`` the latest track list, predicted to the middle of this cloud's revolution."""
     if tracks is None or not len(cloud.points):
