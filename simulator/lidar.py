@@ -41,7 +41,7 @@ class SimulatedPackets:
     points_site: np.ndarray  # (P, 12, 32, 3) the returned point in the site frame (before quantisation)
 
 
-ABOVE_GROUND_M = 0.2  # a return lower than this over the ground is ground to a detector (feet, wheels' foot)
+ABOVE_GROUND_M = 0.2  # a return lower than this over the road is road to a detector (feet, tyres' bottoms)
 
 
 def visible_hits(chunk: SimulatedPackets, ground: Ground, above_m: float = ABOVE_GROUND_M) -> np.ndarray:
@@ -75,7 +75,6 @@ class SimulatedLidar:
         self.deg_per_s = sensor.rpm * 6.0
         self._offsets = self.model.firing_offsets_s(self.dual)  # (12, 32)
         self._offsets32 = self._offsets.astype(np.float32)
-        self._order_key = self._offsets  # (12, 32) firing times within a packet: a laser's firing order
         yaw = np.deg2rad(sensor.yaw_deg)
         self._rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1.0]])
         self._pos = np.asarray(sensor.position_m, np.float64)
@@ -262,7 +261,8 @@ class SimulatedLidar:
         returned = hit.reshape(count, 12, 32) != -1
         blocks = slice(0, 12, 2) if self.dual else slice(0, 12)  # a dual packet repeats each firing
         laser = np.broadcast_to(self.model.channel_laser, (count, 12, 32))[:, blocks]
-        when = self._order_key[blocks][None] + np.arange(count)[:, None, None] * 1e3
+        # a laser's firings in time order: by packet, then by firing time within it (offsets < 1.4 ms)
+        when = self._offsets[blocks][None] + np.arange(count)[:, None, None] * 1e3
         order = np.lexsort((when.reshape(-1), laser.reshape(-1)))
         index = np.arange(count * 12 * 32).reshape(count, 12, 32)[:, blocks].reshape(-1)[order]
         same_laser = laser.reshape(-1)[order][1:] == laser.reshape(-1)[order][:-1]

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from shared.errors import ConfigError
 from shared.topics import check_chunk
+from simulator.shapes import Shapes
 
 SCENES_DIR = Path(__file__).parent / "scenes"
 
@@ -219,7 +220,7 @@ class Scene(_Model):
     agents: list[Agent] = Field(default_factory=list)
     conflicts: list[tuple[str, str]] = Field(default_factory=list, description="agent pairs meant to meet")
     recorded: RecordedAgents | None = Field(default=None, description="agents replaying recorded road users")
-    shapes: Literal["articulated", "boxes"] = Field(
+    shapes: Shapes = Field(
         default="boxes",
         description="road users shaped as bodies, riders and cars (simulator.shapes), or as plain boxes",
     )
