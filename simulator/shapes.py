@@ -17,6 +17,7 @@ gait, as a labeller draws one box per road user.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
@@ -83,8 +84,7 @@ def draw_body(
         body = Body(kind, height * scale, 0.259 * height * scale * build, length, clothing, (0.0, 0.0))
     low, high = envelope_bounds(body)
     centre = (low + high) / 2
-    return Body(body.kind, body.height_m, body.width_m, body.length_m, body.reflectivity,
-                (-float(centre[0]), -float(centre[1])))  # fmt: skip
+    return dataclasses.replace(body, offset=(-float(centre[0]), -float(centre[1])))
 
 
 def envelope(body: Body) -> tuple[float, float, float]:
