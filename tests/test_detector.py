@@ -569,6 +569,21 @@ def test_a_car_piece_is_completed_towards_its_tracks_prediction_not_just_away_fr
     (det,) = _objects_with(piece, _prior([(20.0, 0.0)], [0.0], [(4.5, 1.8)], [True]))
     assert det.object_class == "car"
     assert det.box.center_m[:2] == pytest.approx((20.0, 0.0), abs=0.05)
+    assert det.yaw_availability == "sign_unknown"  # the face gave the axes
+
+
+def test_a_car_piece_with_no_face_takes_its_tracks_yaw_and_says_it_did_not_measure_it() -> None:
+    """A patch of a car's roof (a blob, no face): the box takes the track's axes, and the detection says
+    its yaw is not a measurement (the tracker would otherwise read the track's own course back as the
+    car's heading and never follow a turn)."""
+    rng = np.random.default_rng(8)
+    patch = np.column_stack(
+        [rng.uniform(19.3, 20.3, 60), rng.uniform(-0.5, 0.5, 60), rng.uniform(1.3, 1.4, 60)]
+    )
+    (det,) = _objects_with(patch, _prior([(20.0, 0.2)], [0.3], [(4.5, 1.8)], [True]))
+    assert det.object_class == "car"
+    assert det.box.yaw_rad == pytest.approx(0.3)
+    assert det.yaw_availability == "unavailable"
 
 
 def _side_face(x0: float, x1: float, n: int, seed: int, y: float = -0.9) -> np.ndarray:

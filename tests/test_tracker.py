@@ -40,6 +40,7 @@ def one_box(
     size=(4.5, 1.8, 1.5),
     yaw: float = 0.0,
     kind: str = "car",
+    yaw_availability: str = "sign_unknown",
 ) -> DetectionList:
     """Revolution ``k`` at ``t`` with one detection (a car unless told)."""
     detection = Detection(
@@ -48,6 +49,7 @@ def one_box(
         object_class=kind,
         class_confidence=0.9,
         sensor_id="s",
+        yaw_availability=yaw_availability,  # type: ignore[arg-type]
     )
     return DetectionList(stamp_s=t, frame_id="site", sensor_id="s", scan_index=k, detections=[detection])
 
@@ -365,9 +367,10 @@ def test_the_heading_constraint_removes_the_velocity_across_the_heading() -> Non
     np.testing.assert_array_equal(pg, p)
 
 
-def _car_on_a_curve(settings) -> float:
+def _car_on_a_curve(settings, stale_yaw: str | None = None) -> float:
     """Velocity RMSE of a car through a 90° curve of radius 10 m at 7 m/s (4.9 m/s² sideways), its boxes
-    0.05 m off and their yaw the car's heading."""
+    0.05 m off and their yaw the car's heading; ``stale_yaw``: their yaw stays the one before the curve
+    (what a box takes from its track when its points show no face), with this ``yaw_availability``."""
     rng = np.random.default_rng(11)
     tracker = Tracker(settings)
     v, r, errors = 7.0, 10.0, []
@@ -382,9 +385,14 @@ def _car_on_a_curve(settings) -> float:
         else:
             pos, heading = (2.0 * v + r, r + v * (t - 2.0 - turn_s)), np.pi / 2
         centre = (pos[0] + rng.normal(0, 0.05), pos[1] + rng.normal(0, 0.05), 0.75)
-        listed = tracker.update(one_box(t, k, centre, yaw=(heading + np.pi / 2) % np.pi - np.pi / 2))
+        if stale_yaw is None:
+            box = one_box(t, k, centre, yaw=(heading + np.pi / 2) % np.pi - np.pi / 2)
+        else:
+            box = one_box(t, k, centre, yaw=0.0, yaw_availability=stale_yaw)
+        listed = tracker.update(box)
         if 2.0 <= t <= 3.0 + turn_s:
-            (track,) = listed.tracks
+            # the car's first track: one that lost the car coasts on beside a new one
+            track = min(listed.tracks, key=lambda tr: tr.track_id)
             truth = v * np.array([np.cos(heading), np.sin(heading)])
             errors.append(np.linalg.norm(np.array(track.velocity_mps[:2]) - truth))
     return float(np.sqrt(np.mean(np.square(errors))))
@@ -397,6 +405,19 @@ def test_a_turning_car_keeps_its_velocity_along_its_heading() -> None:
     paper_only = _car_on_a_curve(TrackerSettingsCore(heading_sd_rad={}))
     constrained = _car_on_a_curve(None)
     assert constrained < 0.5 * paper_only
+
+
+def test_a_yaw_not_measured_is_not_taken_as_the_heading() -> None:
+    """A box whose yaw came from its own track says nothing of the heading: taken as one, the track
+    holds its course through the curve (its velocity across the old heading measured as zero again and
+    again); marked ``unavailable`` the filter runs as the paper's there."""
+    from services.tracker.core import TrackerSettingsCore
+
+    paper_only = _car_on_a_curve(TrackerSettingsCore(heading_sd_rad={}), stale_yaw="unavailable")
+    ignored = _car_on_a_curve(None, stale_yaw="unavailable")
+    believed = _car_on_a_curve(None, stale_yaw="sign_unknown")
+    assert ignored == pytest.approx(paper_only, rel=1e-9)
+    assert believed > 1.5 * ignored
 
 
 def _emerging_car(settings) -> list[float]:

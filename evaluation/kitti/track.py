@@ -54,6 +54,7 @@ def detection_list(boxes: VeloBoxes, scores: np.ndarray, object_class: str, fram
             class_confidence=1.0,
             score=float(score),
             sensor_id=SENSOR_ID,
+            yaw_availability="available",  # a learned detector's heading, front from back
         )
         for c, s, y, score in zip(
             boxes.center.tolist(), boxes.lwh.tolist(), boxes.yaw.tolist(), scores.tolist(), strict=True

@@ -40,6 +40,9 @@ class FittedBox:
     yaw: float
     object_class: str
     confidence: float
+    # False when the yaw is the track's, not the points' (a piece with no face to give the axes): the
+    # tracker must not take it back as a measured heading, or a turning car's track holds its own course
+    yaw_measured: bool = True
 
 
 def _score(size: np.ndarray, ranges: tuple[tuple[float, float], ...]) -> float:
@@ -166,11 +169,12 @@ def fit_box(
     xy = xyz[:, :2]
     mean = xy.mean(axis=0)
     yaw = rectangle_yaw(xy)
+    yaw_measured = True
     if known_car is not None:  # the faces give the axes; the track says which one is the length
         turns = np.round((known_car.yaw - yaw) / (np.pi / 2))
         yaw = yaw + turns * np.pi / 2
         if len(xy) < 3 or known_car.track_axes or not _one_face(xy - mean, yaw):
-            yaw = known_car.yaw
+            yaw, yaw_measured = known_car.yaw, False
     rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
     local = (xy - mean) @ rot.T
     lo, hi = local.min(axis=0), local.max(axis=0)
@@ -226,5 +230,10 @@ def fit_box(
         yaw += np.pi / 2
     yaw = float((yaw + np.pi / 2) % np.pi - np.pi / 2)  # a box is symmetric: yaw in [-90°, 90°)
     return FittedBox(
-        np.array([centre_xy[0], centre_xy[1], bottom + height / 2]), size, yaw, object_class, confidence
+        np.array([centre_xy[0], centre_xy[1], bottom + height / 2]),
+        size,
+        yaw,
+        object_class,
+        confidence,
+        yaw_measured,
     )

@@ -284,6 +284,7 @@ class Detector:
                         score=detection_score(len(member), box.confidence),
                         sensor_id=cloud.sensor_id,
                         time_offset_s=float(times[member].mean()),
+                        yaw_availability="sign_unknown" if box.yaw_measured else "unavailable",
                     ),
                     len(member),
                 )

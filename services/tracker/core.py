@@ -138,9 +138,17 @@ class _Measured:
     size: np.ndarray  # (D, 3) box size
     yaw: np.ndarray
     score: np.ndarray  # the detector's score
+    yaw_measured: np.ndarray  # whether its yaw says anything of the heading (not taken from a track)
 
     def take(self, rows: np.ndarray) -> _Measured:
-        return _Measured(self.cls[rows], self.weight[rows], self.size[rows], self.yaw[rows], self.score[rows])
+        return _Measured(
+            self.cls[rows],
+            self.weight[rows],
+            self.size[rows],
+            self.yaw[rows],
+            self.score[rows],
+            self.yaw_measured[rows],
+        )
 
 
 class Tracker:
@@ -226,6 +234,7 @@ class Tracker:
             rows[:, 4:7],
             rows[:, 7],
             rows[:, 9],
+            np.array([d.yaw_availability != "unavailable" for d in dets], bool),
         )
         t_ref = float(t_det.mean()) if dets else detections.stamp_s + 0.05
         self.now_s = max(self.now_s, t_ref)
@@ -301,8 +310,8 @@ class Tracker:
     def _constrain_heading(
         self, x: np.ndarray, p: np.ndarray, track_cls: np.ndarray, det: _Measured
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Matched tracks of a heading-constrained class, moving, with a detection of that class: their
-        velocity across the detected box's heading measured as zero."""
+        """Matched tracks of a heading-constrained class, moving, with a detection of that class whose yaw
+        was measured: their velocity across the detected box's heading measured as zero."""
         det_cls, yaw = det.cls, det.yaw
         sd = self._heading_sd[track_cls]
         speed = np.hypot(x[:, 3], x[:, 4])
@@ -312,6 +321,7 @@ class Tracker:
         s = self.settings
         use = (
             np.isfinite(sd)
+            & det.yaw_measured
             & (det_cls == track_cls)
             & (speed >= s.heading_min_speed_mps)
             & (np.abs(gap) <= s.heading_max_gap_rad)

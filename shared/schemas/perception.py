@@ -13,6 +13,10 @@ from shared.schemas.geometry import Vec3
 
 ObjectClass = Literal["pedestrian", "cyclist", "car", "unknown"]
 TrackState = Literal["tentative", "confirmed", "coasting"]
+# what a box's yaw says of the object's heading (as Autoware's ``orientation_availability``): its heading
+# or the opposite one ("sign_unknown": a fitted rectangle's axis), its heading ("available": a learned
+# detector's), or nothing measured ("unavailable": the yaw was taken from elsewhere, e.g. the track)
+YawAvailability = Literal["sign_unknown", "available", "unavailable"]
 
 
 class Box(BaseModel):
@@ -43,13 +47,18 @@ class Detection(BaseModel):
     time_offset_s: float = Field(
         default=0.0, description="mean firing time of its points after the list's stamp_s"
     )
+    yaw_availability: YawAvailability = Field(
+        default="sign_unknown",
+        description="whether box.yaw_rad was measured: the heading up to its sign (sign_unknown), the "
+        "heading (available), or not at all (unavailable: the tracker must not take it as a heading)",
+    )
 
 
 class DetectionList(Message):
     """Every object found in one revolution. ``stamp_s`` is the cloud's, ``frame_id`` is ``"site"``."""
 
     msg_type = "perception.DetectionList"
-    schema_version = 2  # 2: Detection.score
+    schema_version = 3  # 2: Detection.score; 3: Detection.yaw_availability
     # 2,000 detections (4 maps and arrays each, about 200 bytes), far above the detector's max_targets
     wire_limits = WireLimits(max_bytes=1024 * 1024, max_containers=8_192)
 
