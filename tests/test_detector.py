@@ -221,6 +221,10 @@ def test_background_persists_and_reloads_ready(tmp_path: Path) -> None:
     assert saved.is_file()
     reloaded = RangeImageBackground.load(saved, rings=16)
     assert reloaded is not None and reloaded.state == "ready"
+    learned = detector.sensors["vlp16"].background
+    assert np.array_equal(reloaded.range_m, learned.range_m) and np.array_equal(
+        reloaded.near_m, learned.near_m
+    )
     assert RangeImageBackground.load(saved, rings=32) is None  # not this sensor's model
     fresh = Detector(model_dir=tmp_path)
     results = run_scene(load_scene("ped_scooter"), 1.0, fresh)

@@ -252,6 +252,22 @@ def test_the_background_is_the_range_a_cell_reads_again_and_again_not_a_passing_
     assert learned[4] == pytest.approx(43.0)  # read for a while only: not a surface; the farthest it read
 
 
+def test_a_static_edge_cell_reading_both_of_its_surfaces_takes_neither_for_an_object() -> None:
+    """A cell on a parked car's corner reads the car (9 m) one turn and the road behind it (15 m) the
+    next, as the rotor's phase moves, all through the learning and after: both are its background; a
+    walker in front of it (6 m) is not."""
+    model = RangeImageBackground(1, BackgroundSettings(azimuth_bin_deg=72.0, learn_s=2.9, neighbour_bins=0))
+    rng = np.random.default_rng(3)
+    for k in range(30):
+        model.update(
+            np.zeros(1, np.int64), np.array([1.0]), np.array([9.0 if rng.random() < 0.5 else 15.0]), k * 0.1
+        )
+    assert model.learned and model.range_m[0, 0] == pytest.approx(15.0, abs=0.01)
+    after = model.update(np.zeros(3, np.int64), np.full(3, 1.0), np.array([9.0, 15.0, 6.0]), 3.1)
+    assert after.tolist() == [False, False, True]
+    assert model.near_m[0, 0] == pytest.approx(9.0, abs=0.01)
+
+
 def test_a_low_face_no_longer_than_a_car_is_wide_is_its_front_and_the_car_grows_behind_it() -> None:
     from services.detector.boxes import fit_box
 

@@ -12,7 +12,10 @@ the farthest one read at least ``min_support`` times over at least half the lear
 surface. Moving agents only ever shorten a beam, and come and go within a few turns; a mixed pixel (a
 beam that straddled an edge, returning a range between the two surfaces) lands somewhere new each
 turn: neither is read at one range all along. A cell with no such range keeps the farthest it read
-(something passing in front of a surface hides it only for a while). After that a
+(something passing in front of a surface hides it only for a while). A cell on a static edge (the
+corner of a parked car, with the road behind it) reads both surfaces all along, one turn or the other
+as the rotor's phase moves: the nearer one is kept as well (``near_m``) and explains a return as
+much as the farther one does. After that a
 point is foreground when it is closer than the background by more than ``margin``. Something that
 stops (a parked car, a waiting pedestrian) is absorbed only after staying put for ``absorb_after_s``;
 a cell that starts reading farther (a parked car drove off) follows after ``release_after_s``.
@@ -55,6 +58,7 @@ class RangeImageBackground:
         self._support = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... and how often
         self._first = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... from which revolution
         self._last = np.zeros((LEARN_MODES, rings * self.bins), np.int32)  # ... to which
+        self.near_m = np.full(shape, NO_BACKGROUND, np.float32)  # a static edge's nearer surface
         self.candidate_m = np.full(shape, NO_BACKGROUND, np.float32)
         self.candidate_since = np.full(shape, np.nan, np.float64)
         self.started_s: float | None = None
@@ -98,6 +102,8 @@ class RangeImageBackground:
                     self._last - self._first >= self.frames // 2
                 )
                 surface = np.where(static, self._modes_m, 0.0).max(axis=0)
+                nearest = np.where(static, self._modes_m, np.inf).min(axis=0)
+                self.near_m.reshape(-1)[:] = np.where(nearest < surface, nearest, NO_BACKGROUND)
                 flat[:] = np.where(surface > 0.0, surface, flat)
                 flat[flat == 0.0] = NO_BACKGROUND  # never seen: no static surface on that beam
                 self._modes_m = np.zeros((0, 0), np.float32)  # not needed any more
@@ -106,6 +112,9 @@ class RangeImageBackground:
         background = flat[cell]
         margin = self.margin(background)
         closer = range_m < background - margin
+        if closer.any():  # the nearer surface of a static edge
+            near = self.near_m.reshape(-1)[cell[closer]]
+            closer[closer] = ~(np.abs(range_m[closer] - near) < self.margin(near))
         if closer.any():  # an object's edge: the rotor phase differs every turn, so an edge bin sometimes
             # sees the object and sometimes what is behind it; a return that matches a neighbour bin's
             # background is background
@@ -170,6 +179,7 @@ class RangeImageBackground:
         np.savez_compressed(
             tmp,
             range_m=self.range_m,
+            near_m=self.near_m,
             learned=self.learned,
             rings=self.rings,
             bins=self.bins,
@@ -192,6 +202,8 @@ class RangeImageBackground:
                 ):
                     return None
                 model.range_m = data["range_m"].astype(np.float32)
+                if "near_m" in data:  # a model saved before static edges were kept has none
+                    model.near_m = data["near_m"].astype(np.float32)
         except (OSError, KeyError, ValueError):
             return None
         model.learned = True
