@@ -590,6 +590,24 @@ def test_a_car_piece_with_no_face_takes_its_tracks_yaw_and_says_it_did_not_measu
     assert det.yaw_availability == "unavailable"
 
 
+def test_a_low_strip_on_a_cyclists_track_is_not_completed_to_a_car() -> None:
+    """A waiting cyclist whose rider a walker hides shows its bicycle only: a strip 1.7 m long and half
+    a metre high, shaped like a car's end (2.2 m behind it the completed car's centre would be). On the
+    cyclist's established track it stays what it was seen as; with no track it is a car's end."""
+    rng = np.random.default_rng(9)
+    strip = np.column_stack(
+        [np.linspace(19.2, 20.9, 30), rng.normal(0.0, 0.02, 30), rng.uniform(0.05, 0.5, 30)]
+    )
+    from services.detector.priors import NO_PRIORS
+
+    (alone,) = _objects_with(strip.copy(), NO_PRIORS)
+    assert alone.object_class == "car" and alone.box.size_m[0] > 4.0
+    (det,) = _objects_with(strip.copy(), _prior([(20.05, 0.0)], [0.0], [(1.8, 0.6)], [False]))
+    assert det.object_class != "car"
+    assert det.box.size_m[0] == pytest.approx(1.7, abs=0.1)
+    assert det.box.center_m[:2] == pytest.approx((20.05, 0.0), abs=0.1)
+
+
 def _side_face(x0: float, x1: float, n: int, seed: int, y: float = -0.9) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return np.column_stack(

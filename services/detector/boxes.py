@@ -55,8 +55,12 @@ def _score(size: np.ndarray, ranges: tuple[tuple[float, float], ...]) -> float:
     return score
 
 
-def classify(size: np.ndarray) -> tuple[str, float]:
-    scores = {name: _score(size, ranges) for name, ranges in CLASS_SIZES.items()}
+def classify(size: np.ndarray, not_car: bool = False) -> tuple[str, float]:
+    """The class a box's size says, and how sure; ``not_car``: the best of the other classes (its track
+    says it is not a car)."""
+    scores = {
+        name: _score(size, ranges) for name, ranges in CLASS_SIZES.items() if not (not_car and name == "car")
+    }
     best = max(scores, key=scores.__getitem__)
     if scores[best] < 0.3:
         return "unknown", 1 - scores[best]
@@ -162,10 +166,13 @@ def fit_box(
     ground_z: float,
     sensor_xy: np.ndarray,
     known_car: ExpectedCar | None = None,
+    not_car: bool = False,
 ) -> FittedBox:
     """The box and class of one object's points. ``known_car``: the car its track says is here (seen
     end-on it is one face, partly hidden a piece): the box takes that car's axes and size, placed to hold
-    every point and, along what was not seen, as near the predicted centre as that allows."""
+    every point and, along what was not seen, as near the predicted centre as that allows. ``not_car``:
+    its track says it is a road user that is not a car (a cyclist whose rider is hidden shows a low strip,
+    its bicycle, shaped like a car's end): it is not completed to one."""
     xy = xyz[:, :2]
     mean = xy.mean(axis=0)
     yaw = rectangle_yaw(xy)
@@ -183,7 +190,7 @@ def fit_box(
     bottom = min(float(xyz[:, 2].min()), ground_z) if np.isfinite(ground_z) else float(xyz[:, 2].min())
     height = float(xyz[:, 2].max()) - bottom
     size = np.array([extent[0], extent[1], height])
-    object_class, confidence = classify(np.array([max(extent), min(extent), height]))
+    object_class, confidence = classify(np.array([max(extent), min(extent), height]), not_car)
     if known_car is not None:
         object_class, confidence = (
             "car",

@@ -27,6 +27,7 @@ from services.detector.priors import (
     deskew_seam,
     join_by_priors,
     known_car,
+    known_other,
     riding,
     split_by_priors,
 )
@@ -219,6 +220,8 @@ class Detector:
                     continue
                 tracked = known_car(prior_distance[m], priors, cloud.stamp_s + float(times[m].mean()))
                 if tracked is None:
+                    if box.object_class == "car" and known_other(prior_distance[m], priors):
+                        boxes[i] = fit_box(xyz[m], float(g), origin[:2], not_car=True)
                     continue
                 if box.object_class == "car":
                     seen = _seen_length(xyz[m, :2], tracked)

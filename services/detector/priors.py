@@ -158,6 +158,13 @@ def known_car(distance: np.ndarray, priors: Priors, t_s: float) -> ExpectedCar |
     return ExpectedCar(float(priors.yaw[best]), float(length), float(width), centre)
 
 
+def known_other(distance: np.ndarray, priors: Priors) -> bool:
+    """Whether these points lie (almost) all within one established non-car track's predicted footprint
+    and in no car's: a pedestrian or a cyclist seen in part, whatever its shape says."""
+    held = (distance <= CAR_HOLDS_M).mean(axis=0)
+    return bool((held[~priors.is_car] >= 0.9).any() and not (held[priors.is_car] >= 0.5).any())
+
+
 def deskew_seam(
     members: list[np.ndarray],
     xyz: np.ndarray,
