@@ -10,6 +10,9 @@
 #   car faster than ~18 m/s was ever confirmed. A fixed sensor's detections are denser in time and a
 #   wider spread there let young tracks take a neighbour's detection, which the class check now stops.
 paper_filter: true
+# - No id given back after a gap (recall_s 0): positions are in the moving car's frame, so where a
+#   deleted track was says nothing of where its object is a second later.
+recall_s: 0.0
 course_heading_min_speed_mps: .inf
 initial_velocity_sd_mps:
   pedestrian: 5.0

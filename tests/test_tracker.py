@@ -631,3 +631,34 @@ def test_a_tracks_score_is_the_mean_of_its_detections() -> None:
         detection_list.detections[0].score = score
         tracks = tracker.update(detection_list).tracks
     assert [tr.score for tr in tracks] == [pytest.approx(0.6)]
+
+
+def _hidden_walker(settings=None, kind_after: str = "pedestrian", hidden_s: float = 3.0) -> list[int]:
+    """A walker at 1 m/s seen for 2 s, hidden for ``hidden_s`` (longer than a track coasts), then seen
+    again 0.3 m from where it was going; the ids of the confirmed tracks on it before and after."""
+    tracker, ids = Tracker(settings), []
+    for k in range(round((4.0 + hidden_s) / 0.1)):
+        t = 0.1 * k
+        if 2.0 <= t < 2.0 + hidden_s:
+            listed = tracker.update(dets(t, []))
+            continue
+        listed = tracker.update(
+            dets(
+                t,
+                [(t * 1.0 + (0.3 if t >= 2.0 else 0.0), 0.0)],
+                kind=kind_after if t >= 2.0 else "pedestrian",
+            )
+        )
+        ids += [tr.track_id for tr in listed.tracks if tr.state == "confirmed"]
+    return ids
+
+
+def test_an_object_hidden_longer_than_a_track_coasts_takes_back_its_id() -> None:
+    from services.tracker.core import TrackerSettingsCore
+
+    ids = _hidden_walker()
+    assert len(set(ids)) == 1  # one id before and after the gap
+    forgetful = _hidden_walker(TrackerSettingsCore(recall_s=0.0))
+    assert len(set(forgetful)) == 2  # without recall: a new id after the gap
+    assert len(set(_hidden_walker(kind_after="car"))) == 2  # a car there is not the walker
+    assert len(set(_hidden_walker(hidden_s=8.0))) == 2  # remembered for recall_s (6 s) only

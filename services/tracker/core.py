@@ -73,6 +73,11 @@ class TrackerSettingsCore:
     coast_per_hit_s: float = 0.15  # a track seen k times coasts at most k × this (and max_coast_s)
     reacquire_m: float = 0.8  # a confirmed track outside every gate still takes a free detection this near
     stitch_m: float = 1.5  # a newly confirmed track this near an unseen confirmed one continues it
+    # a confirmed track deleted (unseen for max_coast_s: a walker behind a parked van, a cyclist behind a
+    # bus) is remembered this long: a track confirmed within stitch_m + recall_mps × the time since of
+    # where it was or where it was going, of its kind, takes back its id (0: never)
+    recall_s: float = 6.0
+    recall_mps: float = 0.5
     tentative_timeout_s: float = 0.25
     # a new track's velocity is unknown: its prior spread is wider for cars (one at 8 m/s is 2.7 σ out on
     # a 3 m/s prior and took 0.6 s to get its velocity right; 8 m/s let young car tracks take detections
@@ -127,6 +132,22 @@ class TrackView:
 
 
 _NO_TIME = -np.inf
+
+
+@dataclass
+class _Lost:
+    """Confirmed tracks deleted lately, one row each: what a track that takes back the id needs."""
+
+    ids: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
+    x: np.ndarray = field(default_factory=lambda: np.empty((0, 6)))
+    t: np.ndarray = field(default_factory=lambda: np.empty(0))  # time of x
+    cls: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
+    born_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    votes: np.ndarray = field(default_factory=lambda: np.empty((0, len(CLASSES))))
+
+    def keep(self, rows: np.ndarray) -> None:
+        for name in ("ids", "x", "t", "cls", "born_s", "votes"):
+            setattr(self, name, getattr(self, name)[rows])
 
 
 @dataclass(frozen=True)
@@ -187,6 +208,7 @@ class Tracker:
         self.score_sum = np.empty(0)  # of its detections' scores (its score: over hits)
         self._next_id = 1
         self.now_s = 0.0
+        self._lost = _Lost()
 
     @property
     def tracks(self) -> list[TrackView]:
@@ -338,9 +360,10 @@ class Tracker:
         """A track confirmed just now within ``stitch_m`` of a confirmed track that went unseen this
         turn is that object again, seen after a gap (its old track coasted aside and the first new
         sightings fell outside its gate): the old track, updated with the new one's position, goes on
-        under its id."""
+        under its id. One near a track deleted lately takes back that id (``_recall``)."""
         old = lost[self.confirmed[lost]]
         if not len(new) or not len(old):
+            self._recall(new)
             return
         ahead = self.x[old, :2] + self.x[old, 3:5] * (self.t[new][:, None] - self.t[old])[..., None]
         d = np.linalg.norm(ahead - self.x[new, None, :2], axis=2)  # (new, old)
@@ -348,6 +371,7 @@ class Tracker:
         near = d[rows, cols] <= self.settings.stitch_m
         taken, keep = new[rows[near]], old[cols[near]]
         if not len(taken):
+            self._recall(new)
             return
         # the new track's position is a measurement of the old track (its velocity, from three hits, is not
         # worth the old one's)
@@ -364,7 +388,40 @@ class Tracker:
         self.cls[keep] = self.votes[keep].argmax(axis=1)
         gone = np.zeros(len(self.ids), bool)
         gone[taken] = True
+        rest = self.ids[np.setdiff1d(new, taken)]
         self._keep(~gone)
+        self._recall(np.nonzero(np.isin(self.ids, rest))[0])
+
+    def _recall(self, new: np.ndarray) -> None:
+        """Tracks confirmed just now that are an object whose track was deleted lately (hidden longer
+        than a track coasts): the one nearest, within ``stitch_m`` + ``recall_mps`` × the gap of where
+        the old track was or where it was going, and of its kind, gives its id, age and class votes."""
+        pool = self._lost
+        if not len(new) or not len(pool.ids):
+            return
+        gap = self.t[new][:, None] - pool.t[None, :]  # (new, lost)
+        last = pool.x[None, :, :2]
+        ahead = last + pool.x[None, :, 3:5] * gap[..., None]
+        here = self.x[new, None, :2]
+        d = np.minimum(np.linalg.norm(here - last, axis=2), np.linalg.norm(here - ahead, axis=2))
+        kind_new, kind_old = _KIND[self.cls[new]][:, None], _KIND[pool.cls][None, :]
+        same_kind = (kind_new == kind_old) | (kind_new == _ANY_KIND) | (kind_old == _ANY_KIND)
+        s = self.settings
+        ok = same_kind & (gap > 0) & (d <= s.stitch_m + s.recall_mps * gap)
+        rows, cols = linear_sum_assignment(np.where(ok, d, 1e6))
+        near = ok[rows, cols]
+        rows, cols = new[rows[near]], cols[near]
+        if not len(rows):
+            return
+        # its id, age and class votes; not its hits: they say how long it may coast, and what it was seen
+        # doing before the gap says little of where it is going now
+        self.ids[rows] = pool.ids[cols]
+        self.born_s[rows] = pool.born_s[cols]
+        self.votes[rows] += pool.votes[cols]
+        self.cls[rows] = self.votes[rows].argmax(axis=1)
+        taken = np.zeros(len(pool.ids), bool)
+        taken[cols] = True
+        pool.keep(~taken)
 
     def _reacquire(
         self, tracks: np.ndarray, dets: np.ndarray, x: np.ndarray, z: np.ndarray, dt: np.ndarray
@@ -442,8 +499,19 @@ class Tracker:
             unseen > np.minimum(s.max_coast_s, s.coast_per_hit_s * self.hits),
             unseen > s.tentative_timeout_s,
         )
+        pool = self._lost
         if gone.any():
+            remembered = gone & self.confirmed
+            if s.recall_s > 0 and remembered.any():
+                pool.ids = np.concatenate([pool.ids, self.ids[remembered]])
+                pool.x = np.concatenate([pool.x, self.x[remembered]])
+                pool.t = np.concatenate([pool.t, self.t[remembered]])
+                pool.cls = np.concatenate([pool.cls, self.cls[remembered]])
+                pool.born_s = np.concatenate([pool.born_s, self.born_s[remembered]])
+                pool.votes = np.concatenate([pool.votes, self.votes[remembered]])
             self._keep(~gone)
+        if len(pool.ids):
+            pool.keep(now - pool.t <= s.recall_s)
 
     def _keep(self, keep: np.ndarray) -> None:
         """Only the rows where ``keep`` is true stay."""

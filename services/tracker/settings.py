@@ -70,6 +70,12 @@ class TrackerSettings(ServiceSettings):
     max_coast_s: float = Field(
         default=_CORE.max_coast_s, gt=0, description="a track unseen this long is deleted"
     )
+    recall_s: float = Field(
+        default=_CORE.recall_s,
+        ge=0,
+        description="a confirmed track deleted this long ago gives its id back to a track confirmed where "
+        "it was or was going (an object hidden for longer than max_coast_s); 0: never (a sensor that moves)",
+    )
     paper_filter: bool = Field(
         default=False,
         description="the paper's constant-velocity filter alone: no heading constraint, no manoeuvre gain",
@@ -96,6 +102,7 @@ class TrackerSettings(ServiceSettings):
             confirm_hits_by_class={str(k): v for k, v in self.confirm_hits_by_class.items()},
             coast_after_s=self.coast_after_s,
             max_coast_s=self.max_coast_s,
+            recall_s=self.recall_s,
             initial_velocity_sd_mps=self.initial_velocity_sd_mps.model_dump(),
             course_heading_min_speed_mps=self.course_heading_min_speed_mps,
         )
