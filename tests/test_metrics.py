@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import signal
-import socket
 import urllib.request
 
 from prometheus_client.exposition import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 from prometheus_client.registry import CollectorRegistry
 
-from arcas.loopback import free_port
+from arcas.loopback import free_ports
 from shared.bus import StatusBoard
 from shared.service.metrics import BoardCollector
 from shared.service.timings import Timings
@@ -67,21 +66,7 @@ def test_counters_rejections_timings_and_state_become_metric_families() -> None:
 
 def consecutive_free_ports(n: int) -> int:
     """The first of n consecutive free loopback TCP ports."""
-    while True:
-        base = free_port()
-        sockets = []
-        try:
-            for k in range(n):
-                s = socket.socket()
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                s.bind(("127.0.0.1", base + k))
-                sockets.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
+    return free_ports(n)
 
 
 def test_a_service_serves_its_metrics_and_a_taken_port_is_a_clear_error(
@@ -105,3 +90,21 @@ def test_a_service_serves_its_metrics_and_a_taken_port_is_a_clear_error(
     assert clash.returncode == 1 and f"cannot serve metrics on 127.0.0.1:{port}" in out
     tracker.send_signal(signal.SIGTERM)
     assert tracker.wait(20) == 0
+
+
+def test_free_ports_are_consecutive_bindable_and_below_the_ephemeral_range() -> None:
+    """Ports the kernel may hand to an outgoing connection at any moment are never chosen."""
+    import socket
+
+    from arcas.loopback import LOWEST_PORT, _ephemeral_low
+
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        base = free_ports(9, kind)
+        assert base >= LOWEST_PORT and base + 9 <= _ephemeral_low()
+        sockets = [socket.socket(socket.AF_INET, kind) for _ in range(9)]
+        try:
+            for k, s in enumerate(sockets):
+                s.bind(("127.0.0.1", base + k))
+        finally:
+            for s in sockets:
+                s.close()
