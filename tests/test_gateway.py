@@ -534,8 +534,10 @@ def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> Non
         conn = gateway.connections["hs1"]
         assert conn.transport.get_write_buffer_size() < 4 * gateway.config.write_buffer_limit
         assert gateway.board.counter("hazard_frames_dropped") > 0
-        # Reading again, the last frame is the newest one.
+        # Reading again, the last frame is the newest one. The headset answers heartbeats while it reads
+        # the backlog (over TLS on a loaded machine reading it took longer than the heartbeat timeout)
         seqs = []
+        last_sent = time.monotonic()
         while True:
             try:
                 frame = await read_frame(reader, timeout=1.0)
@@ -543,6 +545,9 @@ def test_a_slow_reader_gets_the_newest_hazards_and_memory_stays_bounded() -> Non
                 break
             if frame["type"] == "hazards":
                 seqs.append(frame["seq"])
+            if time.monotonic() - last_sent > 0.5:
+                writer.write(encode_frame({"type": "heartbeat"}))
+                last_sent = time.monotonic()
         assert seqs[-1] == conn.seq
 
     run_gateway(test)
