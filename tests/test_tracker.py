@@ -407,17 +407,34 @@ def test_a_turning_car_keeps_its_velocity_along_its_heading() -> None:
     assert constrained < 0.5 * paper_only
 
 
-def test_a_yaw_not_measured_is_not_taken_as_the_heading() -> None:
-    """A box whose yaw came from its own track says nothing of the heading: taken as one, the track
-    holds its course through the curve (its velocity across the old heading measured as zero again and
-    again); marked ``unavailable`` the filter runs as the paper's there."""
+def test_a_yaw_not_measured_holds_a_course_only_while_the_track_is_not_turning() -> None:
+    """A box whose yaw came from its own track says nothing new of the heading. Taken as a measurement
+    in a curve, the track holds its course (its velocity across the old heading measured as zero again
+    and again) and loses the car; marked ``unavailable`` it keeps a straight track straight (sideways
+    box noise stays out of the velocity) and lets go once the innovations show a turn."""
     from services.tracker.core import TrackerSettingsCore
 
     paper_only = _car_on_a_curve(TrackerSettingsCore(heading_sd_rad={}), stale_yaw="unavailable")
-    ignored = _car_on_a_curve(None, stale_yaw="unavailable")
+    unavailable = _car_on_a_curve(None, stale_yaw="unavailable")
     believed = _car_on_a_curve(None, stale_yaw="sign_unknown")
-    assert ignored == pytest.approx(paper_only, rel=1e-9)
-    assert believed > 1.5 * ignored
+    assert unavailable < 1.5 * paper_only
+    assert believed > 3 * unavailable
+    assert _sideways_on_a_straight(None) < 0.25 * _sideways_on_a_straight(
+        TrackerSettingsCore(heading_sd_rad={})
+    )
+
+
+def _sideways_on_a_straight(settings) -> float:
+    """RMS velocity across the road of a car at 8 m/s along x whose boxes are 0.1 m off sideways and
+    carry its track's yaw (``unavailable``)."""
+    rng, tracker, errors = np.random.default_rng(4), Tracker(settings), []
+    for k in range(60):
+        t = 0.1 * k
+        box = one_box(t, k, (8.0 * t, rng.normal(0, 0.1), 0.75), yaw_availability="unavailable")
+        track = min(tracker.update(box).tracks, key=lambda tr: tr.track_id)
+        if k >= 20:
+            errors.append(track.velocity_mps[1])
+    return float(np.sqrt(np.mean(np.square(errors))))
 
 
 def _emerging_car(settings) -> list[float]:

@@ -291,7 +291,7 @@ class Tracker:
                 )
                 pp = self._forget_velocity_of_regrown(idx_t, matched, pp)
                 xu, pu = kalman.update(xp, pp, z[idx_d], sigma[idx_t])
-                xu, pu = self._constrain_heading(xu, pu, self.cls[idx_t], matched)
+                xu, pu = self._constrain_heading(xu, pu, self.cls[idx_t], matched, self.manoeuvring[idx_t])
                 was_confirmed = self.confirmed[idx_t]
                 self._hit(idx_t, matched, xu, pu, t_det[idx_d])
             self.misses[free_t] += 1
@@ -330,10 +330,12 @@ class Tracker:
         return p
 
     def _constrain_heading(
-        self, x: np.ndarray, p: np.ndarray, track_cls: np.ndarray, det: _Measured
+        self, x: np.ndarray, p: np.ndarray, track_cls: np.ndarray, det: _Measured, turning: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Matched tracks of a heading-constrained class, moving, with a detection of that class whose yaw
-        was measured: their velocity across the detected box's heading measured as zero."""
+        """Matched tracks of a heading-constrained class, moving, with a detection of that class: their
+        velocity across the detected box's heading measured as zero. A box whose yaw is its track's own
+        (``yaw_availability`` unavailable: a piece with no face) only holds a track that is not
+        ``turning`` (manoeuvring) to its course; in a curve it would hold it there."""
         det_cls, yaw = det.cls, det.yaw
         sd = self._heading_sd[track_cls]
         speed = np.hypot(x[:, 3], x[:, 4])
@@ -343,7 +345,7 @@ class Tracker:
         s = self.settings
         use = (
             np.isfinite(sd)
-            & det.yaw_measured
+            & (det.yaw_measured | ~turning)
             & (det_cls == track_cls)
             & (speed >= s.heading_min_speed_mps)
             & (np.abs(gap) <= s.heading_max_gap_rad)
