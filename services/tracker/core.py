@@ -39,6 +39,12 @@ _ANY_KIND = -1
 _KIND = np.array([{"pedestrian": 0, "cyclist": 0, "car": 1}.get(c, _ANY_KIND) for c in CLASSES])
 
 
+def _same_kind(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len a, len b): whether classes a[i] and b[j] may be one object (of one kind, or either unknown)."""
+    ka, kb = _KIND[a][:, None], _KIND[b][None, :]
+    return np.asarray((ka == kb) | (ka == _ANY_KIND) | (kb == _ANY_KIND))
+
+
 @dataclass(frozen=True)
 class NoiseSettings:
     """The paper's λ (position), μ (velocity) per 0.1 s revolution, σ (measurement), in metres and m/s."""
@@ -145,8 +151,14 @@ class _Lost:
     born_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     votes: np.ndarray = field(default_factory=lambda: np.empty((0, len(CLASSES))))
 
+    FIELDS = ("ids", "x", "t", "cls", "born_s", "votes")  # each the tracker's array of that name
+
+    def add(self, tracker: Tracker, rows: np.ndarray) -> None:
+        for name in self.FIELDS:
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(tracker, name)[rows]]))
+
     def keep(self, rows: np.ndarray) -> None:
-        for name in ("ids", "x", "t", "cls", "born_s", "votes"):
+        for name in self.FIELDS:
             setattr(self, name, getattr(self, name)[rows])
 
 
@@ -268,13 +280,7 @@ class Tracker:
             # each detection is compared at its own time, up to half a revolution from t_ref: the gate
             # widens by the velocity's uncertainty over that (a new track's velocity is barely known)
             s = s + float(np.max(np.abs(t_det - t_ref))) ** 2 * p[:, 3:, 3:]
-            kind_t, kind_d = _KIND[self.cls], _KIND[measured.cls]
-            allowed = (
-                self.confirmed[:, None]
-                | (kind_t[:, None] == kind_d[None, :])
-                | (kind_t[:, None] == _ANY_KIND)
-                | (kind_d[None, :] == _ANY_KIND)
-            )
+            allowed = self.confirmed[:, None] | _same_kind(self.cls, measured.cls)
             idx_t, idx_d, free_t, free_d = associate(x[:, :3], s, z, x[:, 3:], t_det - t_ref, allowed=allowed)
             if len(free_t) and len(free_d):
                 more_t, more_d = self._reacquire(free_t, free_d, x, z, t_det - t_ref)
@@ -296,7 +302,11 @@ class Tracker:
                 self._hit(idx_t, matched, xu, pu, t_det[idx_d])
             self.misses[free_t] += 1
             if len(idx_t):
-                self._stitch(idx_t[~was_confirmed & self.confirmed[idx_t]], free_t)
+                new = idx_t[~was_confirmed & self.confirmed[idx_t]]
+                new_ids = self.ids[new]
+                self._stitch(new, free_t)
+                # those not stitched to an unseen track (still there under their ids) may be a lost one
+                self._recall(np.nonzero(np.isin(self.ids, new_ids))[0])
         else:
             free_d = np.arange(len(dets))
             self.misses += 1
@@ -362,10 +372,9 @@ class Tracker:
         """A track confirmed just now within ``stitch_m`` of a confirmed track that went unseen this
         turn is that object again, seen after a gap (its old track coasted aside and the first new
         sightings fell outside its gate): the old track, updated with the new one's position, goes on
-        under its id. One near a track deleted lately takes back that id (``_recall``)."""
+        under its id."""
         old = lost[self.confirmed[lost]]
         if not len(new) or not len(old):
-            self._recall(new)
             return
         ahead = self.x[old, :2] + self.x[old, 3:5] * (self.t[new][:, None] - self.t[old])[..., None]
         d = np.linalg.norm(ahead - self.x[new, None, :2], axis=2)  # (new, old)
@@ -373,7 +382,6 @@ class Tracker:
         near = d[rows, cols] <= self.settings.stitch_m
         taken, keep = new[rows[near]], old[cols[near]]
         if not len(taken):
-            self._recall(new)
             return
         # the new track's position is a measurement of the old track (its velocity, from three hits, is not
         # worth the old one's)
@@ -390,9 +398,7 @@ class Tracker:
         self.cls[keep] = self.votes[keep].argmax(axis=1)
         gone = np.zeros(len(self.ids), bool)
         gone[taken] = True
-        rest = self.ids[np.setdiff1d(new, taken)]
         self._keep(~gone)
-        self._recall(np.nonzero(np.isin(self.ids, rest))[0])
 
     def _recall(self, new: np.ndarray) -> None:
         """Tracks confirmed just now that are an object whose track was deleted lately (hidden longer
@@ -406,10 +412,8 @@ class Tracker:
         ahead = last + pool.x[None, :, 3:5] * gap[..., None]
         here = self.x[new, None, :2]
         d = np.minimum(np.linalg.norm(here - last, axis=2), np.linalg.norm(here - ahead, axis=2))
-        kind_new, kind_old = _KIND[self.cls[new]][:, None], _KIND[pool.cls][None, :]
-        same_kind = (kind_new == kind_old) | (kind_new == _ANY_KIND) | (kind_old == _ANY_KIND)
         s = self.settings
-        ok = same_kind & (gap > 0) & (d <= s.stitch_m + s.recall_mps * gap)
+        ok = _same_kind(self.cls[new], pool.cls) & (gap > 0) & (d <= s.stitch_m + s.recall_mps * gap)
         rows, cols = linear_sum_assignment(np.where(ok, d, 1e6))
         near = ok[rows, cols]
         rows, cols = new[rows[near]], cols[near]
@@ -503,14 +507,8 @@ class Tracker:
         )
         pool = self._lost
         if gone.any():
-            remembered = gone & self.confirmed
-            if s.recall_s > 0 and remembered.any():
-                pool.ids = np.concatenate([pool.ids, self.ids[remembered]])
-                pool.x = np.concatenate([pool.x, self.x[remembered]])
-                pool.t = np.concatenate([pool.t, self.t[remembered]])
-                pool.cls = np.concatenate([pool.cls, self.cls[remembered]])
-                pool.born_s = np.concatenate([pool.born_s, self.born_s[remembered]])
-                pool.votes = np.concatenate([pool.votes, self.votes[remembered]])
+            if s.recall_s > 0:
+                pool.add(self, gone & self.confirmed)
             self._keep(~gone)
         if len(pool.ids):
             pool.keep(now - pool.t <= s.recall_s)
