@@ -40,8 +40,8 @@ class FittedBox:
     yaw: float
     object_class: str
     confidence: float
-    # False when the yaw is the track's, not the points' (a piece with no face to give the axes): the
-    # tracker must not take it back as a measured heading, or a turning car's track holds its own course
+    # False when the yaw is the track's, not the points' (a piece with no face to give the axes): taken
+    # back by the tracker as a measured heading, a turning car's track would hold its own course
     yaw_measured: bool = True
 
 

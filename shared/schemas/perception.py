@@ -50,7 +50,8 @@ class Detection(BaseModel):
     yaw_availability: YawAvailability = Field(
         default="sign_unknown",
         description="whether box.yaw_rad was measured: the heading up to its sign (sign_unknown), the "
-        "heading (available), or not at all (unavailable: the tracker must not take it as a heading)",
+        "heading (available), or not at all (unavailable: taken from elsewhere, e.g. the track, and no "
+        "measurement of the heading)",
     )
 
 
