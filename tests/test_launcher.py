@@ -13,13 +13,14 @@ from pathlib import Path
 import psutil
 import pytest
 
+from arcas.loopback import free_ports
 from arcas.supervisor import BACKOFF_INITIAL_S, BACKOFF_MAX_S, STABLE_AFTER_S, next_backoff
 from services import SERVICE_NAMES
 from shared.bus import BusSettings, open_bus
 from shared.topics import Topics, parse_alive_key
 from tests.conftest import REPO, Processes, free_port, wait_until
 from tests.foxglove_ws import FoxgloveClient
-from tests.test_metrics import consecutive_free_ports, scrape
+from tests.test_metrics import scrape
 
 EXPECTED = {"router", *SERVICE_NAMES}
 
@@ -55,7 +56,7 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     settings = BusSettings(site="uptest", connect=[endpoint])
-    metrics = consecutive_free_ports(len(SERVICE_NAMES))
+    metrics = free_ports(len(SERVICE_NAMES))
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "uptest", "--state-dir", str(tmp_path),
         "--gateway-port", str(free_port()), "--view", "lines", "--metrics", str(metrics),

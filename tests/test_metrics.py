@@ -64,15 +64,10 @@ def test_counters_rejections_timings_and_state_become_metric_families() -> None:
     assert families["arcas_healthy"][0].value == 1.0
 
 
-def consecutive_free_ports(n: int) -> int:
-    """The first of n consecutive free loopback TCP ports."""
-    return free_ports(n)
-
-
 def test_a_service_serves_its_metrics_and_a_taken_port_is_a_clear_error(
     processes: Processes, router_endpoint: str
 ) -> None:
-    port = consecutive_free_ports(1)
+    port = free_ports(1)
     tracker = processes.python(
         "-m", "services.tracker", "--bus.site", "metrics", "--bus.connect", router_endpoint,
         "--instance", "m1", "--metrics.port", str(port),
