@@ -214,7 +214,8 @@ def run_gateway(test: Callable[[Gateway, int, RecordingBus], Awaitable[None]], *
     bus = RecordingBus(config.get("idle_after_s", 0.15))
 
     async def main() -> None:
-        cfg = GatewayConfig(host="127.0.0.1", port=0, tokens={"hs1": "secret", "hs2": "other"}, **config)
+        config.setdefault("tokens", {"hs1": "secret", "hs2": "other"})
+        cfg = GatewayConfig(host="127.0.0.1", port=0, **config)
         gateway = bus.gateway = Gateway(cfg, bus, board)
         port = await gateway.start()
         idle = asyncio.get_running_loop().create_task(bus.idle())
@@ -815,3 +816,94 @@ def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses()
     walked = (now - 0.1) - (t_last - span)
     assert vx == pytest.approx(1.2 * walked / span, rel=1e-4) and vy == 0.0  # epoch stamps: ~1e-7 s
     assert tuple(stage.rows.forward[state.slot]) == pytest.approx((1.0, 0.0, 0.0))
+
+
+# --- observers (the web view's wearer view) ---------------------------------------------------------------
+
+
+def test_an_observer_is_sent_exactly_what_the_watched_headset_is_sent_and_its_poses() -> None:
+    from services.tcp_gateway.observer import Observer
+
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        got: dict[int, dict[str, Any]] = {}
+        client = headset("hs1", standing, token="secret", on_hazards=lambda m: got.__setitem__(m["seq"], m))
+        await client.connect("127.0.0.1", port)
+        observer = Observer("web", "watch", "hs1", "127.0.0.1", port, tls=LINK["client"])
+        observer.start()
+        await asyncio.sleep(0.3)
+        bus.on_transform(calibrated("hs1", client.slam_frame, ego=1))
+        for _ in range(5):
+            now = time.time()
+            bus.on_tracks(
+                tracks_at(now, [(2, (4.0, 1.0, 0.85), (0.5, 0, 0)), (3, (0.5, 2.5, 0.9), (0, 0, 0))]), now
+            )
+            await asyncio.sleep(0.1)
+        watched = observer.watched
+        assert watched.welcome is not None and watched.welcome["observing"] == "hs1"
+        assert watched.calibration is not None and watched.calibration["status"] == "calibrated"
+        assert watched.hazards is not None and len(watched.seqs) >= 5
+        for seq in watched.seqs:  # the same frames: same seq, same items, same prediction time
+            assert seq in got
+        frame = watched.hazards
+        assert frame["items"] == got[frame["seq"]]["items"] and frame["t"] == got[frame["seq"]]["t"]
+        assert sorted(i["cue"] for i in frame["items"]) == ["arrow", "box"]
+        pose = watched.pose  # as the headset sent it: Unity convention, its SLAM frame
+        assert pose is not None and pose["convention"] == "unity" and pose["fov_deg"] == 106.0
+        expected = client.pose_frame(time.time())["p"]
+        assert np.allclose(pose["p"], expected, atol=1e-6)
+        assert gateway.board.counter("observer_frames_sent") >= 5
+        n_poses = len(bus.poses)
+        await observer.close()
+        await client.close()
+        assert all(p.headset_id == "hs1" for p in bus.poses[:n_poses])  # the observer published nothing
+
+    board = run_gateway(test, tokens={"hs1": "secret", "web": "watch"}, observers=frozenset({"web"}))
+    assert board.counter("observers_started") == 1
+
+
+@pytest.mark.parametrize(
+    ("who", "token", "extra", "code"),
+    [
+        ("hs2", "other", {"observe": "hs1"}, "not_an_observer"),  # a headset's token does not watch others
+        ("web", "watch", {}, "observer_only"),  # the observer's token is never a headset
+        ("web", "wrong", {"observe": "hs1"}, "auth_failed"),
+        ("web", "watch", {"observe": "hs/1"}, "bad_field"),
+    ],
+)
+def test_an_observer_must_be_one_and_authenticated(who: str, token: str, extra: dict, code: str) -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello(who, token, **extra))
+        error = await read_until(reader, "error")
+        assert error["code"] == code
+        assert "hs1" not in gateway.observers
+
+    run_gateway(test, tokens={"hs1": "secret", "hs2": "other", "web": "watch"}, observers=frozenset({"web"}))
+
+
+def test_an_observer_is_read_only_and_observers_per_headset_are_capped() -> None:
+    async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
+        reader, writer = await raw_connection(port)
+        writer.write(hello("web", "watch", observe="hs1"))
+        assert (await read_until(reader, "welcome"))["observing"] == "hs1"
+        second, second_writer = await raw_connection(port)
+        second_writer.write(hello("web", "watch", observe="hs1"))
+        assert (await read_until(second, "error"))["code"] == "too_many_observers"
+        writer.write(encode_frame({"type": "ping", "t0": 1.0}))
+        assert (await read_until(reader, "pong"))["t0"] == 1.0
+        for frame in (
+            {"type": "pose", "t": time.time(), "p": [0, 0, 1.6], "q": [0, 0, 0, 1]},
+            {"type": "calibrate", "action": "reset"},
+        ):
+            writer.write(encode_frame(frame))
+            assert (await read_until(reader, "error"))["code"] == "read_only"
+            reader, writer = await raw_connection(port)
+            writer.write(hello("web", "watch", observe="hs1"))
+            await read_until(reader, "welcome")
+        await asyncio.sleep(0.1)
+        assert bus.poses == [] and bus.commands == []
+
+    board = run_gateway(
+        test, tokens={"web": "watch"}, observers=frozenset({"web"}), max_observers_per_headset=1
+    )
+    assert board.rejected("read_only") == 2 and board.rejected("too_many_observers") == 1

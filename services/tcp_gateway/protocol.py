@@ -96,8 +96,11 @@ class Hello(_Frame):
     group: str | None = None
     primary: bool = False
     resume_session: str | None = None
+    # An observer (its own id in headset_id, allowed by the gateway's `observers`) watches this headset:
+    # it is sent the same hazards frames, calibration frames and the headset's poses, and sends nothing.
+    observe: str | None = None
 
-    @field_validator("headset_id", "group")
+    @field_validator("headset_id", "group", "observe")
     @classmethod
     def _chunk(cls, value: str | None) -> str | None:
         if value is None:

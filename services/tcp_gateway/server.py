@@ -79,6 +79,10 @@ class GatewayConfig:
     silence_timeout_s: float = 3.0
     tokens: dict[str, str] = field(default_factory=dict)
     open_access: bool = False  # accept any token (a lab bench, never a street)
+    # Ids that may only watch a headset (read-only): sent its hazards, calibration and poses (the web view)
+    observers: frozenset[str] = frozenset()
+    max_observers_per_headset: int = 4
+    observer_pose_hz: float = 20.0  # the watched headset's poses, at most this often to each observer
     reuse_port: bool = False  # several gateway processes share the port; the kernel spreads headsets
     write_buffer_limit: int = 256 * 1024
     control_queue: int = 64
@@ -159,6 +163,8 @@ class Connection:
         self.peer = str(transport.get_extra_info("peername"))
         self.address = self.peer  # the peer's host: connections are capped per address
         self.counted = False  # holds a place under the connection caps
+        self.observing: str | None = None  # an observer's: the headset it watches
+        self.last_pose_sent = 0.0  # an observer's: when it was last sent the watched headset's pose
 
 
 class _HeadsetProtocol(asyncio.Protocol):
@@ -197,6 +203,7 @@ class Gateway:
         self.board = board
         self.headsets: dict[str, HeadsetState] = {}
         self.connections: dict[str, Connection] = {}  # by headset id, authenticated only
+        self.observers: dict[str, list[Connection]] = {}  # by the headset id they watch
         self.latency_ms = Timings(window=200_000)  # a whole benchmark run of frames
         self.queue_ms = Timings()  # hazards on the bus -> their broadcast starts
         self.broadcast_ms = Timings()  # one broadcast to every headset
@@ -258,7 +265,7 @@ class Gateway:
     async def stop(self) -> None:
         if self.server is not None:
             self.server.close()
-        for conn in list(self.connections.values()):
+        for conn in self._authenticated():
             self._close(conn, "server_stopping", "the gateway is shutting down")
         await asyncio.sleep(0)  # let the transports write their last frames
         for task in list(self._tasks):
@@ -385,8 +392,18 @@ class Gateway:
         self._forget(conn)
 
     def _forget(self, conn: Connection) -> None:
-        if conn.state is not None and self.connections.get(conn.state.headset_id) is conn:
+        if conn.observing is not None:
+            watching = self.observers.get(conn.observing, [])
+            if conn in watching:
+                watching.remove(conn)
+            if not watching:
+                self.observers.pop(conn.observing, None)
+        elif conn.state is not None and self.connections.get(conn.state.headset_id) is conn:
             del self.connections[conn.state.headset_id]
+
+    def _authenticated(self) -> list[Connection]:
+        """Every connection past its hello: headsets, then observers."""
+        return [*self.connections.values(), *(c for watching in self.observers.values() for c in watching)]
 
     def _hello(self, conn: Connection, message: dict[str, Any]) -> None:
         if message["type"] != "hello":
@@ -401,6 +418,9 @@ class Gateway:
         common = set(hello.versions) & set(PROTOCOL_VERSIONS)
         if not common:
             raise ProtocolError("unsupported_version", f"server speaks {list(PROTOCOL_VERSIONS)}")
+        if hello.observe is not None or hello.headset_id in self.config.observers:
+            self._observer_hello(conn, hello, max(common))
+            return
         state = self.headsets.get(hello.headset_id)
         resumed = state is not None and hello.resume_session == state.session_id
         if state is None or not resumed:
@@ -428,6 +448,41 @@ class Gateway:
         if hello.group is not None:
             state.group = hello.group
             self.bus.group(self._group_command(state, "join", hello.group, hello.primary))
+
+    def _observer_hello(self, conn: Connection, hello: Hello, version: int) -> None:
+        """A read-only connection watching ``hello.observe``: never a headset, never publishes anything."""
+        if hello.observe is None:
+            raise ProtocolError(
+                "observer_only", f"{hello.headset_id!r} may only observe a headset (hello.observe)"
+            )
+        if hello.headset_id not in self.config.observers and not self.config.open_access:
+            raise ProtocolError(
+                "not_an_observer", f"{hello.headset_id!r} is not one of the gateway's observers"
+            )
+        watching = self.observers.get(hello.observe, [])
+        if len(watching) >= self.config.max_observers_per_headset:
+            raise ProtocolError(
+                "too_many_observers", f"{hello.observe!r} is watched by {len(watching)} observers already"
+            )
+        conn.state = HeadsetState(hello.headset_id)  # its own: pings and clock offset only
+        conn.observing = hello.observe
+        self.observers[hello.observe] = [*watching, conn]
+        self.board.count("observers_started")
+        self._send(
+            conn,
+            {
+                "type": "welcome",
+                "session_id": conn.state.session_id,
+                "server_time": time.time(),
+                "version": version,
+                "resumed": False,
+                "hazard_fields": list(ITEM_FIELDS),
+                "observing": hello.observe,
+            },
+        )
+        target = self.headsets.get(hello.observe)
+        if target is not None and target.calibration is not None:
+            self._send(conn, target.calibration)
 
     def _refuse_hello(self, conn: Connection) -> None:
         if conn.transport.is_closing():  # the peer left while it waited
@@ -465,6 +520,8 @@ class Gateway:
         state = conn.state
         assert state is not None
         kind = message["type"]
+        if conn.observing is not None and kind not in ("heartbeat", "ping"):
+            raise ProtocolError("read_only", f"an observer sends only heartbeat and ping, not {kind!r}")
         if kind == "pose":
             self._pose(state, message)
         elif kind == "heartbeat":
@@ -522,6 +579,37 @@ class Gateway:
             )
         )
         self.board.count("poses_received")
+        watching = self.observers.get(state.headset_id) if self.observers else None
+        if watching:
+            self._pose_to_observers(state, watching, stamp, p, q, tracking)
+
+    def _pose_to_observers(
+        self,
+        state: HeadsetState,
+        watching: list[Connection],
+        stamp: float,
+        p: tuple[float, ...],
+        q: tuple[float, ...],
+        tracking: str,
+    ) -> None:
+        """The watched headset's pose as it sent it (its convention), so an observer can draw its view."""
+        now = time.monotonic()
+        frame: dict[str, Any] | None = None
+        for conn in watching:
+            if now - conn.last_pose_sent < 1.0 / self.config.observer_pose_hz:
+                continue
+            conn.last_pose_sent = now
+            if frame is None:
+                frame = {
+                    "type": "pose",
+                    "t": stamp,
+                    "p": list(p),
+                    "q": list(q),
+                    "tracking": tracking,
+                    "convention": state.convention,
+                    "fov_deg": state.fov_deg,
+                }
+            self._send(conn, frame)
 
     def _send(self, conn: Connection, message: dict[str, Any]) -> None:
         frame = encode_frame(message)
@@ -540,8 +628,9 @@ class Gateway:
             frame, arrived = conn.pending_hazards
             conn.pending_hazards = None
             conn.transport.write(frame)
-            self.latency_ms.add((time.time() - arrived) * 1e3)
-            self.board.count("hazard_frames_sent")
+            if conn.observing is None:
+                self.latency_ms.add((time.time() - arrived) * 1e3)
+            self.board.count("hazard_frames_sent" if conn.observing is None else "observer_frames_sent")
 
     def _close(self, conn: Connection, code: str, message: str) -> None:
         if conn.closed:
@@ -568,8 +657,9 @@ class Gateway:
             return
         if changed:
             self.board.count("token_file_reloads")
-            for headset_id, conn in list(self.connections.items()):
-                if headset_id not in self.token_file.hashes and headset_id not in self.config.tokens:
+            for conn in self._authenticated():
+                own_id = conn.state.headset_id if conn.state is not None else ""
+                if own_id not in self.token_file.hashes and own_id not in self.config.tokens:
                     self._close(conn, "auth_failed", "the headset's token was revoked")
 
     def _abort(self, conn: Connection) -> None:
@@ -582,7 +672,7 @@ class Gateway:
             await asyncio.sleep(self.config.heartbeat_every_s)
             self._reread_tokens()
             now = time.monotonic()
-            for conn in list(self.connections.values()):
+            for conn in self._authenticated():
                 if now - conn.last_rx > self.config.silence_timeout_s:
                     self.board.reject(
                         "heartbeat_timeout", f"{conn.peer} silent for {now - conn.last_rx:.1f} s"
@@ -639,9 +729,12 @@ class Gateway:
         } != {k: v for k, v in frame.items() if k != "progress"}
         progressed = state.calibration is not None and state.calibration.get("progress") != frame["progress"]
         state.calibration = frame
-        conn = self.connections.get(transform.headset_id)
-        if conn is not None and (changed or progressed):
-            self._send(conn, frame)
+        if changed or progressed:
+            conn = self.connections.get(transform.headset_id)
+            if conn is not None:
+                self._send(conn, frame)
+            for observer in self.observers.get(transform.headset_id, []):
+                self._send(observer, frame)
 
     def on_hazards(self, hazards: SiteHazards, arrived_s: float) -> None:
         self.last_hazards = hazards
@@ -809,18 +902,22 @@ class Gateway:
             conns, wire.frames(seqs, send_t, track_stamp, data_age_s, stale, counts, blobs), strict=True
         ):
             self._deliver(conn, frame, arrived_s, idle)
+            if self.observers and conn.state is not None:  # the same bytes, same seq, to its observers
+                for observer in self.observers.get(conn.state.headset_id, ()):
+                    self._deliver(observer, frame, arrived_s, True)
 
     def _pack_target(self, target_id: int | str, source: str, object_class: str) -> bytes:
         pack = self._packer.pack
         return pack(target_id) + pack(source) + pack(object_class)
 
     def _deliver(self, conn: Connection, frame: bytes, arrived_s: float, idle: bool = False) -> None:
+        headset = conn.observing is None
         if not conn.paused and not conn.control and conn.pending_hazards is None:
             conn.transport.write(frame)  # the fast path: straight to the socket
-            if not idle:
+            if not idle and headset:
                 self.latency_ms.add((time.time() - arrived_s) * 1e3)
-            self.board.count("hazard_frames_sent")
+            self.board.count("hazard_frames_sent" if headset else "observer_frames_sent")
             return
-        if conn.pending_hazards is not None:
-            self.board.count("hazard_frames_dropped")  # a slow reader gets only the newest
+        if conn.pending_hazards is not None:  # a slow reader gets only the newest
+            self.board.count("hazard_frames_dropped" if headset else "observer_frames_dropped")
         conn.pending_hazards = (frame, arrived_s)

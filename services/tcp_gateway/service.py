@@ -77,6 +77,8 @@ def config_from(settings: TcpGatewaySettings) -> GatewayConfig:
         tokens=dict(settings.tokens),
         tokens_file=settings.tokens_file,
         open_access=settings.open_access,
+        observers=frozenset(settings.observers),
+        max_observers_per_headset=settings.max_observers_per_headset,
         reuse_port=settings.reuse_port,
     )
 

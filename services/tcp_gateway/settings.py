@@ -38,6 +38,14 @@ class TcpGatewaySettings(ServiceSettings):
         description="headset tokens as salted hashes (arcas token new ID --file F), reread when it changes",
     )
     open_access: bool = Field(default=False, description="accept any token (a lab bench only)")
+    observers: list[str] = Field(
+        default_factory=list,
+        description="ids (with tokens like a headset's) that may only watch a headset, read-only: "
+        "they are sent what it is sent (the web view's wearer view); such an id cannot be a headset",
+    )
+    max_observers_per_headset: int = Field(
+        default=4, ge=0, description="observer connections watching one headset at a time"
+    )
     reuse_port: bool = Field(
         default=False,
         description="several gateway processes listen on one port (SO_REUSEPORT); headsets spread over them",
