@@ -82,6 +82,14 @@ services:
       ARCAS_FOXGLOVE__BUS__TLS_KEY: /run/secrets/foxglove.key
     secrets: [ca.pem, foxglove.pem, foxglove.key]
 
+  web:
+    environment:
+      ARCAS_WEB__BUS__CONNECT: '["tls/router:7447"]'
+      ARCAS_WEB__BUS__TLS_CA: /run/secrets/ca.pem
+      ARCAS_WEB__BUS__TLS_CERT: /run/secrets/web.pem
+      ARCAS_WEB__BUS__TLS_KEY: /run/secrets/web.key
+    secrets: [ca.pem, web.pem, web.key]
+
   view:
     command:
       - arcas
@@ -139,3 +147,7 @@ secrets:
     file: ./certs/foxglove.pem
   foxglove.key:
     file: ./certs/foxglove.key
+  web.pem:
+    file: ./certs/web.pem
+  web.key:
+    file: ./certs/web.key

@@ -75,7 +75,8 @@ services:
     command: ["arcas", "tcp_gateway"]
     environment:
       ARCAS_TCP_GATEWAY__BUS__CONNECT: '["tcp/router:7447"]'
-      ARCAS_TCP_GATEWAY__TOKENS: '{"pedestrian": "${ARCAS_HEADSET_TOKEN:-arcas-demo}"}'
+      ARCAS_TCP_GATEWAY__TOKENS: '{"pedestrian": "${ARCAS_HEADSET_TOKEN:-arcas-demo}", "web": "${ARCAS_OBSERVER_TOKEN:-arcas-demo-observer}"}'
+      ARCAS_TCP_GATEWAY__OBSERVERS: '["web"]'  # the web view watches wearers, read-only
       # The demo serves plain TCP. On a street, make certificates (`arcas certs init DIR --host ADDR`),
       # mount DIR and set ARCAS_TCP_GATEWAY__TLS_CERT / __TLS_KEY instead: tokens must not cross in clear.
       ARCAS_TCP_GATEWAY__ALLOW_PLAINTEXT: "${ARCAS_GATEWAY_ALLOW_PLAINTEXT:-true}"
@@ -93,6 +94,24 @@ services:
       ARCAS_FOXGLOVE__ALLOW_PLAINTEXT: "true"
     ports:
       - "127.0.0.1:8765:8765/tcp"  # Foxglove WebSocket protocol
+
+  # The web view: open http://HOST:8080/ in a browser (the site from above, each wearer's view). It
+  # watches wearers at the gateway as the observer `web`. Inside the container it listens on every
+  # interface, so the published port is bound to the host's loopback.
+  web:
+    <<: *arcas-service
+    command: ["arcas", "web"]
+    environment:
+      ARCAS_WEB__BUS__CONNECT: '["tcp/router:7447"]'
+      ARCAS_WEB__LISTEN: 0.0.0.0:8080
+      ARCAS_WEB__ALLOW_PLAINTEXT: "true"
+      # A non-loopback address needs viewer tokens; in the container the page is reached through the
+      # host's loopback only, so one demo viewer: http://127.0.0.1:8080/?viewer=demo&token=...
+      ARCAS_WEB__TOKENS: '{"demo": "${ARCAS_WEB_TOKEN:-arcas-demo}"}'
+      ARCAS_WEB__GATEWAY: tcp_gateway:7800
+      ARCAS_WEB__GATEWAY_TOKEN: "${ARCAS_OBSERVER_TOKEN:-arcas-demo-observer}"
+    ports:
+      - "127.0.0.1:8080:8080/tcp"  # the page
 
   # The demo's LiDAR and headset wearer; not a service, not on the bus.
   simulator:

@@ -61,11 +61,18 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
             f"{S}/groups/*/commands/*",
         ],
     ),
+    # The web view: what its page draws, nothing put.
+    "web": (
+        [],
+        [f"{S}/tracks", f"{S}/hazards", f"{S}/headsets/*/pose", f"{S}/headsets/*/transform"],
+    ),
 }
 # Services that ask other services for their status (a query out, the replies back).
-ASKS_STATUS = {"foxglove"}
+ASKS_STATUS = {"foxglove", "web"}
+# Services that ask who is alive (a liveliness query out, the tokens back), as arcas status does.
+ASKS_ALIVE = {"web"}
 # Queryables beside the status: (who answers, who asks, key).
-LATEST = [("lidar_ingest", "foxglove", f"{S}/lidar/*/latest")]
+LATEST = [("lidar_ingest", ("foxglove", "web"), f"{S}/lidar/*/latest")]
 OPERATOR = "operator"
 EVERYTHING = "arcas/**"
 
@@ -97,13 +104,18 @@ def access_control() -> dict[str, Any]:
                 _rule(f"{service}_asks_status", "ingress", ["query"], [f"{S}/status/**"]),
                 _rule(f"{service}_is_answered", "egress", ["reply"], [f"{S}/status/**"]),
             ]
-        for answers, asks, key in LATEST:
+        if service in ASKS_ALIVE:
+            mine += [
+                _rule(f"{service}_asks_alive", "ingress", ["liveliness_query"], [f"{S}/alive/**"]),
+                _rule(f"{service}_is_told_alive", "egress", ["liveliness_token", "reply"], [f"{S}/alive/**"]),
+            ]
+        for answers, askers, key in LATEST:
             if service == answers:
                 mine += [
                     _rule(f"{service}_serves_latest", "ingress", ["declare_queryable", "reply"], [key]),
                     _rule(f"{service}_is_asked_latest", "egress", ["query"], [key]),
                 ]
-            if service == asks:
+            if service in askers:
                 mine += [
                     _rule(f"{service}_asks_latest", "ingress", ["query"], [key]),
                     _rule(f"{service}_is_answered_latest", "egress", ["reply"], [key]),

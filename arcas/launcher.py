@@ -39,6 +39,7 @@ DEFAULT_LIDAR = "sim://ped_scooter"
 
 GATEWAY_PORT = 7800
 FOXGLOVE_PORT = 8765
+WEB_PORT = 8080
 WATCHDOG_S = 3.0
 
 
@@ -163,6 +164,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="port of the Foxglove WebSocket server on loopback (default: %(default)s)",
     )
     parser.add_argument(
+        "--web-port",
+        type=int,
+        default=WEB_PORT,
+        help="port of the web view on loopback (default: %(default)s; open http://127.0.0.1:PORT/)",
+    )
+    parser.add_argument(
+        "--no-web",
+        action="store_true",
+        help="do not start the web service (the site and each wearer's view in a browser)",
+    )
+    parser.add_argument(
         "--record",
         type=Path,
         metavar="FILE.mcap",
@@ -241,6 +253,32 @@ def headset_wiring(
     return tokens, command, {"ARCAS_HEADSET_TOKEN": token}
 
 
+def observer_wiring(
+    args: argparse.Namespace, gateway_env: dict[str, str]
+) -> tuple[dict[str, str], dict[str, str]]:
+    """The web view watches wearers at the gateway as the observer ``web``: its token (one per run)
+    beside the headsets' and in the web service's environment, and the gateway told ``web`` only observes.
+    Returns the gateway's environment and the web service's."""
+    if "web" not in args.services or "tcp_gateway" not in args.services:
+        return gateway_env, {}
+    token = secrets.token_urlsafe(16)
+    key = "ARCAS_TCP_GATEWAY__TOKENS"  # the demo's headsets', else any the caller's environment gives
+    try:
+        given = json.loads(gateway_env.get(key) or os.environ.get(key) or "{}")
+    except ValueError as exc:
+        raise SystemExit(f"arcas up: {key} is not a JSON map of headset id to token: {exc}") from None
+    tokens = {**given, "web": token}
+    gateway = {
+        **gateway_env,
+        "ARCAS_TCP_GATEWAY__TOKENS": json.dumps(tokens),
+        "ARCAS_TCP_GATEWAY__OBSERVERS": json.dumps(["web"]),
+    }
+    web = {"ARCAS_WEB__GATEWAY": f"127.0.0.1:{args.gateway_port}", "ARCAS_WEB__GATEWAY_TOKEN": token}
+    if args.gateway_tls is not None:
+        web["ARCAS_WEB__GATEWAY_CA"] = str(args.gateway_tls / "ca.pem")
+    return gateway, web
+
+
 def gateway_tls(args: argparse.Namespace) -> dict[str, str]:
     """TLS with the site's gateway certificate, else plain TCP bound to loopback (the demo): a token
     never crosses a network in clear."""
@@ -260,6 +298,7 @@ def child_commands(
     listen = bus_endpoint(args)
     ingest_env, simulator = lidar_wiring(args.lidar)
     gateway_env, simulator, simulator_env = headset_wiring(args, simulator, state_dir)
+    gateway_env, web_env = observer_wiring(args, gateway_env)
     service_env = {
         "lidar_ingest": ingest_env,
         "tcp_gateway": {
@@ -269,6 +308,7 @@ def child_commands(
         },
         "calibration": {"ARCAS_CALIBRATION__STATE_DIR": str(state_dir / "calibration")},
         "foxglove": {"ARCAS_FOXGLOVE__PORT": str(args.foxglove_port), "ARCAS_FOXGLOVE__HOST": "127.0.0.1"},
+        "web": {"ARCAS_WEB__LISTEN": f"127.0.0.1:{args.web_port}", **web_env},
         # A restarted detector reloads the background it learned instead of learning it again.
         "detector": {"ARCAS_DETECTOR__MODEL_DIR": str(state_dir / "detector")},
     }
@@ -387,6 +427,8 @@ def taken_ports(args: argparse.Namespace) -> list[str]:
         wanted.append(("the router", "tcp", router[0], router[1], "--listen"))
     if "foxglove" in args.services:
         wanted.append(("the Foxglove view", "tcp", "127.0.0.1", args.foxglove_port, "--foxglove-port"))
+    if "web" in args.services:
+        wanted.append(("the web view", "tcp", "127.0.0.1", args.web_port, "--web-port"))
     if "tcp_gateway" in args.services:
         host = "0.0.0.0" if args.gateway_tls is not None else "127.0.0.1"
         wanted.append(("the headset gateway", "tcp", host, args.gateway_port, "--gateway-port"))
@@ -431,6 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.no_foxglove:
         args.services = [name for name in args.services if name != "foxglove"]
+    if args.no_web:
+        args.services = [name for name in args.services if name != "web"]
     problems = taken_ports(args)
     if args.record is not None and args.record.exists():
         problems.append(f"{args.record} exists: choose another --record file or move it")
@@ -471,6 +515,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     listen = bus_endpoint(args)
     say(f"starting {', '.join(n for n, _, _ in commands)} on {listen} (site {args.site}); Ctrl-C stops")
+    if "web" in args.services:
+        say(f"web view: open http://127.0.0.1:{args.web_port}/ in a browser")
     if "foxglove" in args.services:
         say(f"Foxglove: open ws://127.0.0.1:{args.foxglove_port} in the Foxglove app (docs/foxglove.md)")
     if args.record is not None:

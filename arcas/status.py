@@ -24,6 +24,12 @@ def collect(settings: BusSettings, timeout_s: float = 2.0) -> dict[str, Any]:
     with open_bus(settings) as bus:
         alive = {parse_alive_key(k)[1:] for k in bus.alive_keys(topics.alive("*", "*"), timeout_s)}
         statuses = {parse_alive_key(k)[1:]: v for k, v in bus.get_json(topics.status("*", "*"), timeout_s)}
+    return {"site": settings.site, "services": status_rows(alive, statuses)}
+
+
+def status_rows(alive: set[tuple[str, str]], statuses: dict[tuple[str, str], Any]) -> list[dict[str, Any]]:
+    """One row per (service, instance) that holds a liveliness token or answered: what ``arcas status``
+    prints (and the web view's side panel shows)."""
     rows = []
     for service, instance in sorted(alive | set(statuses)):
         status = statuses.get((service, instance), {})
@@ -45,7 +51,7 @@ def collect(settings: BusSettings, timeout_s: float = 2.0) -> dict[str, Any]:
                 "pid": status.get("pid"),
             }
         )
-    return {"site": settings.site, "services": rows}
+    return rows
 
 
 def render_table(report: dict[str, Any]) -> str:

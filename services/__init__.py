@@ -9,4 +9,5 @@ SERVICE_NAMES = (
     "hazards",
     "tcp_gateway",
     "foxglove",
+    "web",
 )

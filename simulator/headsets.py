@@ -148,7 +148,15 @@ class SimulatedHeadsets:
                     }
                     for item in message["items"]
                 ]
-                self._log({"t": now, "headset": agent, "hazards": items, "stale": bool(message.get("stale"))})
+                self._log(
+                    {
+                        "t": now,
+                        "headset": agent,
+                        "seq": message["seq"],
+                        "hazards": items,
+                        "stale": bool(message.get("stale")),
+                    }
+                )
 
             return handle
 

@@ -821,23 +821,31 @@ def test_the_wearer_velocity_is_taken_over_the_last_fifth_of_a_second_of_poses()
 # --- observers (the web view's wearer view) ---------------------------------------------------------------
 
 
-def test_an_observer_is_sent_exactly_what_the_watched_headset_is_sent_and_its_poses() -> None:
+async def watched_headset(
+    port: int, bus: RecordingBus, targets: list[Any], updates: int
+) -> tuple[HeadsetClient, Any, dict[int, dict[str, Any]]]:
+    """A calibrated headset hs1 standing at its SLAM origin, the observer ``web`` watching it, and
+    ``updates`` track lists of ``targets``; returns both and the headset's frames by seq."""
     from services.tcp_gateway.observer import Observer
 
+    got: dict[int, dict[str, Any]] = {}
+    client = headset("hs1", standing, token="secret", on_hazards=lambda m: got.__setitem__(m["seq"], m))
+    await client.connect("127.0.0.1", port)
+    observer = Observer("web", "watch", "hs1", "127.0.0.1", port, tls=LINK["client"])
+    observer.start()
+    await asyncio.sleep(0.3)
+    bus.on_transform(calibrated("hs1", client.slam_frame, ego=1))
+    for _ in range(updates):
+        now = time.time()
+        bus.on_tracks(tracks_at(now, targets), now)
+        await asyncio.sleep(0.1)
+    return client, observer, got
+
+
+def test_an_observer_is_sent_exactly_what_the_watched_headset_is_sent_and_its_poses() -> None:
     async def test(gateway: Gateway, port: int, bus: RecordingBus) -> None:
-        got: dict[int, dict[str, Any]] = {}
-        client = headset("hs1", standing, token="secret", on_hazards=lambda m: got.__setitem__(m["seq"], m))
-        await client.connect("127.0.0.1", port)
-        observer = Observer("web", "watch", "hs1", "127.0.0.1", port, tls=LINK["client"])
-        observer.start()
-        await asyncio.sleep(0.3)
-        bus.on_transform(calibrated("hs1", client.slam_frame, ego=1))
-        for _ in range(5):
-            now = time.time()
-            bus.on_tracks(
-                tracks_at(now, [(2, (4.0, 1.0, 0.85), (0.5, 0, 0)), (3, (0.5, 2.5, 0.9), (0, 0, 0))]), now
-            )
-            await asyncio.sleep(0.1)
+        targets = [(2, (4.0, 1.0, 0.85), (0.5, 0, 0)), (3, (0.5, 2.5, 0.9), (0, 0, 0))]
+        client, observer, got = await watched_headset(port, bus, targets, 5)
         watched = observer.watched
         assert watched.welcome is not None and watched.welcome["observing"] == "hs1"
         assert watched.calibration is not None and watched.calibration["status"] == "calibrated"

@@ -60,7 +60,7 @@ def test_up_starts_everything_restarts_a_killed_service_and_stops_cleanly(
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "uptest", "--state-dir", str(tmp_path),
         "--gateway-port", str(free_port()), "--view", "lines", "--metrics", str(metrics),
-        "--foxglove-port", str(free_port()),
+        "--foxglove-port", str(free_port()), "--web-port", str(free_port()),
     )  # fmt: skip
     assert wait_until(lambda: _alive(settings) == EXPECTED, 40.0), launcher.poll()
     # every service on its own /metrics port, consecutive from --metrics
@@ -152,10 +152,11 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
     if secure:
         init(tmp_path / "certs", ["127.0.0.1"])
         extra = ["--secure", str(tmp_path / "certs")]
-    fox_port = free_port()
+    fox_port, web_port = free_port(), free_port()
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "demotest", "--state-dir", str(tmp_path),
-        "--gateway-port", str(free_port()), "--foxglove-port", str(fox_port), "--view", "lines", *extra,
+        "--gateway-port", str(free_port()), "--foxglove-port", str(fox_port), "--web-port", str(web_port),
+        "--view", "lines", *extra,
     )  # fmt: skip
     lines: list[str] = []
 
@@ -179,6 +180,24 @@ def test_the_demo_calibrates_a_simulated_headset_and_streams_it_hazards(
     assert rmse < 0.15
     if secure:
         assert shown(f"on tls/{endpoint.removeprefix('tcp/')}")
+    # The same demo in the web view (on a secure bus as the `web` identity: tracks, hazards, status, alive)
+    assert shown(f"web view: open http://127.0.0.1:{web_port}/")
+
+    def web_state() -> dict:
+        import httpx2
+
+        try:
+            return httpx2.get(f"http://127.0.0.1:{web_port}/api/state", timeout=2.0).json()
+        except httpx2.HTTPError:
+            return {}
+
+    def web_shows_it() -> bool:
+        state = web_state()
+        alive = {s["service"] for s in state.get("services", []) if s["alive"] and s["healthy"]}
+        placed = [h for h in state.get("headsets", []) if h["id"] == "pedestrian" and h["placed"]]
+        return bool(state.get("tracks")) and bool(placed) and {"tracker", "tcp_gateway", "web"} <= alive
+
+    assert wait_until(web_shows_it, 20.0, interval_s=0.5), web_state()
     # The same demo in the Foxglove app: a client of its WebSocket protocol at the address printed
     assert shown(f"Foxglove: open ws://127.0.0.1:{fox_port}")
     with FoxgloveClient(f"ws://127.0.0.1:{fox_port}") as viewer:
@@ -221,7 +240,14 @@ def test_the_demo_token_reaches_the_simulator_by_environment_never_argv(tmp_path
     sim_argv, sim_env = commands["simulator"]
     token = sim_env["ARCAS_HEADSET_TOKEN"]
     assert token and token not in " ".join(sim_argv)  # argv is public in ps, and may not start with '-'
-    assert set(json.loads(commands["tcp_gateway"][1]["ARCAS_TCP_GATEWAY__TOKENS"]).values()) == {token}
+    gateway = commands["tcp_gateway"][1]
+    tokens = json.loads(gateway["ARCAS_TCP_GATEWAY__TOKENS"])
+    observer = tokens.pop("web")  # the web view watches wearers with a token of its own, also by environment
+    assert set(tokens.values()) == {token} and observer != token
+    assert commands["web"][1]["ARCAS_WEB__GATEWAY_TOKEN"] == observer and observer not in " ".join(
+        commands["web"][0]
+    )
+    assert json.loads(gateway["ARCAS_TCP_GATEWAY__OBSERVERS"]) == ["web"]
 
 
 def test_arcas_sim_takes_its_headset_token_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -247,7 +247,7 @@ def test_an_arcas_up_run_recorded_replays_byte_for_byte_and_its_packets_give_the
     launcher = processes.python(
         "-m", "arcas", "up", "--listen", endpoint, "--site", "rec", "--state-dir", str(tmp_path / "state"),
         "--gateway-port", str(free_port()), "--foxglove-port", str(free_port()), "--view", "lines",
-        "--record", str(recording),
+        "--record", str(recording), "--web-port", str(free_port()),
     )  # fmt: skip
     settings = BusSettings(site="rec", connect=[endpoint])
     assert wait_until(lambda: recording.exists() and recording.stat().st_size > 2_000_000, 60.0, 0.5)

@@ -266,12 +266,9 @@ class CloudFetcher(threading.Thread):
         ctx = self.ctx
         key = ctx.bus.topics.lidar_latest(sensor_id)
         try:
-            for reply in ctx.bus.session.get(key, timeout=1.0):
-                if reply.ok is None:
-                    continue
-                payload = reply.ok.payload
+            for reply_key, payload in ctx.bus.get_bytes(key, timeout_s=1.0):
                 if ctx.inbox.accepts(CLOUDS, len(payload)):
-                    ctx.inbox.push(RawSample(CLOUDS, str(reply.ok.key_expr), payload.to_bytes(), time.time()))
+                    ctx.inbox.push(RawSample(CLOUDS, reply_key, payload, time.time()))
         except Exception as exc:  # a closing session: the stop flag ends this thread next
             log.debug("fetching %s failed: %r", key, exc)
 

@@ -249,18 +249,24 @@ class Bus:
         self._stack.callback(thread.join, 2.0)
         self._stack.callback(queryable.undeclare)
 
+    def get_bytes(self, selector: str, timeout_s: float = 2.0) -> list[tuple[str, bytes]]:
+        """Query ``selector`` and return (key, payload) of each good reply."""
+        return [
+            (str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+            for reply in self.session.get(selector, timeout=timeout_s)
+            if reply.ok is not None
+        ]
+
     def get_json(self, selector: str, timeout_s: float = 2.0) -> list[tuple[str, Any]]:
         """Query ``selector`` and return (key, parsed JSON) of each good reply."""
         import json
 
         out: list[tuple[str, Any]] = []
-        for reply in self.session.get(selector, timeout=timeout_s):
-            if reply.ok is None:
-                continue
+        for key, payload in self.get_bytes(selector, timeout_s):
             try:
-                out.append((str(reply.ok.key_expr), json.loads(reply.ok.payload.to_bytes())))
+                out.append((key, json.loads(payload)))
             except ValueError:
-                log.warning("non-JSON reply on %s", reply.ok.key_expr)
+                log.warning("non-JSON reply on %s", key)
         return out
 
     def alive_keys(self, selector: str, timeout_s: float = 2.0) -> list[str]:

@@ -59,7 +59,7 @@ class BoardCollector(Collector):
             "arcas_timing_ms", "recent quantiles of a timing, ms", labels=[*labels, "name", "quantile"]
         )
         state = GaugeMetricFamily("arcas_state", "a number of the service's state", labels=[*labels, "name"])
-        for path, number in _leaves(status.state):
+        for path, number in leaves(status.state):
             *head, last = path
             if last in QUANTILES and head:
                 timings.add_metric([*who, ".".join(head), QUANTILES[last]], number)
@@ -75,11 +75,11 @@ def _gauge(name: str, text: str, labels: list[str], who: list[str], value: float
     return family
 
 
-def _leaves(value: Any, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], float]]:
+def leaves(value: Any, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], float]]:
     """Every number under ``value`` (nested dicts) with its path; booleans as 0/1, the rest skipped."""
     if isinstance(value, dict):
         for key, inner in value.items():
-            yield from _leaves(inner, (*path, str(key)))
+            yield from leaves(inner, (*path, str(key)))
     elif isinstance(value, bool):
         yield path, 1.0 if value else 0.0
     elif isinstance(value, int | float) and path:
