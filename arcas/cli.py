@@ -16,7 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "status": ("arcas.status", "who is alive and healthy on a site, with counters"),
     "view": ("arcas.view", "the live panel of arcas up, from any machine on the router"),
     "headset": ("arcas.headset", "a reference headset client of the tcp_gateway"),
-    "token": ("services.tcp_gateway.tokens", "headset tokens kept as salted hashes: new, revoke"),
+    "token": ("shared.headset_protocol.tokens", "headset tokens kept as salted hashes: new, revoke"),
     "certs": ("arcas.certs", "a site's certificate authority and the certificates it signs (TLS)"),
     "sim": ("arcas.sim", "a scene as real Velodyne packets (pcap, UDP, the bus) with ground truth"),
     "record": ("arcas.record", "every message on a site's keys, byte for byte, into an MCAP file"),

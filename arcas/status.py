@@ -15,6 +15,7 @@ from typing import Any
 
 from shared.bus import DEFAULT_ROUTER_ENDPOINT, BusSettings, open_bus
 from shared.bus.settings import secure
+from shared.bus.status import status_rows
 from shared.errors import ArcasError
 from shared.topics import DEFAULT_SITE, Topics, parse_alive_key
 
@@ -25,33 +26,6 @@ def collect(settings: BusSettings, timeout_s: float = 2.0) -> dict[str, Any]:
         alive = {parse_alive_key(k)[1:] for k in bus.alive_keys(topics.alive("*", "*"), timeout_s)}
         statuses = {parse_alive_key(k)[1:]: v for k, v in bus.get_json(topics.status("*", "*"), timeout_s)}
     return {"site": settings.site, "services": status_rows(alive, statuses)}
-
-
-def status_rows(alive: set[tuple[str, str]], statuses: dict[tuple[str, str], Any]) -> list[dict[str, Any]]:
-    """One row per (service, instance) that holds a liveliness token or answered: what ``arcas status``
-    prints (and the web view's side panel shows)."""
-    rows = []
-    for service, instance in sorted(alive | set(statuses)):
-        status = statuses.get((service, instance), {})
-        rows.append(
-            {
-                "service": service,
-                "instance": instance,
-                "alive": (service, instance) in alive,
-                # A process that holds its token but does not answer (frozen, its status thread stuck)
-                # is not healthy; one that answers says so itself (its watchdog).
-                "healthy": bool(status.get("healthy", False)),
-                "stalled": status.get("stalled", []) if status else ["no status reply"],
-                "uptime_s": status.get("uptime_s"),
-                "counters": status.get("counters", {}),
-                "rejected": status.get("rejected", {}),
-                "last_error": status.get("last_error"),
-                "state": status.get("state", {}),
-                "version": status.get("version"),
-                "pid": status.get("pid"),
-            }
-        )
-    return rows
 
 
 def render_table(report: dict[str, Any]) -> str:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from services.tcp_gateway.client import HeadsetClient
-from services.tcp_gateway.conventions import point_to_rh
+from shared.headset_protocol.conventions import point_to_rh
 from shared.schemas.headset import EYE_BELOW_TOP_M
 from simulator.motion import Trajectory
 from simulator.scene import Scene

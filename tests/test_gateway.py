@@ -23,12 +23,12 @@ from scipy.spatial.transform import Rotation
 from services.calibration.core import site_transform_message
 from services.hazards.core import HazardStage
 from services.hazards.risk import CueSettings, Targets, arrow, compute
-from services.tcp_gateway import conventions
 from services.tcp_gateway.client import HeadsetClient
-from services.tcp_gateway.protocol import HEADER, encode_frame
 from services.tcp_gateway.server import Gateway, GatewayConfig
 from shared.alignment import RigidTransform
 from shared.bus import StatusBoard
+from shared.headset_protocol import conventions
+from shared.headset_protocol.protocol import HEADER, encode_frame
 from shared.schemas import (
     Box,
     FrameTransform,
@@ -826,7 +826,7 @@ async def watched_headset(
 ) -> tuple[HeadsetClient, Any, dict[int, dict[str, Any]]]:
     """A calibrated headset hs1 standing at its SLAM origin, the observer ``web`` watching it, and
     ``updates`` track lists of ``targets``; returns both and the headset's frames by seq."""
-    from services.tcp_gateway.observer import Observer
+    from shared.headset_protocol.observer import Observer
 
     got: dict[int, dict[str, Any]] = {}
     client = headset("hs1", standing, token="secret", on_hazards=lambda m: got.__setitem__(m["seq"], m))

@@ -158,7 +158,7 @@ def test_the_gateways_frame_is_the_stages_list_predicted_to_the_send_time(
 ) -> None:
     """Whatever the scene: each headset's hazards frame carries exactly its HazardList's items, in
     its convention, positions moved on by the velocity over the time between list and frame."""
-    from services.tcp_gateway import conventions
+    from shared.headset_protocol import conventions
 
     rng = np.random.default_rng(seed)
     now = time.time()

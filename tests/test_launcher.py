@@ -232,6 +232,18 @@ def test_bench_e2e_times_every_stage_of_a_short_run(processes: Processes) -> Non
     assert result["p90_ms"] >= result["p50_ms"]
 
 
+@pytest.mark.slow
+def test_bench_e2e_times_the_pipeline_with_a_web_page_open_and_closed(processes: Processes) -> None:
+    argv = ["-m", "arcas", "bench", "e2e", "--web", "--toggle", "1", "--duration", "6", "--json"]
+    proc = processes.python(*argv)
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["web"]["page_messages"] > 10  # the page was sent the site and the wearer's view
+    windows = result["toggled"]
+    assert windows["viewer_on"]["revolutions"] >= 10 and windows["viewer_off"]["revolutions"] >= 10
+
+
 def test_the_demo_token_reaches_the_simulator_by_environment_never_argv(tmp_path: Path) -> None:
     from arcas.launcher import build_parser, child_commands
 

@@ -9,9 +9,9 @@ from typing import Any
 
 import msgpack
 
-from services.tcp_gateway.protocol import HEADER, ITEM_FIELDS
 from services.tcp_gateway.server import Gateway
 from shared.alignment import RigidTransform
+from shared.headset_protocol.protocol import HEADER, ITEM_FIELDS
 from tests.conftest import REPO
 from tests.test_gateway import RecordingBus, calibrated, raw_connection, run_gateway, tracks_at
 

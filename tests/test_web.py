@@ -17,13 +17,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from starlette.testclient import TestClient
 
-from services.tcp_gateway import conventions
-from services.tcp_gateway.observer import Watched
 from services.web.core import SiteState, project, wearer_view
 from services.web.service import Pages
 from services.web.settings import WebSettings
 from shared.alignment import RigidTransform
 from shared.bus import BusSettings, StatusBoard, open_bus
+from shared.headset_protocol import conventions
+from shared.headset_protocol.observer import Watched
 from shared.schemas import HeadsetPose
 from tests.conftest import Processes, free_port, service_argv, wait_until
 from tests.test_gateway import RecordingBus, calibrated, run_gateway, tracks_at, watched_headset
@@ -287,3 +287,17 @@ def _get(port: int, path: str) -> int:
         return httpx.get(f"http://127.0.0.1:{port}{path}", timeout=1).status_code
     except httpx.HTTPError:
         return 0
+
+
+def test_the_page_script_parses() -> None:
+    """A syntax error would leave the page blank; the browser test finds it too, where chromium exists."""
+    import shutil
+    import subprocess
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed: the browser test checks the page instead")
+    from services.web.service import STATIC
+
+    result = subprocess.run([node, "--check", str(STATIC / "app.js")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

@@ -93,21 +93,20 @@ def _relay(endpoint: str, port: int, sensor: str, stop_after_s: float, certs: Pa
     server.close()
 
 
-class FoxgloveViewer:
-    """A viewer as the Foxglove app is one, in a process of its own (its reading must not share this
-    process's interpreter with the timing callbacks): connects to the foxglove service, subscribes to
-    every channel it advertises (the clouds too) and reads whatever comes until stopped."""
+class ViewerProcess:
+    """A viewer in a process of its own (its reading must not share this process's interpreter with the
+    timing callbacks): ``target(*args, stop, on, messages, bytes)`` reads while ``on`` is set."""
 
-    def __init__(self, port: int, clouds: bool = True) -> None:
+    def __init__(self, target: Any, args: tuple[Any, ...], name: str) -> None:
         spawn = mp.get_context("spawn")  # not fork: this process runs the router's threads
         self.stop = spawn.Event()
-        self.on = spawn.Event()  # subscribed to everything while set, to nothing while clear
+        self.on = spawn.Event()
         self.on.set()
         self._messages, self._bytes = spawn.Value("q", 0), spawn.Value("q", 0)
         self.process = spawn.Process(
-            target=_view,
-            args=(port, clouds, self.stop, self.on, self._messages, self._bytes),
-            name="foxglove-viewer",
+            target=target,
+            args=(*args, self.stop, self.on, self._messages, self._bytes),
+            name=name,
             daemon=True,
         )
 
@@ -127,6 +126,14 @@ class FoxgloveViewer:
     @property
     def bytes(self) -> int:
         return int(self._bytes.value)
+
+
+class FoxgloveViewer(ViewerProcess):
+    """A viewer as the Foxglove app is one: connects to the foxglove service, subscribes to every channel
+    it advertises (the clouds too) while ``on`` is set, to nothing while clear, and reads what comes."""
+
+    def __init__(self, port: int, clouds: bool = True) -> None:
+        super().__init__(_view, (port, clouds), "foxglove-viewer")
 
 
 def _view(port: int, clouds: bool, stop: Any, on: Any, messages: Any, received: Any) -> None:
@@ -173,6 +180,36 @@ def _view(port: int, clouds: bool, stop: Any, on: Any, messages: Any, received: 
             time.sleep(0.2)
 
 
+class WebPage(ViewerProcess):
+    """A browser with the web view open (niced: it stands for a laptop's browser): connected to the web
+    service's WebSocket while ``on`` is set, looking at the wearer ``wearer`` (so the gateway observer
+    runs too), reading whatever comes; the page closed while clear."""
+
+    def __init__(self, port: int, wearer: str) -> None:
+        super().__init__(_page, (port, wearer), "web-page")
+
+
+def _page(port: int, wearer: str, stop: Any, on: Any, messages: Any, received: Any) -> None:
+    from websockets.sync.client import connect
+
+    os.nice(19)
+    while not stop.is_set():
+        if not on.wait(0.1):
+            continue
+        try:
+            with connect(f"ws://127.0.0.1:{port}/ws", max_size=None, open_timeout=2) as ws:
+                ws.send(json.dumps({"wearer": wearer}))
+                while on.is_set() and not stop.is_set():
+                    try:
+                        frame = ws.recv(timeout=0.1)
+                    except TimeoutError:
+                        continue
+                    messages.value += 1
+                    received.value += len(frame)
+        except OSError:
+            time.sleep(0.2)
+
+
 def run(
     rate_hz: float,
     duration_s: float,
@@ -181,7 +218,10 @@ def run(
     foxglove: bool = False,
     viewer_clouds: bool = True,
     toggle_s: float | None = None,
+    web: bool = False,
 ) -> dict[str, object]:
+    """One run; ``foxglove`` or ``web``: that view's service and one viewer of it (``toggle_s``: the
+    viewer on and off every so often, each revolution timed in the state it was in)."""
     from arcas.certs import init
     from arcas.paths import default_router_config
     from services.calibration.core import site_transform_message
@@ -200,7 +240,12 @@ def run(
     gw_port = free_port()
     relay_port = free_port()
     fox_port = free_port()
-    viewer = FoxgloveViewer(fox_port, viewer_clouds) if foxglove else None
+    web_port = free_port()
+    viewer: ViewerProcess | None = None
+    if foxglove:
+        viewer = FoxgloveViewer(fox_port, viewer_clouds)
+    elif web:
+        viewer = WebPage(web_port, "bench")
     if certs is None:
         router = zenoh.open(zenoh_config("router", endpoint))
     else:
@@ -262,8 +307,22 @@ def run(
                 "--allow-plaintext",
             ]
         )
-        if viewer is not None:  # the live view and one Foxglove app showing everything
+        if foxglove and viewer is not None:  # the live view and one Foxglove app showing everything
             start([*py, "services.foxglove", *common, *identity("foxglove"), "--port", str(fox_port)])
+            viewer.start()
+        if web and viewer is not None:  # the web service and one page on the bench wearer's view
+            gateway = ["--gateway", f"127.0.0.1:{gw_port}"]
+            start(
+                [
+                    *py,
+                    "services.web",
+                    *common,
+                    *identity("web"),
+                    "--listen",
+                    f"127.0.0.1:{web_port}",
+                    *gateway,
+                ]
+            )
             viewer.start()
         with (
             open_bus(BusSettings(site=SITE, connect=[endpoint], **secure(certs, "operator"))) as bus,
@@ -465,8 +524,11 @@ def run(
         "secure": secure_bus,
         "toggled": windows,
         "foxglove": None
-        if viewer is None
+        if viewer is None or not foxglove
         else {"viewer_messages": viewer.messages, "viewer_bytes": viewer.bytes},
+        "web": None
+        if viewer is None or not web
+        else {"page_messages": viewer.messages, "page_bytes": viewer.bytes},
         "rate_hz": rate_hz,
         "duration_s": duration_s,
         "p50_ms": pct(total, 50),
@@ -497,7 +559,7 @@ def run(
     }
 
 
-def _toggle(viewer: FoxgloveViewer, every_s: float, for_s: float, switches: list[tuple[float, bool]]) -> None:
+def _toggle(viewer: ViewerProcess, every_s: float, for_s: float, switches: list[tuple[float, bool]]) -> None:
     """The viewer on and off every ``every_s`` seconds, each switch noted with its time."""
     end, state = time.monotonic() + for_s, True
     while time.monotonic() < end:
@@ -586,6 +648,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the cost of the live view: the run without the foxglove service, then with it and a viewer "
         "subscribed to every channel, --pairs times, alternating",
     )
+    parser.add_argument(
+        "--web",
+        action="store_true",
+        help="the cost of the web view: one run with the web service and a page on the wearer's view, the "
+        "page opened and closed every --toggle S seconds (default 2)",
+    )
     parser.add_argument("--pairs", type=int, default=1, help="with --foxglove: pairs of runs (default 1)")
     parser.add_argument(
         "--toggle",
@@ -602,7 +670,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     with elapsed(f"bench e2e, {args.duration:g} s measured", args.json):
-        if args.foxglove and args.toggle:
+        if args.web:
+            result = run(args.rate, args.duration, 1, args.secure, toggle_s=args.toggle or 2.0, web=True)
+            page = result["web"]
+            if not isinstance(page, dict) or not page["page_messages"]:
+                raise SystemExit("arcas bench e2e: the page received nothing: no cost was measured")
+        elif args.foxglove and args.toggle:
             result = run(
                 args.rate, args.duration, 1, args.secure, True, not args.viewer_without_clouds, args.toggle
             )

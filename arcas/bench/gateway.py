@@ -454,10 +454,10 @@ def broadcast_only(clients: int, targets: int, rounds: int = 200) -> dict[str, o
     messages would cost instead: one ``HazardList`` built and encoded for every headset."""
     from services.calibration.core import site_transform_message
     from services.hazards.core import HazardStage
-    from services.tcp_gateway.protocol import HEADER
     from services.tcp_gateway.server import Connection, Gateway, GatewayConfig, HeadsetState
     from shared.alignment import RigidTransform
     from shared.bus import StatusBoard
+    from shared.headset_protocol.protocol import HEADER
     from shared.schemas import HeadsetPose, SiteHazards, decode, encode, hazard_list
 
     async def run_rounds() -> dict[str, list[float]]:

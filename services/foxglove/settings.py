@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import ipaddress
 from pathlib import Path
 
 from pydantic import Field, model_validator
@@ -8,15 +7,7 @@ from pydantic_settings import SettingsConfigDict
 
 from services.foxglove.core import SceneSettings
 from shared.service import ServiceSettings
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+from shared.service.settings import is_loopback
 
 
 class FoxgloveSettings(ServiceSettings):

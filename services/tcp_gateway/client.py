@@ -9,11 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
-import hmac
 import logging
 import math
-import ssl
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,9 +20,10 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from services.tcp_gateway import conventions
-from services.tcp_gateway.protocol import HEADER, ITEM_FIELDS, Convention, encode_frame
 from shared.alignment import RigidTransform
+from shared.headset_protocol import conventions
+from shared.headset_protocol.protocol import HEADER, ITEM_FIELDS, Convention, encode_frame
+from shared.headset_protocol.tls import check_pin, client_tls
 
 log = logging.getLogger(__name__)
 
@@ -45,20 +43,6 @@ class ClientStats:
     error: dict[str, Any] | None = None
     rtt_s: float | None = None
     closed: bool = False
-
-
-def client_tls(ca_file: Path | None, pin_sha256: str | None) -> ssl.SSLContext | None:
-    """The TLS context of a headset: checked against a CA, or pinned (checked after the handshake)."""
-    if ca_file is None and pin_sha256 is None:
-        return None
-    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
-    context.minimum_version = ssl.TLSVersion.TLSv1_3
-    if ca_file is not None:
-        context.load_verify_locations(ca_file)
-    else:  # a pin stands for the CA: the one certificate is compared whole
-        context.check_hostname = False
-        context.verify_mode = ssl.CERT_NONE
-    return context
 
 
 class HeadsetClient:
@@ -145,13 +129,7 @@ class HeadsetClient:
         reader, writer = await asyncio.open_connection(
             host, port, ssl=self.tls, server_hostname=host if self.tls is not None else None
         )
-        if self.pin_sha256 is not None:
-            der = writer.get_extra_info("ssl_object").getpeercert(binary_form=True)
-            if der is None or not hmac.compare_digest(
-                hashlib.sha256(der).hexdigest(), self.pin_sha256.lower()
-            ):
-                writer.close()
-                raise ConnectionError(f"{host}:{port}: the gateway's certificate is not the pinned one")
+        check_pin(writer, self.pin_sha256, f"{host}:{port}")
         self._writer = writer
         self.stats.closed = False
         hello = {

@@ -27,8 +27,12 @@ from typing import Any, Protocol
 import msgpack
 import numpy as np
 
-from services.tcp_gateway import conventions, wire
-from services.tcp_gateway.protocol import (
+from services.tcp_gateway import wire
+from services.tcp_gateway.tls import TlsServer, serve_tls
+from shared.bus import StatusBoard
+from shared.errors import ConfigError
+from shared.headset_protocol import conventions
+from shared.headset_protocol.protocol import (
     CLIENT_FRAMES,
     DEFAULT_MAX_FRAME,
     HEADER,
@@ -46,10 +50,7 @@ from services.tcp_gateway.protocol import (
     parse_model,
     parse_pose,
 )
-from services.tcp_gateway.tls import TlsServer, serve_tls
-from services.tcp_gateway.tokens import TokenFile
-from shared.bus import StatusBoard
-from shared.errors import ConfigError
+from shared.headset_protocol.tokens import TokenFile
 from shared.schemas import (
     CalibrationCommand,
     FrameTransform,

@@ -7,7 +7,7 @@ Two views:
   placed in the site with its transform in force, its view cone, calibration state and active hazards
   as lines to their targets, and every service's health. ``GET /api/state`` is this document.
 - **wearer** (``wearer_view``): what one headset is sent, from the gateway's own frames as an observer
-  reads them (``services.tcp_gateway.observer``): the camera at the headset's pose, each item in the
+  reads them (``shared.headset_protocol.observer``): the camera at the headset's pose, each item in the
   frame's cue — a box projected into the view, or an arrow at the edge — with its TTC and risk.
   Nothing is recomputed: the cue, side and vertical are the frame's; only the drawing is done here.
 
@@ -23,11 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from services.foxglove.core import BusScene, SceneSettings, decimate
-from services.tcp_gateway import conventions
-from services.tcp_gateway.observer import Watched
 from shared import schemas
 from shared.alignment import RigidTransform
+from shared.headset_protocol import conventions
+from shared.headset_protocol.observer import Watched
 from shared.schemas.hazards import hazard_list
 from shared.service.metrics import QUANTILES, leaves
 
@@ -70,11 +69,18 @@ def quat_matrix(xyzw: Any) -> np.ndarray:
 
 
 @dataclass
+class Headset:
+    pose: schemas.HeadsetPose | None = None
+    transform: schemas.FrameTransform | None = None  # the calibration's, site -> headset
+
+
+@dataclass
 class ViewSettings:
     max_points: int = 6000
     cone_range_m: float = 6.0
     tracks_fresh_s: float = 1.0  # a track list older than this is not shown (no tracker running)
     headset_fresh_s: float = 3.0  # a headset with no pose for this long is not shown
+    max_headsets: int = 256
 
 
 class SiteState:
@@ -82,7 +88,8 @@ class SiteState:
 
     def __init__(self, settings: ViewSettings | None = None) -> None:
         self.settings = settings or ViewSettings()
-        self.scene = BusScene(SceneSettings(max_points=self.settings.max_points))
+        self.headsets: dict[str, Headset] = {}
+        self.hazards: schemas.SiteHazards | None = None
         self.tracks: schemas.TrackList | None = None
         self.tracks_s = 0.0  # when it arrived
         self.sensors: dict[str, dict[str, Any]] = {}
@@ -95,20 +102,29 @@ class SiteState:
     def on_tracks(self, tracks: schemas.TrackList, now_s: float) -> None:
         self.tracks, self.tracks_s = tracks, now_s
 
+    def _headset(self, headset_id: str) -> Headset:
+        headset = self.headsets.get(headset_id)
+        if headset is None:
+            if len(self.headsets) >= self.settings.max_headsets:
+                self.headsets.pop(next(iter(self.headsets)))  # bounded: the first heard goes
+            headset = self.headsets[headset_id] = Headset()
+        return headset
+
     def on_pose(self, pose: schemas.HeadsetPose) -> None:
-        self.scene.on_pose(pose)
+        self._headset(pose.headset_id).pose = pose
 
     def on_transform(self, transform: schemas.FrameTransform) -> None:
-        self.scene.on_transform(transform)
+        if transform.group_id is None:  # a calibration (site -> headset), not a group frame
+            self._headset(transform.headset_id).transform = transform
 
     def on_hazards(self, hazards: schemas.SiteHazards) -> None:
-        self.scene.on_hazards(hazards)
+        self.hazards = hazards
 
     def on_cloud(self, cloud: schemas.PointCloud, now_s: float) -> None:
         """The revolution's points in the site frame, decimated, as a flat [x, y, z, ...] list (cm)."""
         pose = cloud.sensor_pose
         to_site = RigidTransform.from_quaternion(pose.orientation_xyzw, pose.position_m)
-        points = decimate(cloud.points, self.settings.max_points)
+        points = cloud.points[:: max(1, math.ceil(len(cloud.points) / self.settings.max_points))]
         xyz = np.stack([points["x"], points["y"], points["z"]], axis=1).astype(np.float64)
         site = to_site.apply(xyz) if len(xyz) else xyz
         self.sensors[cloud.sensor_id] = {
@@ -189,8 +205,8 @@ class SiteState:
 
     def site_from_headset(self, headset_id: str) -> RigidTransform | None:
         """headset frame -> site frame while the headset is calibrated, else None."""
-        state = self.scene.headsets.get(headset_id)
-        transform = state.transform if state is not None else None
+        headset = self.headsets.get(headset_id)
+        transform = headset.transform if headset is not None else None
         if transform is None or transform.status != "calibrated":
             return None
         return RigidTransform.from_quaternion(transform.rotation_xyzw, transform.translation_m).inverse()
@@ -225,19 +241,19 @@ class SiteState:
         return rows
 
     def headset_rows(self, now_s: float) -> list[dict[str, Any]]:
-        hazards = self.scene.hazards
+        hazards = self.hazards
         hazard_ids = set(hazards.headset_ids) if hazards is not None else set()
         rows = []
-        for headset_id, state in self.scene.headsets.items():
-            pose = state.pose
+        for headset_id, headset in self.headsets.items():
+            pose = headset.pose
             if pose is None or now_s - pose.stamp_s > self.settings.headset_fresh_s:
                 continue
             to_site = self.site_from_headset(headset_id)
-            transform = state.transform
+            transform = headset.transform
             quality = transform.quality if transform is not None else None
             row: dict[str, Any] = {
                 "id": headset_id,
-                "calibration": self.scene.calibration_state(headset_id),
+                "calibration": transform.status if transform is not None else "uncalibrated",
                 "tracking": pose.tracking_state,
                 "fov_deg": pose.fov_deg,
                 "uncertainty_m": _r(quality.uncertainty_m) if quality is not None else None,

@@ -36,14 +36,14 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from arcas.status import status_rows
-from services.tcp_gateway.client import client_tls
-from services.tcp_gateway.observer import Observer
-from services.tcp_gateway.tokens import TokenFile
 from services.web.core import SiteState, ViewSettings, wearer_view
 from services.web.settings import WebSettings
 from shared.bus import RawSample, StatusBoard, decode_or_count
+from shared.bus.status import status_rows
 from shared.errors import ConfigError
+from shared.headset_protocol.observer import Observer
+from shared.headset_protocol.tls import client_tls
+from shared.headset_protocol.tokens import TokenFile
 from shared.schemas import FrameTransform, HeadsetPose, Message, PointCloud, SiteHazards, TrackList, decode
 from shared.service import Handler, ServiceContext, main_for
 from shared.topics import parse_alive_key

@@ -5,8 +5,8 @@ from pathlib import Path
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.foxglove.settings import is_loopback
 from shared.service import ServiceSettings
+from shared.service.settings import is_loopback
 
 
 class WebSettings(ServiceSettings):

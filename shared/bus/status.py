@@ -110,3 +110,30 @@ class StatusBoard:
             last_error_s=last_error_s,
             state=state,
         )
+
+
+def status_rows(alive: set[tuple[str, str]], statuses: dict[tuple[str, str], Any]) -> list[dict[str, Any]]:
+    """One row per (service, instance) that holds a liveliness token or answered: what ``arcas status``
+    prints (and the web view's side panel shows)."""
+    rows = []
+    for service, instance in sorted(alive | set(statuses)):
+        status = statuses.get((service, instance), {})
+        rows.append(
+            {
+                "service": service,
+                "instance": instance,
+                "alive": (service, instance) in alive,
+                # A process that holds its token but does not answer (frozen, its status thread stuck)
+                # is not healthy; one that answers says so itself (its watchdog).
+                "healthy": bool(status.get("healthy", False)),
+                "stalled": status.get("stalled", []) if status else ["no status reply"],
+                "uptime_s": status.get("uptime_s"),
+                "counters": status.get("counters", {}),
+                "rejected": status.get("rejected", {}),
+                "last_error": status.get("last_error"),
+                "state": status.get("state", {}),
+                "version": status.get("version"),
+                "pid": status.get("pid"),
+            }
+        )
+    return rows

@@ -8,6 +8,7 @@ command line (``--bus.connect tcp/10.0.0.2:7447``). ``--config FILE.yaml`` names
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import os
 import socket
 import sys
@@ -30,6 +31,17 @@ from shared.errors import ConfigError
 from shared.topics import check_chunk
 
 S = TypeVar("S", bound="ServiceSettings")
+
+
+def is_loopback(host: str) -> bool:
+    """Whether a listening address is this machine only (a server on anything else needs credentials)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
 
 _yaml_file: ContextVar[Path | None] = ContextVar("arcas_settings_yaml", default=None)
 

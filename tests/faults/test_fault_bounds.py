@@ -130,7 +130,7 @@ BAD_IDS = ["../x", "/etc/passwd", "..", ".hidden", "a\x00b", "a" * 65, "*", "$x"
 @pytest.mark.parametrize("bad", BAD_IDS)
 def test_one_id_pattern_refuses_every_path_trick_in_settings_messages_and_frames(bad: str) -> None:
     from services.lidar_ingest.settings import SensorSettings
-    from services.tcp_gateway.protocol import Hello
+    from shared.headset_protocol.protocol import Hello
     from shared.topics import check_chunk
 
     with pytest.raises(ConfigError):

@@ -9,9 +9,9 @@ import time
 import pytest
 
 from services.tcp_gateway.client import HeadsetClient
-from services.tcp_gateway.protocol import encode_frame
 from services.tcp_gateway.server import Gateway
 from shared.alignment import RigidTransform
+from shared.headset_protocol.protocol import encode_frame
 from tests.test_gateway import (
     RecordingBus,
     calibrated,

@@ -236,29 +236,30 @@ function arrowLine(ctx, x0, y0, x1, y1, colour) {
 }
 
 function drawPanel() {
-  const body = document.querySelector("#services tbody");
-  body.replaceChildren();
-  for (const s of state.site.services) {
-    const tr = el("tr");
-    tr.appendChild(el("td", `${s.service}/${s.instance}`));
-    const flag = s.alive ? (s.healthy ? "alive" : "STUCK") : "GONE";
-    tr.appendChild(el("td", flag, s.alive && s.healthy ? "ok" : "bad"));
-    const rates = Object.entries(s.rates).slice(0, 2).map(([k, v]) => `${k} ${fmt(v)}`).join(", ");
-    tr.appendChild(el("td", rates || "–", "muted"));
-    tr.appendChild(el("td", String(s.rejected), s.rejected ? "warn" : "muted"));
-    const timings = Object.entries(s.timings).slice(0, 2).map(([k, v]) => `${k} ${fmt(v.p50, 2)}/${fmt(v.p90, 2)}`).join(", ");
-    tr.appendChild(el("td", timings || "–", "muted"));
-    body.appendChild(tr);
-  }
-  const list = document.getElementById("headsets");
+  const list = document.getElementById("services");
   list.replaceChildren();
+  for (const s of state.site.services) {
+    const li = el("li");
+    const flag = s.alive ? (s.healthy ? "alive" : "STUCK") : "GONE";
+    li.appendChild(el("b", `${s.service}/${s.instance} `));
+    li.appendChild(el("span", flag, s.alive && s.healthy ? "ok" : "bad"));
+    const rejected = Object.entries(s.rejected_by || {}).map(([k, v]) => `${k} ${v}`).join(", ");
+    if (s.rejected) li.appendChild(el("span", ` · rejected ${s.rejected} (${rejected})`, "warn"));
+    const rates = Object.entries(s.rates).slice(0, 3).map(([k, v]) => `${k} ${fmt(v)}/s`).join(" · ");
+    if (rates) li.appendChild(el("div", rates, "muted small"));
+    const timings = Object.entries(s.timings).slice(0, 3).map(([k, v]) => `${k} p50 ${fmt(v.p50, 2)} / p90 ${fmt(v.p90, 2)} ms`).join(" · ");
+    if (timings) li.appendChild(el("div", timings, "muted small"));
+    list.appendChild(li);
+  }
+  const headsetList = document.getElementById("headsets");
+  headsetList.replaceChildren();
   for (const hs of state.site.headsets) {
     const li = el("li");
     li.appendChild(el("span", `${hs.id} `));
     li.appendChild(el("span", hs.calibration, hs.calibration === "calibrated" ? "ok" : "warn"));
     const unc = hs.uncertainty_m === null ? "" : ` ±${fmt(hs.uncertainty_m)} m`;
     li.appendChild(el("span", `${unc} · ${hs.hazards.length} active hazard(s)${hs.placed ? "" : " · not placed (uncalibrated)"}`, "muted"));
-    list.appendChild(li);
+    headsetList.appendChild(li);
   }
 }
 

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
-import hmac
 import logging
 import ssl
 import time
@@ -21,7 +19,8 @@ from typing import Any
 
 import msgpack
 
-from services.tcp_gateway.protocol import HEADER, ITEM_FIELDS, encode_frame
+from shared.headset_protocol.protocol import HEADER, ITEM_FIELDS, encode_frame
+from shared.headset_protocol.tls import check_pin
 
 log = logging.getLogger(__name__)
 
@@ -107,14 +106,7 @@ class Observer:
             5.0,
         )
         self._writer = writer
-        if self.pin_sha256 is not None:
-            der = writer.get_extra_info("ssl_object").getpeercert(binary_form=True)
-            if der is None or not hmac.compare_digest(
-                hashlib.sha256(der).hexdigest(), self.pin_sha256.lower()
-            ):
-                raise ConnectionError(
-                    f"{self.host}:{self.port}: the gateway's certificate is not the pinned one"
-                )
+        check_pin(writer, self.pin_sha256, f"{self.host}:{self.port}")
         writer.write(
             encode_frame(
                 {

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.tcp_gateway.protocol import Convention
+from shared.headset_protocol.protocol import Convention
 
 UNITY_TO_RH = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 RH_TO_UNITY = UNITY_TO_RH.T
