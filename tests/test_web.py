@@ -3,6 +3,8 @@ gateway, the service as a process on a real bus, and (tests/test_web_browser.py)
 
 from __future__ import annotations
 
+import asyncio
+import itertools
 import json
 import math
 import signal
@@ -301,3 +303,44 @@ def test_the_page_script_parses() -> None:
 
     result = subprocess.run([node, "--check", str(STATIC / "app.js")], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def test_a_slow_page_is_sent_the_newest_state_and_the_rest_is_dropped_not_queued() -> None:
+    site_pages = pages(rate_hz=10.0)
+    sent: list[float] = []
+
+    class SlowPage:
+        async def send_text(self, text: str) -> None:
+            sent.append(json.loads(text)["t"])
+            await asyncio.sleep(0.35)  # a browser that takes 3.5 ticks to read each update
+
+    async def main() -> None:
+        ticker = asyncio.get_running_loop().create_task(site_pages.ticker())
+        site_pages.open = 1
+        sender = asyncio.get_running_loop().create_task(site_pages._send(SlowPage(), [None]))  # type: ignore[arg-type]
+        await asyncio.sleep(2.0)
+        await site_pages.stop()
+        await asyncio.wait_for(sender, 2.0)
+        ticker.cancel()
+        await asyncio.gather(ticker, return_exceptions=True)
+
+    asyncio.run(main())
+    ticks = site_pages.version
+    assert 3 <= len(sent) <= 8 and ticks >= 12  # it was sent what it could read, not every tick
+    assert site_pages.board.counter("page_frames_dropped") >= ticks - len(sent) - 2
+    assert all(b - a >= 0.3 for a, b in itertools.pairwise(sent))  # each the newest at the time
+
+
+def test_the_package_data_ships_every_file_of_the_page() -> None:
+    """The wheel takes the page from ``[tool.setuptools.package-data]``: every file must match it."""
+    import fnmatch
+    import tomllib
+
+    from services.web.service import STATIC
+    from tests.conftest import REPO
+
+    patterns = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"][
+        "services"
+    ]
+    files = [str(p.relative_to(REPO / "services")) for p in STATIC.rglob("*") if p.is_file()]
+    assert files and all(any(fnmatch.fnmatch(f, pattern) for pattern in patterns) for f in files)
