@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("arcas.record", "every message on a site's keys, byte for byte, into an MCAP file"),
     "replay": ("arcas.replay", "a recording's messages back on the bus at their recorded pacing"),
     "decode": ("arcas.decode", "a Velodyne capture decoded into revolutions (CSV, MCAP, PCD, PLY, npy)"),
+    "survey": ("arcas.site.survey_cli", "a sensor's height, roll and pitch from its own data (ground plane)"),
+    "register": ("arcas.site.register_cli", "several sensors' poses in one site frame from their data (ICP)"),
     "detect_capture": ("arcas.detect_capture", "the detector over a Velodyne capture, a line per revolution"),
     "track": ("arcas.track", "the tracker offline on anyone's detections (KITTI or CSV files)"),
     "bench": ("arcas.bench", "benchmarks against a baseline measured in the same run"),
@@ -46,7 +48,7 @@ def usage() -> str:
 
 
 # Packages of the optional extras (pyproject.toml), for a one-line answer when one is missing.
-EXTRAS = {"matplotlib": "plot", "motmetrics": "eval", "velodyne_decoder": "bench", "websockets": "bench"}
+EXTRAS = {"matplotlib": "plot", "motmetrics": "eval", "velodyne_decoder": "bench"}
 
 # Old names, still taken for one release with a warning.
 RENAMED = {"detect": "detect_capture"}  # two letters from the detector service

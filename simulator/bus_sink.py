@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+from scipy.spatial.transform import Rotation
+
 from services.lidar_ingest.pipeline import Output, SensorPipeline, batch_message, scan_to_cloud
 from shared.bus import Bus
 from shared.schemas import PacketBatch, PointCloud, Pose
@@ -13,10 +15,13 @@ from simulator.scene import SensorSpec
 
 
 def sensor_pose(sensor: SensorSpec) -> Pose:
-    half_yaw = math.radians(sensor.yaw_deg) / 2
-    return Pose(
-        position_m=sensor.position_m, orientation_xyzw=(0.0, 0.0, math.sin(half_yaw), math.cos(half_yaw))
-    )
+    if sensor.roll_deg == 0.0 and sensor.pitch_deg == 0.0:  # in closed form: the shipped scenes' poses
+        half_yaw = math.radians(sensor.yaw_deg) / 2
+        return Pose(
+            position_m=sensor.position_m, orientation_xyzw=(0.0, 0.0, math.sin(half_yaw), math.cos(half_yaw))
+        )
+    x, y, z, w = Rotation.from_matrix(sensor.rotation()).as_quat()
+    return Pose(position_m=sensor.position_m, orientation_xyzw=(float(x), float(y), float(z), float(w)))
 
 
 class BusSink:

@@ -75,8 +75,7 @@ class SimulatedLidar:
         self.deg_per_s = sensor.rpm * 6.0
         self._offsets = self.model.firing_offsets_s(self.dual)  # (12, 32)
         self._offsets32 = self._offsets.astype(np.float32)
-        yaw = np.deg2rad(sensor.yaw_deg)
-        self._rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1.0]])
+        self._rot = sensor.rotation()
         self._pos = np.asarray(sensor.position_m, np.float64)
         laser = self.model.channel_laser
         el = np.deg2rad(np.asarray(self.model.elevation_deg, np.float64))[laser]

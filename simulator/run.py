@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from shared.schemas import PointCloud
 from simulator.lidar import SimulatedLidar
 from simulator.motion import agents_of
 from simulator.scene import Scene
@@ -27,6 +28,27 @@ class Summary:
     revolutions: int = 0
     visible_points: dict[str, int] = field(default_factory=dict)
     min_ttc_s: dict[tuple[str, str], float] = field(default_factory=dict)
+
+
+def sensor_clouds(
+    scene: Scene, seed: int, duration_s: float, sensor_id: str | None = None, start_s: float = 0.0
+) -> Iterator[PointCloud]:
+    """The revolutions one sensor of ``scene`` sees, decoded as lidar_ingest decodes them, in the sensor's
+    own frame (no pose: what a survey or a registration starts from)."""
+    from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+    from shared.schemas import Pose
+    from shared.velodyne import MODELS
+
+    spec = next((s for s in scene.sensors if s.id == sensor_id), None) if sensor_id else scene.sensors[0]
+    if spec is None:
+        raise ValueError(f"scene {scene.name} has no sensor {sensor_id!r}")
+    model = MODELS[spec.model]
+    lidar = SimulatedLidar(scene, spec, agents_of(scene, seed), seed, epoch_s=start_s)
+    pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
+    for chunk in lidar.stream(start_s, duration_s):
+        for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
+            for scan in pipeline.feed(payload, float(stamp)).scans:
+                yield scan_to_cloud(scan, spec.id, model, Pose())
 
 
 def simulate(

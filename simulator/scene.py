@@ -12,6 +12,7 @@ from typing import Literal
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from scipy.spatial.transform import Rotation
 
 from shared.errors import ConfigError
 from shared.topics import check_chunk
@@ -107,6 +108,10 @@ class SensorSpec(_Model):
     model: Literal["VLP-16", "VLP-32C", "HDL-32E"] = "VLP-16"
     position_m: tuple[float, float, float] = (0.0, 0.0, 3.0)
     yaw_deg: float = 0.0
+    # A sensor mounted off level (a pole that leans, a bracket not quite square): its frame is
+    # Rz(yaw) Ry(pitch) Rx(roll) of the site's
+    roll_deg: float = Field(default=0.0, ge=-30.0, le=30.0)
+    pitch_deg: float = Field(default=0.0, ge=-30.0, le=30.0)
     rpm: float = Field(default=600.0, ge=300.0, le=1200.0)
     return_mode: Literal["strongest", "last", "dual"] = "strongest"
     range_noise_m: float = Field(default=0.02, ge=0.0, description="σ of the range noise")
@@ -132,6 +137,14 @@ class SensorSpec(_Model):
     @classmethod
     def _id(cls, value: str) -> str:
         return check_chunk(value, "sensor id")
+
+    def rotation(self) -> np.ndarray:
+        """sensor frame -> site frame: Rz(yaw) Ry(pitch) Rx(roll)."""
+        if self.roll_deg == 0.0 and self.pitch_deg == 0.0:  # level: in closed form, as it always was
+            yaw = np.deg2rad(self.yaw_deg)
+            return np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1.0]])
+        angles = [self.yaw_deg, self.pitch_deg, self.roll_deg]
+        return np.asarray(Rotation.from_euler("ZYX", angles, degrees=True).as_matrix())
 
 
 class Agent(_Model):

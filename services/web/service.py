@@ -378,10 +378,10 @@ def setup(ctx: ServiceContext[WebSettings]) -> dict[str, Handler]:
         return handle
 
     handlers: dict[str, Handler] = {}
-    inputs: list[tuple[str, type[Message], str, int, float]] = [
-        (topics.tracks(), TrackList, "track_lists_received", 4, 0.0),
-        (topics.hazards(), SiteHazards, "hazards_received", 4, 0.0),
-        (topics.headset_transform("*"), FrameTransform, "transforms_received", 64, 0.0),
+    inputs: list[tuple[str, type[Message], str, int, float | None]] = [
+        (topics.tracks(), TrackList, "track_lists_received", 4, None),
+        (topics.hazards(), SiteHazards, "hazards_received", 4, None),
+        (topics.headset_transform("*"), FrameTransform, "transforms_received", 64, None),
         (topics.headset_pose("*"), HeadsetPose, "poses_received", 256, 0.1),
     ]
     for key, message_cls, counter, depth, interval in inputs:
