@@ -164,6 +164,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="port of the Foxglove WebSocket server on loopback (default: %(default)s)",
     )
     parser.add_argument(
+        "--site-file",
+        type=Path,
+        metavar="SITE.yaml",
+        help="the site: its id, its sensors (model, source, pose: arcas survey / arcas register write "
+        "them) and the gateway's settings; a sensor's source sim://SCENE is that sensor of a simulated "
+        "scene (replaces --lidar)",
+    )
+    parser.add_argument(
         "--web-port",
         type=int,
         default=WEB_PORT,
@@ -290,14 +298,51 @@ def gateway_tls(args: argparse.Namespace) -> dict[str, str]:
     }
 
 
+def site_wiring(
+    path: Path,
+) -> tuple[dict[str, str], list[list[str]], dict[str, str], str | None]:
+    """From a site file: lidar_ingest's sensors (with their poses), one simulator command per sim://
+    sensor (all playing one world: the same trials from the same epoch), the gateway's settings, and the
+    scene simulated, if any."""
+    from arcas.site.sitefile import load
+
+    site = load(path)
+    sensors = site.ingest_sensors()
+    simulators: list[list[str]] = []
+    scene = None
+    epoch = time.time() + 4.0  # every simulator is up by then
+    for sensor in sensors:
+        kind, _, rest = sensor["source"].partition("://")
+        if kind != "sim":
+            continue
+        scene = rest or "ped_scooter"
+        port = free_port(socket.SOCK_DGRAM)
+        sensor["source"] = f"udp://127.0.0.1:{port}"
+        simulators.append(
+            [
+                *(sys.executable, "-m", "arcas", "sim", scene, "--sensor", sensor["id"]),
+                *("--udp", f"127.0.0.1:{port}", "--loop", "--duration", "20", "--epoch", f"{epoch:.3f}"),
+            ]
+        )
+    return {"ARCAS_LIDAR_INGEST__SENSORS": json.dumps(sensors)}, simulators, site.gateway_env(), scene
+
+
 def child_commands(
     args: argparse.Namespace, state_dir: Path | None = None
 ) -> list[tuple[str, list[str], dict[str, str]]]:
     commands: list[tuple[str, list[str], dict[str, str]]] = []
     state_dir = state_dir or args.state_dir or default_state_dir(args.site)
     listen = bus_endpoint(args)
-    ingest_env, simulator = lidar_wiring(args.lidar)
+    more_simulators: list[list[str]] = []
+    site_gateway: dict[str, str] = {}
+    if args.site_file is not None:
+        ingest_env, simulators, site_gateway, scene = site_wiring(args.site_file)
+        simulator, more_simulators = (simulators[0], simulators[1:]) if simulators else (None, [])
+        args.lidar = f"sim://{scene}" if scene else "udp://"  # whose wearers connect (headset_wiring)
+    else:
+        ingest_env, simulator = lidar_wiring(args.lidar)
     gateway_env, simulator, simulator_env = headset_wiring(args, simulator, state_dir)
+    gateway_env = {**site_gateway, **gateway_env}
     gateway_env, web_env = observer_wiring(args, gateway_env)
     service_env = {
         "lidar_ingest": ingest_env,
@@ -360,6 +405,8 @@ def child_commands(
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))
+        for k, other in enumerate(more_simulators, start=2):  # the scene's other sensors; no wearers
+            commands.append((f"simulator-{k}", other, {}))
     if args.record is not None:
         recorder = [sys.executable, "-m", "arcas", "record", "--out", str(args.record), "--numbered"]
         recorder += ["--connect", listen, "--site", args.site]
@@ -475,6 +522,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.services = [name for name in args.services if name != "foxglove"]
     if args.no_web:
         args.services = [name for name in args.services if name != "web"]
+    if args.site_file is not None:
+        from arcas.site.sitefile import load
+
+        try:
+            site = load(args.site_file)
+        except ArcasError as exc:
+            sys.stderr.write(f"arcas up: {exc}\n")
+            return 1
+        if args.site == DEFAULT_SITE:
+            args.site = site.site  # the file's site id, unless --site says otherwise
     problems = taken_ports(args)
     if args.record is not None and args.record.exists():
         problems.append(f"{args.record} exists: choose another --record file or move it")
@@ -534,7 +591,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for child in supervisor.children:
             if child.process is None:
                 supervisor.start(child)
-        expected_names = [n for n, _, _ in commands if n not in ("simulator", "recorder")]  # not on the bus
+        # not on the bus: the simulators and the recorder
+        expected_names = [n for n, _, _ in commands if not n.startswith("simulator") and n != "recorder"]
         tls = secure(args.secure, "operator")
         bus_settings = BusSettings(site=args.site, connect=[listen], config_file=args.zenoh_config, **tls)
         view = threading.Thread(

@@ -55,6 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--sensor", help="sensor id, for a scene with several (default: the first)")
     parser.add_argument(
+        "--epoch",
+        type=float,
+        metavar="UNIX_S",
+        help="live: trial k starts at UNIX_S + k × (duration + 1 s), so several processes (one per sensor "
+        "of a scene) play the same world at the same time",
+    )
+    parser.add_argument(
         "--headsets",
         metavar="HOST:PORT",
         help="live output: agents that wear a headset connect to this tcp_gateway as reference headsets",
@@ -123,6 +130,7 @@ def _play(
     seed: int,
     headsets: SimulatedHeadsets | None,
 ) -> int:
+    k = 0  # the trial
     while True:
         host, _, port = (args.udp or "").rpartition(":")
         outputs: list[Sink | TruthWriter | None] = [
@@ -134,6 +142,8 @@ def _play(
         sinks: list[Sink] = [s for s in outputs if s is not None]  # type: ignore[misc]
         truth = TruthWriter(args.truth) if args.truth else None
         start = time.time() + 0.2 if live else FILE_EPOCH_S
+        if live and args.epoch is not None:
+            start = args.epoch + k * (args.duration + 1.0)
         if headsets is not None:
             headsets.set_trial(trial(scene, seed), start, seed)
         with bar(round(args.duration), "simulated s", json_output=False, enabled=not live) as progress:
@@ -152,3 +162,4 @@ def _play(
         if not (args.loop and live):
             return 0
         seed += 1
+        k += 1

@@ -29,8 +29,10 @@ FINE_VOXEL_M = 0.05
 ICP_STAGES = (("plane", 1.5), ("plane", 0.8), ("generalized", 0.4), ("generalized", 0.2))
 NEIGHBOUR_M = 0.5  # a moved point with a partner this near overlaps the other cloud (rings are sparse)
 MIN_FITNESS = 0.25  # below it the two clouds share too little to be registered
-MAX_RMSE_M = 0.06
-MIN_CONSTRAINT = 0.05  # the weakest direction's eigenvalue, relative to the strongest: the two-sensor corner 0.2, a wall alone 0.008
+MAX_RMSE_M = 0.10  # rms distance to the other's surfaces (partners within 0.5 m): the corner 0.053
+MAX_SEE_THROUGH = 0.07  # the corner 0.013 and 0.027 (each way); two different places aligned 0.12 and 0.14
+# the weakest direction's eigenvalue, relative to the strongest: the two-sensor corner 0.2, a wall alone 0.008
+MIN_CONSTRAINT = 0.05
 DIRECTIONS = ("roll", "pitch", "yaw", "x", "y", "z")
 
 
@@ -41,6 +43,7 @@ class Registration:
     rmse_m: float
     information: np.ndarray  # 6x6, (rx, ry, rz, tx, ty, tz), rotations scaled to metres at the scene's size
     constraint: dict[str, float] = field(default_factory=dict)  # eigenvalue share of the weakest directions
+    see_through: float = 0.0  # the larger share, each way, of one's points the other saw through
     coarse: str = "fpfh"
     refused: bool = False
     reason: str | None = None
@@ -155,10 +158,13 @@ def coarse_fpfh(moving: np.ndarray, reference: np.ndarray, seed: int = 0) -> np.
 
     reg = o3d.pipelines.registration
     o3d.utility.random.seed(seed)
-    src, tgt = _cloud(without_ground(moving), COARSE_VOXEL_M), _cloud(without_ground(reference), COARSE_VOXEL_M)
+    src, tgt = (
+        _cloud(without_ground(moving), COARSE_VOXEL_M),
+        _cloud(without_ground(reference), COARSE_VOXEL_M),
+    )
     feature = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * COARSE_VOXEL_M, max_nn=100)
-    src_f = reg.compute_fpfh_feature(src, feature)
-    tgt_f = reg.compute_fpfh_feature(tgt, feature)
+    src_f = reg.compute_fpfh_feature(src, feature)  # type: ignore[call-arg]  # the stubs miss a default
+    tgt_f = reg.compute_fpfh_feature(tgt, feature)  # type: ignore[call-arg]
     distance = 1.5 * COARSE_VOXEL_M
     result = reg.registration_ransac_based_on_feature_matching(
         src,
@@ -188,7 +194,12 @@ def refine(moving: Any, reference: Any, initial: np.ndarray) -> np.ndarray:
             )
         else:
             result = reg.registration_generalized_icp(
-                moving, reference, distance, transform, reg.TransformationEstimationForGeneralizedICP(), criteria
+                moving,
+                reference,
+                distance,
+                transform,
+                reg.TransformationEstimationForGeneralizedICP(),
+                criteria,
             )
         transform = np.asarray(result.transformation)
     return transform
@@ -213,14 +224,28 @@ def register(moving: np.ndarray, reference: np.ndarray, initial: np.ndarray | No
     rmse = _quality(src, tgt, transform)[1]
     scaled = information(src, tgt, transform, _size(reference))
     values, vectors = np.linalg.eigh(scaled)
-    out = Registration(transform, fitness, rmse, scaled, coarse=how)
+    back = np.linalg.inv(transform)
+    through = max(
+        see_through(moving, reference @ back[:3, :3].T + back[:3, 3]),
+        see_through(reference, moving @ transform[:3, :3].T + transform[:3, 3]),
+    )
+    out = Registration(transform, fitness, rmse, scaled, see_through=through, coarse=how)
     top = max(float(values[-1]), 1e-12)
     out.constraint = {_direction(vectors[:, k]): round(float(values[k]) / top, 6) for k in range(2)}
     if fitness < MIN_FITNESS:
         out.refused = True
         out.reason = f"the two sensors share too little of the scene (fitness {fitness:.2f} above the ground)"
+    elif through > MAX_SEE_THROUGH:
+        out.refused = True
+        out.reason = (
+            f"no alignment of the two scenes agrees with what each sensor saw: {through:.0%} of one's "
+            "surfaces lie where the other saw through (nothing in common?)"
+        )
     elif rmse > MAX_RMSE_M:
-        out.refused, out.reason = True, f"no close alignment: rmse {rmse * 100:.1f} cm to the other's surfaces"
+        out.refused, out.reason = (
+            True,
+            f"no close alignment: rmse {rmse * 100:.1f} cm to the other's surfaces",
+        )
     elif values[0] / top < MIN_CONSTRAINT:
         out.refused = True
         out.reason = (
@@ -228,6 +253,35 @@ def register(moving: np.ndarray, reference: np.ndarray, initial: np.ndarray | No
             f"{values[0] / top:.1e} of the strongest (a wall and the ground alone leave a slide free)"
         )
     return out
+
+
+ELEVATION_BIN_DEG = 0.5
+AZIMUTH_BIN_DEG = 0.5
+SEE_THROUGH_M = 0.5
+
+
+def see_through(sensor_points: np.ndarray, other: np.ndarray, max_range_m: float = 60.0) -> float:
+    """The share of ``other``'s points (in this sensor's frame) that this sensor saw through: along
+    their direction it measured a static surface more than ``SEE_THROUGH_M`` farther. Two views of one
+    scene never do (an occlusion makes a range shorter, not longer); a wrong alignment of two
+    scenes with similar walls puts walls where the other sensor saw open street."""
+
+    def cells(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        distance = np.linalg.norm(points, axis=1)
+        elevation = np.degrees(np.arcsin(np.clip(points[:, 2] / np.maximum(distance, 1e-9), -1, 1)))
+        azimuth = np.degrees(np.arctan2(points[:, 1], points[:, 0])) % 360.0
+        rows = np.floor((elevation + 90.0) / ELEVATION_BIN_DEG).astype(np.int64)
+        cols = np.floor(azimuth / AZIMUTH_BIN_DEG).astype(np.int64)
+        return rows * int(360 / AZIMUTH_BIN_DEG) + cols, distance
+
+    own_cell, own_range = cells(sensor_points)
+    farthest = np.zeros(int(180 / ELEVATION_BIN_DEG + 1) * int(360 / AZIMUTH_BIN_DEG))
+    np.maximum.at(farthest, own_cell, own_range)
+    cell, distance = cells(other)
+    seen = (farthest[cell] > 0) & (distance < max_range_m) & (distance > 1.0)
+    if not seen.any():
+        return 0.0
+    return float(np.mean(farthest[cell[seen]] > distance[seen] + SEE_THROUGH_M))
 
 
 def _pairs(src: Any, tgt: Any, transform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

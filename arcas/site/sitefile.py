@@ -56,20 +56,29 @@ class SensorPose(_Model):
     yaw_deg: float = Field(default=0.0, ge=-360, le=360)
 
     def as_pose(self) -> Pose:
-        x, y, z, w = Rotation.from_euler("ZYX", [self.yaw_deg, self.pitch_deg, self.roll_deg], degrees=True).as_quat()
-        return Pose(position_m=(self.x_m, self.y_m, self.z_m), orientation_xyzw=(float(x), float(y), float(z), float(w)))
+        x, y, z, w = Rotation.from_euler(
+            "ZYX", [self.yaw_deg, self.pitch_deg, self.roll_deg], degrees=True
+        ).as_quat()
+        return Pose(
+            position_m=(self.x_m, self.y_m, self.z_m),
+            orientation_xyzw=(float(x), float(y), float(z), float(w)),
+        )
 
     @staticmethod
     def from_matrix(rotation: Any, translation: Any) -> SensorPose:
         yaw, pitch, roll = Rotation.from_matrix(rotation).as_euler("ZYX", degrees=True)
         x, y, z = (float(c) for c in translation)
-        return SensorPose(x_m=x, y_m=y, z_m=z, roll_deg=float(roll), pitch_deg=float(pitch), yaw_deg=float(yaw))
+        return SensorPose(
+            x_m=x, y_m=y, z_m=z, roll_deg=float(roll), pitch_deg=float(pitch), yaw_deg=float(yaw)
+        )
 
 
 class SiteSensor(_Model):
     id: str
     model: Literal["VLP-16", "VLP-32C", "HDL-32E", "auto"] = "VLP-16"
-    source: str = Field(description="udp://HOST:PORT, pcap://FILE, or sim://SCENE (that sensor of a simulated scene)")
+    source: str = Field(
+        description="udp://HOST:PORT, pcap://FILE, or sim://SCENE (that sensor of a simulated scene)"
+    )
     pose: SensorPose = Field(default_factory=SensorPose)
     cut_azimuth_deg: float = Field(default=0.0, ge=0.0, lt=360.0)
 
@@ -120,7 +129,9 @@ class SiteFile(_Model):
         for sensor in self.sensors:
             if sensor.id == sensor_id:
                 return sensor
-        raise ConfigError(f"the site file has no sensor {sensor_id!r} (it has {[s.id for s in self.sensors]})")
+        raise ConfigError(
+            f"the site file has no sensor {sensor_id!r} (it has {[s.id for s in self.sensors]})"
+        )
 
     def ingest_sensors(self) -> list[dict[str, Any]]:
         """lidar_ingest's ``sensors`` setting (sim:// sources are the simulator's UDP, set by the caller)."""
@@ -178,7 +189,8 @@ def update_pose(path: Path, sensor_id: str, fields: dict[str, float], model: str
     sensors = data.setdefault("sensors", [])
     entry = next((s for s in sensors if s.get("id") == sensor_id), None)
     if entry is None:
-        entry = {"id": sensor_id, "model": model or "VLP-16", "source": "udp://0.0.0.0:2368", "pose": {}}
+        port = 2368 + len(sensors)  # Velodyne's data port, then one each: sensors never share a socket
+        entry = {"id": sensor_id, "model": model or "VLP-16", "source": f"udp://0.0.0.0:{port}", "pose": {}}
         sensors.append(entry)
     pose = entry.setdefault("pose", {})
     for key, value in fields.items():

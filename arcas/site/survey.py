@@ -39,7 +39,9 @@ class StaticScene:
     learned_from: int  # revolutions the background was learned from
 
 
-def learn_static(clouds: Iterable[PointCloud], rings: int | None = None, max_revolutions: int = 600) -> StaticScene:
+def learn_static(
+    clouds: Iterable[PointCloud], rings: int | None = None, max_revolutions: int = 600
+) -> StaticScene:
     """The static returns of a capture's revolutions. The first half (at least 3 revolutions) teaches
     the background; every return of every revolution that falls on it is kept. With fewer than 4
     revolutions nothing can be told apart: every return is kept and ``static_share`` is None."""
@@ -62,7 +64,9 @@ def learn_static(clouds: Iterable[PointCloud], rings: int | None = None, max_rev
     for k, s in enumerate(scans):
         cell = background.cells(s["ring"], s["azimuth_deg"])
         ref = flat[cell]
-        on = np.isfinite(ref) & (np.abs(_range(s) - ref) < STATIC_MARGIN_M + 0.01 * np.where(np.isfinite(ref), ref, 0))
+        on = np.isfinite(ref) & (
+            np.abs(_range(s) - ref) < STATIC_MARGIN_M + 0.01 * np.where(np.isfinite(ref), ref, 0)
+        )
         kept.append(_xyz(s)[on])
         if k >= learn:
             explained += int(on.sum())
@@ -91,7 +95,9 @@ def _ransac_plane(points: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray
 
     o3d.utility.random.seed(seed)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    model, inliers = cloud.segment_plane(distance_threshold=GROUND_DISTANCE_M, ransac_n=3, num_iterations=2000)
+    model, inliers = cloud.segment_plane(
+        distance_threshold=GROUND_DISTANCE_M, ransac_n=3, num_iterations=2000
+    )
     return np.asarray(model, dtype=np.float64), np.asarray(inliers, dtype=np.int64)
 
 
@@ -113,7 +119,7 @@ def level_planes(points: np.ndarray, wanted: int = 2, tries: int = 6, seed: int 
     for k in range(tries):
         if len(planes) >= wanted or len(rest) < MIN_GROUND_POINTS:
             break
-        model, inliers = _ransac_plane(rest, seed + k)
+        _, inliers = _ransac_plane(rest, seed + k)
         if len(inliers) < 3:
             break
         plane = refit(rest[inliers])

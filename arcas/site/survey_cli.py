@@ -17,7 +17,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="arcas survey", description=__doc__)
     parser.add_argument("source", help="a capture (pcap, pcapng) or udp://HOST:PORT of a live sensor")
     parser.add_argument("--model", default="auto", choices=["auto", "VLP-16", "VLP-32C", "HDL-32E"])
-    parser.add_argument("--seconds", type=float, default=10.0, help="how much of the data to use (default 10)")
+    parser.add_argument(
+        "--seconds", type=float, default=10.0, help="how much of the data to use (default 10)"
+    )
     parser.add_argument("--heading-deg", type=float, help="the sensor's yaw in the site frame, if known")
     parser.add_argument("--out", type=Path, help="the site file to write the pose into")
     parser.add_argument("--sensor", default="vlp16", help="the sensor's id in the site file (default vlp16)")
@@ -43,14 +45,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             fields = {"z_m": result.height_m, "roll_deg": result.roll_deg, "pitch_deg": result.pitch_deg}
             if args.heading_deg is not None:
                 fields["yaw_deg"] = args.heading_deg
-            update_pose(args.out, args.sensor, {k: float(v) for k, v in fields.items() if v is not None}, args.model)
+            update_pose(
+                args.out, args.sensor, {k: float(v) for k, v in fields.items() if v is not None}, args.model
+            )
     except ConfigError as exc:
         sys.stderr.write(f"arcas survey: {exc}\n")
         return 2
     out = result.as_json()
     if args.json:
         print(json.dumps(out))
-    elif result.refused:
+    elif result.refused or result.height_m is None or result.residual_m is None:
         print(f"refused: {result.reason}")
     else:
         print(

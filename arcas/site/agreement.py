@@ -1,0 +1,127 @@
+"""``python -m arcas.site.agreement [--site-file F] [--duration 30] --json``: how well two registered
+sensors agree on one road user, live. Starts ``arcas up --site-file`` (default: the simulated two-sensor
+corner), then pairs each sensor's pedestrian detections with the other's nearest in time (≤ 60 ms apart,
+≤ 1 m apart), moves one by the pedestrian track's velocity over the time between them, and reports the
+distances (p50, p90) and how many track lists held more than one confirmed pedestrian track."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from arcas.loopback import free_port
+from arcas.paths import REPO_ROOT
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m arcas.site.agreement", description=__doc__)
+    parser.add_argument("--site-file", type=Path, default=REPO_ROOT / "config" / "sites" / "two_sensors.yaml")
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds measured, after a 25 s start")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    from arcas.site.sitefile import load
+    from shared.bus import BusSettings, Inbox, open_bus
+    from shared.schemas import DetectionList, TrackList, decode
+    from shared.topics import Topics
+
+    site = load(args.site_file)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    state = Path(os.environ.get("TMPDIR", "/tmp")) / f"arcas-agreement-{os.getpid()}"
+    launcher = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "arcas", "up", "--site-file", str(args.site_file), "--listen", endpoint),
+            *("--state-dir", str(state), "--gateway-port", str(free_port()), "--no-foxglove", "--no-web"),
+            *("--view", "lines"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    detections: dict[str, list[tuple[float, list[tuple[np.ndarray, str]]]]] = {s.id: [] for s in site.sensors}
+    tracks: list[tuple[float, list[tuple[str, str, np.ndarray, np.ndarray]]]] = []
+    try:
+        topics = Topics(site.site)
+        inbox = Inbox()
+        with open_bus(BusSettings(site=site.site, connect=[endpoint])) as bus:
+            bus.subscribe(topics.detections("*"), inbox, name="detections", depth=256)
+            bus.subscribe(topics.tracks(), inbox, name="tracks", depth=256)
+            start = time.monotonic()
+            while time.monotonic() - start < 25.0 + args.duration:
+                sample = inbox.get(0.1)
+                if sample is None or time.monotonic() - start < 25.0:
+                    continue
+                if sample.subscription == "detections":
+                    d = decode(sample.payload, DetectionList)
+                    found = [(np.array(x.box.center_m[:2]), str(x.object_class)) for x in d.detections]
+                    detections.setdefault(d.sensor_id, []).append((d.stamp_s, found))
+                else:
+                    t = decode(sample.payload, TrackList)
+                    rows = [
+                        (
+                            str(x.object_class),
+                            str(x.state),
+                            np.array(x.position_m[:2]),
+                            np.array(x.velocity_mps[:2]),
+                        )
+                        for x in t.tracks
+                    ]
+                    tracks.append((t.stamp_s, rows))
+    finally:
+        os.killpg(launcher.pid, signal.SIGINT)
+        try:
+            launcher.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, signal.SIGKILL)
+    result = measure(detections, tracks)
+    print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
+    return 0
+
+
+def measure(
+    detections: dict[str, list[tuple[float, list[tuple[np.ndarray, str]]]]],
+    tracks: list[tuple[float, list[tuple[str, str, np.ndarray, np.ndarray]]]],
+) -> dict[str, object]:
+    first, second = list(detections)[:2]
+    stamps = np.array([s for s, _ in detections[first]])
+    track_stamps = np.array([s for s, _ in tracks])
+    gaps = []
+    for stamp, found in detections[second]:
+        if not len(stamps) or not len(track_stamps):
+            break
+        k = int(np.argmin(np.abs(stamps - stamp)))
+        dt = stamp - stamps[k]
+        if abs(dt) > 0.06:
+            continue
+        walkers = [r for r in tracks[int(np.argmin(np.abs(track_stamps - stamp)))][1] if r[0] == "pedestrian"]
+        for centre, cls in found:
+            for other, cls2 in detections[first][k][1]:
+                if cls != "pedestrian" or cls2 != "pedestrian" or np.linalg.norm(centre - other) > 1.0:
+                    continue
+                velocity = (
+                    min(walkers, key=lambda r: float(np.linalg.norm(r[2] - centre)))[3] if walkers else 0.0
+                )
+                gaps.append(float(np.linalg.norm(centre - other - velocity * dt)))
+    doubled = sum(
+        1 for _, rows in tracks if sum(r[0] == "pedestrian" and r[1] == "confirmed" for r in rows) > 1
+    )
+    return {
+        "sensors": [first, second],
+        "pairs": len(gaps),
+        "agreement_p50_m": round(float(np.percentile(gaps, 50)), 4) if gaps else None,
+        "agreement_p90_m": round(float(np.percentile(gaps, 90)), 4) if gaps else None,
+        "track_lists": len(tracks),
+        "track_lists_with_two_pedestrians": doubled,
+    }
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
