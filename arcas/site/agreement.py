@@ -1,8 +1,9 @@
 """``python -m arcas.site.agreement [--site-file F] [--duration 30] --json``: how well two registered
 sensors agree on one road user, live. Starts ``arcas up --site-file`` (default: the simulated two-sensor
 corner), then pairs each sensor's pedestrian detections with the other's nearest in time (≤ 60 ms apart,
-≤ 1 m apart), moves one by the pedestrian track's velocity over the time between them, and reports the
-distances (p50, p90) and how many track lists held more than one confirmed pedestrian track."""
+≤ 1 m apart; each detection at its own time, the mean firing time of its points), moves one by the
+pedestrian track's velocity over the time between them, and reports the distances (p50, p90) and how
+many track lists held more than one confirmed pedestrian track."""
 
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    detections: dict[str, list[tuple[float, list[tuple[np.ndarray, str]]]]] = {s.id: [] for s in site.sensors}
+    detections: dict[str, list[tuple[float, np.ndarray]]] = {s.id: [] for s in site.sensors}  # pedestrians
     tracks: list[tuple[float, list[tuple[str, str, np.ndarray, np.ndarray]]]] = []
     try:
         topics = Topics(site.site)
@@ -61,8 +62,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     continue
                 if sample.subscription == "detections":
                     d = decode(sample.payload, DetectionList)
-                    found = [(np.array(x.box.center_m[:2]), str(x.object_class)) for x in d.detections]
-                    detections.setdefault(d.sensor_id, []).append((d.stamp_s, found))
+                    for x in d.detections:
+                        if x.object_class == "pedestrian":
+                            seen = (d.stamp_s + x.time_offset_s, np.array(x.box.center_m[:2]))
+                            detections.setdefault(d.sensor_id, []).append(seen)
                 else:
                     t = decode(sample.payload, TrackList)
                     rows = [
@@ -87,29 +90,26 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def measure(
-    detections: dict[str, list[tuple[float, list[tuple[np.ndarray, str]]]]],
+    detections: dict[str, list[tuple[float, np.ndarray]]],
     tracks: list[tuple[float, list[tuple[str, str, np.ndarray, np.ndarray]]]],
 ) -> dict[str, object]:
     first, second = list(detections)[:2]
-    stamps = np.array([s for s, _ in detections[first]])
+    times = np.array([t for t, _ in detections[first]])
     track_stamps = np.array([s for s, _ in tracks])
     gaps = []
-    for stamp, found in detections[second]:
-        if not len(stamps) or not len(track_stamps):
+    for when, centre in detections[second]:
+        if not len(times) or not len(track_stamps):
             break
-        k = int(np.argmin(np.abs(stamps - stamp)))
-        dt = stamp - stamps[k]
-        if abs(dt) > 0.06:
+        near = np.flatnonzero(np.abs(times - when) <= 0.06)
+        if not len(near):
             continue
-        walkers = [r for r in tracks[int(np.argmin(np.abs(track_stamps - stamp)))][1] if r[0] == "pedestrian"]
-        for centre, cls in found:
-            for other, cls2 in detections[first][k][1]:
-                if cls != "pedestrian" or cls2 != "pedestrian" or np.linalg.norm(centre - other) > 1.0:
-                    continue
-                velocity = (
-                    min(walkers, key=lambda r: float(np.linalg.norm(r[2] - centre)))[3] if walkers else 0.0
-                )
-                gaps.append(float(np.linalg.norm(centre - other - velocity * dt)))
+        k = int(near[np.argmin([np.linalg.norm(detections[first][j][1] - centre) for j in near])])
+        other_when, other = detections[first][k]
+        if np.linalg.norm(centre - other) > 1.0:
+            continue
+        walkers = [r for r in tracks[int(np.argmin(np.abs(track_stamps - when)))][1] if r[0] == "pedestrian"]
+        velocity = min(walkers, key=lambda r: float(np.linalg.norm(r[2] - centre)))[3] if walkers else 0.0
+        gaps.append(float(np.linalg.norm(centre - other - velocity * (when - other_when))))
     doubled = sum(
         1 for _, rows in tracks if sum(r[0] == "pedestrian" and r[1] == "confirmed" for r in rows) > 1
     )
