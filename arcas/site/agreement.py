@@ -3,7 +3,10 @@ sensors agree on one road user, live. Starts ``arcas up --site-file`` (default: 
 corner), then pairs each sensor's pedestrian detections with the other's nearest in time (≤ 60 ms apart,
 ≤ 1 m apart; each detection at its own time, the mean firing time of its points), moves one by the
 pedestrian track's velocity over the time between them, and reports the distances (p50, p90) and how
-many track lists held more than one confirmed pedestrian track."""
+many track lists held more than one confirmed pedestrian track.
+
+``--offline SCENE --seed N``: the same pairing without processes, each sensor's revolutions through the
+detector in this process with the scene's true poses, and each detection also against the truth."""
 
 from __future__ import annotations
 
@@ -27,8 +30,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m arcas.site.agreement", description=__doc__)
     parser.add_argument("--site-file", type=Path, default=REPO_ROOT / "config" / "sites" / "two_sensors.yaml")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds measured, after a 25 s start")
+    parser.add_argument("--offline", metavar="SCENE", help="in this process, on a simulated scene's sensors")
+    parser.add_argument("--seed", type=int, default=2, help="with --offline: the trial")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.offline:
+        result = offline(args.offline, args.seed, args.duration)
+        print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
+        return 0
     from arcas.site.sitefile import load
     from shared.bus import BusSettings, Inbox, open_bus
     from shared.schemas import DetectionList, TrackList, decode
@@ -87,6 +96,49 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = measure(detections, tracks)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0
+
+
+def offline(scene_name: str, seed: int, duration_s: float) -> dict[str, object]:
+    from evaluation.perception import Perception
+    from services.detector.core import Detector
+    from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+    from shared.velodyne import MODELS
+    from simulator.bus_sink import sensor_pose
+    from simulator.lidar import SimulatedLidar
+    from simulator.motion import agents_of
+    from simulator.scene import load_scene
+
+    scene = load_scene(scene_name)
+    trajectories = agents_of(scene, seed)
+    walker = next(t for t in trajectories if t.agent.kind == "pedestrian")
+    detections: dict[str, list[tuple[float, np.ndarray]]] = {}
+    errors: dict[str, list[float]] = {}
+    for spec in scene.sensors:
+        model = MODELS[spec.model]
+        lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
+        pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
+        perception = Perception(Detector())
+        pose = sensor_pose(spec)
+        seen, off = detections.setdefault(spec.id, []), errors.setdefault(spec.id, [])
+        for chunk in lidar.stream(0.0, duration_s):
+            for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
+                for scan in pipeline.feed(payload, float(stamp)).scans:
+                    found, _ = perception(scan_to_cloud(scan, spec.id, model, pose))
+                    for d in found.detections:
+                        when = found.stamp_s + d.time_offset_s
+                        centre = walker.state(np.array([when]), scene.ground)[0][0][:2]
+                        error = np.array(d.box.center_m[:2]) - centre
+                        if d.object_class == "pedestrian" and np.linalg.norm(error) < 1.0:
+                            seen.append((when, error))  # against the truth: motion needs no compensating
+                            off.append(float(np.linalg.norm(error)))
+    no_motion = [("pedestrian", "confirmed", np.zeros(2), np.zeros(2))]
+    result = measure(detections, [(0.0, no_motion)])
+    result.pop("track_lists")
+    result.pop("track_lists_with_two_pedestrians")
+    for sensor, values in errors.items():
+        result[f"{sensor}_detections"] = len(values)
+        result[f"{sensor}_error_p50_m"] = round(float(np.median(values)), 4) if values else None
+    return result
 
 
 def measure(
