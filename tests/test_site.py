@@ -312,3 +312,17 @@ def test_up_with_the_two_sensor_site_tracks_what_both_sensors_see(
     south_lists = [i for t, i in zip(fused[-100:], ids, strict=True) if t.sensors == ["south"]]
     assert north_lists and south_lists
     assert set().union(*north_lists) & set().union(*south_lists)  # the same tracks, updated by both
+
+
+def test_the_agreement_pairs_detections_by_their_own_times_and_moves_one_by_the_walkers_velocity() -> None:
+    from arcas.site.agreement import measure
+
+    walk = np.array([1.2, 0.0])
+    north = [(10.0 + 0.1 * k, np.array([0.12 * k, 0.0])) for k in range(10)]  # exactly on the walk
+    # south sees it 30 ms later each time, 4 cm to the side; one detection 2 s away pairs with nothing
+    south = [(t + 0.03, p + walk * 0.03 + [0.0, 0.04]) for t, p in north] + [(30.0, np.zeros(2))]
+    tracks = [(10.0, [("pedestrian", "confirmed", np.zeros(2), walk)])]
+    result = measure({"north": north, "south": south}, tracks)
+    assert result["pairs"] == 10
+    assert result["agreement_p50_m"] == pytest.approx(0.04, abs=1e-6)  # the motion taken out, the offset left
+    assert result["track_lists_with_two_pedestrians"] == 0
