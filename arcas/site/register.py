@@ -5,8 +5,7 @@ coarse alignment is a search over x, y and yaw only: the two sensors' maps of wh
 ground (occupancy images, 0.4 m cells) are correlated by FFT at every yaw (every 1°, then 0.2°
 around the best; within 25° and 3 m of an ``--initial`` guess when one is given). Open3D's FPFH
 features matched by RANSAC are the second candidate, tried when the first does not overlap. Then ICP
-refines all six degrees of freedom on the whole clouds (point-to-plane from far, generalized ICP
-near). The result carries the fitness (share of points with a partner within the final
+refines all six degrees of freedom on the whole clouds (point-to-plane, then generalized ICP). The result carries the fitness (share of points with a partner within the final
 distance), the inlier RMSE and the information matrix of the alignment: an eigenvalue of it near zero
 is a direction the scene does not pin down (two sensors that see only one wall and the ground can
 slide along the wall): said, and refused.
@@ -24,9 +23,11 @@ from arcas.site.survey import GROUND_DISTANCE_M, level_planes
 
 COARSE_VOXEL_M = 0.25
 FINE_VOXEL_M = 0.05
-# Point-to-plane from far, then generalized ICP (plane to plane: both clouds' local covariances) near:
-# on the two-sensor scene from the true pose 0.6 cm / 0.006° with point-to-plane alone, 0.3 cm / 0.001°
-ICP_STAGES = (("plane", 1.5), ("plane", 0.8), ("generalized", 0.4), ("generalized", 0.2))
+# From the coarse pose (within about 20 cm and 0.2°): point-to-plane, then generalized ICP (plane to
+# plane: both clouds' local covariances). On the two-sensor scene from the true pose: 0.6 cm / 0.006°
+# with point-to-plane alone, 0.2 cm / 0.001° with these. A first stage at 1.5 m (tried) drew a layout
+# with the sensors 23 m apart 2.5 m off from the true pose: wrong pairs across surfaces.
+ICP_STAGES = (("plane", 0.5), ("generalized", 0.4), ("generalized", 0.2))
 NEIGHBOUR_M = 0.5  # a moved point with a partner this near overlaps the other cloud (rings are sparse)
 MIN_FITNESS = 0.25  # below it the two clouds share too little to be registered
 MAX_RMSE_M = 0.10  # rms distance to the other's surfaces (partners within 0.5 m): the corner 0.053
@@ -104,7 +105,8 @@ def _occupancy(xy: np.ndarray, size: int) -> np.ndarray:
     inside = np.all((cells >= 0) & (cells < size), axis=1)
     image = np.zeros((size, size))
     np.add.at(image, (cells[inside, 0], cells[inside, 1]), 1.0)
-    return np.log1p(image)  # a wall read a thousand times weighs little more than one read ten
+    # occupied or not: a wall near one sensor, read a thousand times, weighs what it does far from the other
+    return (image > 0).astype(float)
 
 
 def coarse_correlative(
