@@ -5,8 +5,10 @@ coarse alignment is a search over x, y and yaw only: the two sensors' maps of wh
 ground (occupancy images, 0.4 m cells) are correlated by FFT at every yaw (every 1°, then 0.2°
 around the best; within 25° and 3 m of an ``--initial`` guess when one is given). Open3D's FPFH
 features matched by RANSAC are the second candidate, tried when the first does not overlap. Then ICP
-refines all six degrees of freedom on the whole clouds (point-to-plane, then generalized ICP). The result carries the fitness (share of points with a partner within the final
-distance), the inlier RMSE and the information matrix of the alignment: an eigenvalue of it near zero
+refines all six degrees of freedom on the whole clouds (point-to-plane, then generalized ICP). The
+result carries the fitness (share of the above-ground returns with a partner within 0.5 m), the RMSE
+to the other's surfaces, a free-space check (how much of each cloud lies where the other sensor saw
+through) and the point-to-plane information matrix of the alignment: an eigenvalue of it near zero
 is a direction the scene does not pin down (two sensors that see only one wall and the ground can
 slide along the wall): said, and refused.
 """
