@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from arcas.site import sitefile
-from arcas.site.register import register, yaw_guess
+from arcas.site.register import MIN_CONSTRAINT, register, yaw_guess
 from arcas.site.survey import learn_static, survey, tilt_from_up
 from shared.errors import ConfigError
 from simulator.run import sensor_clouds
@@ -107,7 +107,7 @@ def test_register_recovers_the_second_sensor(corner: dict[str, np.ndarray], gues
     assert not result.refused, result.reason
     metres, degrees = _error(result.transform, truth)
     assert metres <= 0.02 and degrees <= 0.1, (metres, degrees)
-    assert min(result.constraint.values()) > 0.05  # every direction held
+    assert min(result.constraint.values()) > MIN_CONSTRAINT  # every direction held
 
 
 @pytest.mark.slow
@@ -321,8 +321,8 @@ def test_the_agreement_pairs_detections_by_their_own_times_and_moves_one_by_the_
     north = [(10.0 + 0.1 * k, np.array([0.12 * k, 0.0])) for k in range(10)]  # exactly on the walk
     # south sees it 30 ms later each time, 4 cm to the side; one detection 2 s away pairs with nothing
     south = [(t + 0.03, p + walk * 0.03 + [0.0, 0.04]) for t, p in north] + [(30.0, np.zeros(2))]
-    tracks = [(10.0, [("pedestrian", "confirmed", np.zeros(2), walk)])]
+    tracks = [(t, [("pedestrian", "confirmed", p, walk)]) for t, p in north]  # one walker, one track
     result = measure({"north": north, "south": south}, tracks)
     assert result["pairs"] == 10
     assert result["agreement_p50_m"] == pytest.approx(0.04, abs=1e-6)  # the motion taken out, the offset left
-    assert result["track_lists_with_two_pedestrians"] == 0
+    assert result["pairs_on_one_track"] == 10 and result["pairs_on_two_tracks_or_more"] == 0

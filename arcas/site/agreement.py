@@ -2,8 +2,9 @@
 sensors agree on one road user, live. Starts ``arcas up --site-file`` (default: the simulated two-sensor
 corner), then pairs each sensor's pedestrian detections with the other's nearest in time (≤ 60 ms apart,
 ≤ 1 m apart; each detection at its own time, the mean firing time of its points), moves one by the
-pedestrian track's velocity over the time between them, and reports the distances (p50, p90) and how
-many track lists held more than one confirmed pedestrian track.
+pedestrian track's velocity over the time between them, and reports the distances (p50, p90) and, for
+each pair, how many confirmed pedestrian tracks lie within 1 m of it (one walker seen by both sensors
+must be one track).
 
 ``--offline SCENE --seed N``: the same pairing without processes, each sensor's revolutions through the
 detector in this process with the scene's true poses, and each detection also against the truth."""
@@ -133,8 +134,8 @@ def offline(scene_name: str, seed: int, duration_s: float) -> dict[str, object]:
                             off.append(float(np.linalg.norm(error)))
     no_motion = [("pedestrian", "confirmed", np.zeros(2), np.zeros(2))]
     result = measure(detections, [(0.0, no_motion)])
-    result.pop("track_lists")
-    result.pop("track_lists_with_two_pedestrians")
+    result.pop("pairs_on_one_track")
+    result.pop("pairs_on_two_tracks_or_more")
     for sensor, values in errors.items():
         result[f"{sensor}_detections"] = len(values)
         result[f"{sensor}_error_p50_m"] = round(float(np.median(values)), 4) if values else None
@@ -148,7 +149,8 @@ def measure(
     first, second = list(detections)[:2]
     times = np.array([t for t, _ in detections[first]])
     track_stamps = np.array([s for s, _ in tracks])
-    gaps = []
+    gaps: list[float] = []
+    around: list[int] = []  # confirmed pedestrian tracks within 1 m of each pair
     for when, centre in detections[second]:
         if not len(times) or not len(track_stamps):
             break
@@ -162,16 +164,14 @@ def measure(
         walkers = [r for r in tracks[int(np.argmin(np.abs(track_stamps - when)))][1] if r[0] == "pedestrian"]
         velocity = min(walkers, key=lambda r: float(np.linalg.norm(r[2] - centre)))[3] if walkers else 0.0
         gaps.append(float(np.linalg.norm(centre - other - velocity * (when - other_when))))
-    doubled = sum(
-        1 for _, rows in tracks if sum(r[0] == "pedestrian" and r[1] == "confirmed" for r in rows) > 1
-    )
+        around.append(sum(1 for r in walkers if r[1] == "confirmed" and np.linalg.norm(r[2] - centre) < 1.0))
     return {
         "sensors": [first, second],
         "pairs": len(gaps),
         "agreement_p50_m": round(float(np.percentile(gaps, 50)), 4) if gaps else None,
         "agreement_p90_m": round(float(np.percentile(gaps, 90)), 4) if gaps else None,
-        "track_lists": len(tracks),
-        "track_lists_with_two_pedestrians": doubled,
+        "pairs_on_one_track": sum(1 for n in around if n == 1),
+        "pairs_on_two_tracks_or_more": sum(1 for n in around if n > 1),
     }
 
 

@@ -11,11 +11,11 @@ sensors:
   - id: north
     model: VLP-16
     source: sim://two_sensors
-    pose: {x_m: 0.0, y_m: 0.0, z_m: 3.59978, roll_deg: -0.00022, pitch_deg: -0.00012, yaw_deg: 0.0}
+    pose: {x_m: 0.0, y_m: 0.0, z_m: 3.59982, roll_deg: -0.00012, pitch_deg: 0.00023, yaw_deg: 0.0}
   - id: south
     model: VLP-16
     source: sim://two_sensors
-    pose: {x_m: 15.49298, y_m: -1.35974, z_m: 4.09939, roll_deg: 1.19766, pitch_deg: -2.00348, yaw_deg: 169.99795}
+    pose: {x_m: 22.29074, y_m: -4.79244, z_m: 4.09894, roll_deg: 1.19814, pitch_deg: -2.00036, yaw_deg: 169.99281}
 zones:
   - {name: crossing, polygon_m: [[2.0, -6.0], [14.0, -6.0], [14.0, 2.0], [2.0, 2.0]]}
 gateway: {max_data_age_s: 0.4}
