@@ -24,18 +24,18 @@ import numpy as np
 from arcas.site.survey import GROUND_DISTANCE_M, level_planes
 
 COARSE_VOXEL_M = 0.25
-FINE_VOXEL_M = 0.10  # 5 cm voxels drew a 23 m-wide layout 7.7 cm off the true pose, 10 cm 0.3 cm
+FINE_VOXEL_M = 0.10  # the shipped corner from its true pose: 0.3 cm off with 10 cm voxels, 7.7 cm with 5 cm
 # From the coarse pose (within about 20 cm and 0.2°): point-to-plane, then generalized ICP (plane to
-# plane: both clouds' local covariances). On the two-sensor scene from the true pose: 0.6 cm / 0.006°
-# with point-to-plane alone, 0.2 cm / 0.001° with these. A first stage at 1.5 m (tried) drew a layout
-# with the sensors 23 m apart 2.5 m off from the true pose: wrong pairs across surfaces.
+# plane: both clouds' local covariances). On the corner's first layout from the true pose: 0.6 cm /
+# 0.006° with point-to-plane alone, 0.2 cm / 0.001° with these. A first stage at 1.5 m (tried) drew
+# the shipped layout (sensors 23 m apart) 2.5 m off from the true pose: wrong pairs across surfaces.
 ICP_STAGES = (("plane", 0.5), ("generalized", 0.4), ("generalized", 0.2))
 NEIGHBOUR_M = 0.5  # a moved point with a partner this near overlaps the other cloud (rings are sparse)
 MIN_FITNESS = 0.25  # below it the two clouds share too little to be registered
 MAX_RMSE_M = 0.10  # rms distance to the other's surfaces (partners within 0.5 m): the corner 0.053
 MAX_SEE_THROUGH = 0.07  # the corner 0.013 and 0.027 (each way); two different places aligned 0.12 and 0.14
 # the weakest direction's eigenvalue, relative to the strongest: a wall alone 0.012, the shipped corner
-# 0.16, a wider layout of it (sensors 23 m apart, registered to 0.35 cm) 0.041
+# (sensors 23 m apart, registered to 0.35 cm) 0.041, its first, closer layout 0.16
 MIN_CONSTRAINT = 0.025
 DIRECTIONS = ("roll", "pitch", "yaw", "x", "y", "z")
 
