@@ -415,8 +415,10 @@ class CloudFetcher(threading.Thread):
         hz = ctx.settings.cloud_hz
         while not ctx.stop.is_set():
             if not self.due.wait(0.5):
-                if self.pages.open and self.site.sensors and time.monotonic() - self.fetched_s > 1.0:
-                    self.sensors = list(self.site.sensors)  # no track lists (no tracker): still the clouds
+                with self.lock:
+                    known = list(self.site.sensors)
+                if self.pages.open and known and time.monotonic() - self.fetched_s > 1.0:
+                    self.sensors = known  # no track lists (no tracker): still the clouds
                 else:
                     continue
             self.due.clear()
