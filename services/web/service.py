@@ -139,7 +139,7 @@ class Pages:
         self.version = 0
         self.site_json = "{}"
         self.cloud_json: str | None = None
-        self.cloud_version = 0
+        self.cloud_version = 0.0  # when the newest cloud sent came
         self.wearer_json: dict[str, str] = {}
         self.tick: asyncio.Condition | None = None
         self.closing = False
@@ -154,7 +154,7 @@ class Pages:
         self.site_json = json.dumps({"kind": "site", **state})
         newest_cloud = max((c["received_s"] for c in clouds), default=0.0)
         if clouds and newest_cloud != self.cloud_version:
-            self.cloud_version = newest_cloud  # type: ignore[assignment]
+            self.cloud_version = newest_cloud
             self.cloud_json = json.dumps({"kind": "cloud", "clouds": clouds})
         self.wearer_json = {
             h: json.dumps({"kind": "wearer", **wearer_view(h, o.watched)})

@@ -9,6 +9,12 @@ from shared.service import ServiceSettings
 from shared.service.settings import is_loopback
 
 
+def _split(address: str) -> tuple[str, int]:
+    """HOST:PORT (HOST may be [v6]) as (host, port); the validator has checked the form."""
+    host, _, port = address.rpartition(":")
+    return host.strip("[]"), int(port)
+
+
 class WebSettings(ServiceSettings):
     """web: a page with the site from above and each wearer's view (read-only), over HTTP + WebSocket."""
 
@@ -65,19 +71,19 @@ class WebSettings(ServiceSettings):
 
     @property
     def host(self) -> str:
-        return self.listen.rsplit(":", 1)[0].strip("[]")
+        return _split(self.listen)[0]
 
     @property
     def port(self) -> int:
-        return int(self.listen.rsplit(":", 1)[1])
+        return _split(self.listen)[1]
 
     @property
     def gateway_host(self) -> str:
-        return self.gateway.rsplit(":", 1)[0].strip("[]")
+        return _split(self.gateway)[0]
 
     @property
     def gateway_port(self) -> int:
-        return int(self.gateway.rsplit(":", 1)[1])
+        return _split(self.gateway)[1]
 
     @model_validator(mode="after")
     def _checked(self) -> WebSettings:
