@@ -328,3 +328,27 @@ def test_an_upright_object_on_a_track_faster_than_anyone_walks_is_a_rider() -> N
                  np.array([False, False]), np.array([[4.0, 0.0], [1.2, 0.0]]))  # fmt: skip
     assert not riding(np.array([[0.2, 0.0], [0.5, 0.0]]), two)
     assert riding(np.array([[0.0, 0.3], [0.0, 0.6]]), two)
+
+
+@pytest.mark.parametrize("bearing_deg", [0.0, 55.0, 130.0, 200.0, 290.0])
+def test_a_walker_is_placed_on_its_axis_though_only_its_near_half_returns(bearing_deg: float) -> None:
+    from services.detector.boxes import fit_box
+
+    # a round trunk (radius 0.115 m, 1.0-1.6 m up) 12 m away, cut by beams 0.2° apart as a VLP-16's are;
+    # its legs, below half its height, swing 0.3 m ahead: the centre is the trunk's axis, not the
+    # middle of what returned (which lies in front of the axis and ahead with the legs)
+    radius, bearing = 0.115, np.radians(bearing_deg)
+    axis = 12.0 * np.array([np.cos(bearing), np.sin(bearing)])
+    heading = np.array([-np.sin(bearing), np.cos(bearing)])  # walking across the beam
+    points = []
+    for azimuth in np.radians(np.arange(-2.0, 2.0, 0.2)) + bearing:
+        beam = np.array([np.cos(azimuth), np.sin(azimuth)])
+        along = beam @ axis
+        miss = np.linalg.norm(axis - along * beam)
+        if miss < radius:
+            hit = beam * (along - np.sqrt(radius**2 - miss**2))
+            points += [[*hit, z] for z in np.linspace(1.0, 1.6, 5)]
+    legs = [[*(axis + heading * 0.3 + 0.05 * k * heading), z] for k in range(3) for z in (0.2, 0.45, 0.7)]
+    box = fit_box(np.array(points + legs), 0.0, np.zeros(2))
+    assert box.object_class == "pedestrian"
+    assert np.linalg.norm(box.center[:2] - axis) <= 0.015, box.center[:2] - axis

@@ -30,7 +30,10 @@ NOMINAL_CAR_HEIGHT_M = 1.45  # a car seen lower than this (below its windows) is
 UPPER_BODY_SHARE = 0.5  # a pedestrian's points above half its height: trunk, head (where it is)
 END_FACE_MAX_M = 2.3  # a low car face no longer than this is its front or back (a side is 4-5 m)
 LOW_CAR_M = 1.2  # a car seen no higher than this showed its body below the windows only
-NOMINAL_DEPTH_M = {"pedestrian": 0.45, "cyclist": 0.55}  # how deep such a body is along any beam
+NOMINAL_DEPTH_M = {"cyclist": 0.55}  # how deep such a body is along any beam
+# a walker's trunk is about 0.23 m deep (adult chest depth) and near round at the beam's scale: returns
+# spread evenly across a circle's near half have their median √3/2 of its radius in front of its axis
+WALKER_AXIS_BEHIND_M = np.sqrt(3) / 2 * 0.115
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,21 @@ def _one_face(xy: np.ndarray, yaw: float) -> bool:
     return bool(np.ptp(local, axis=0).min() <= FACE_THICKNESS_M)
 
 
+def _walker_centre(xyz: np.ndarray, upper_from_z: float, sensor_xy: np.ndarray) -> np.ndarray:
+    """Where a walker stands: its legs and arms swing out ahead and behind, the trunk and head stay over
+    the hips, so the centre is the upper body's. Only the near half of that round body returns: across
+    the beam it spans the whole body (the middle of its extent), along the beam the returns' median lies
+    short of its axis by ``WALKER_AXIS_BEHIND_M`` (a circle sampled evenly across its width)."""
+    upper = xyz[:, 2] >= upper_from_z
+    xy = xyz[upper, :2] if upper.sum() >= 3 else xyz[:, :2]
+    beam = xy.mean(axis=0) - sensor_xy
+    beam /= max(float(np.linalg.norm(beam)), 1e-6)
+    across = np.array([-beam[1], beam[0]])
+    along_m, across_m = (xy - sensor_xy) @ beam, (xy - sensor_xy) @ across
+    middle_across = (across_m.min() + across_m.max()) / 2
+    return sensor_xy + beam * (float(np.median(along_m)) + WALKER_AXIS_BEHIND_M) + across * middle_across
+
+
 def fit_box(
     xyz: np.ndarray,
     ground_z: float,
@@ -220,14 +238,9 @@ def fit_box(
         size[2] = height
     centre_xy = mean + centre_local @ rot
     if object_class == "pedestrian" and known_car is None:
-        # a walker's legs and arms swing out ahead and behind; the trunk and head stay over the hips
-        upper = xyz[:, 2] >= bottom + UPPER_BODY_SHARE * height
-        if upper.sum() >= 3:
-            upper_local = (xy[upper] - mean) @ rot.T
-            centre_xy = mean + (upper_local.min(axis=0) + upper_local.max(axis=0)) / 2 @ rot
-    if (
-        object_class in NOMINAL_DEPTH_M
-    ):  # only the near surface is seen: the centre lies further along the beam
+        centre_xy = _walker_centre(xyz, bottom + UPPER_BODY_SHARE * height, sensor_xy)
+    elif object_class in NOMINAL_DEPTH_M:
+        # only the near surface is seen: the centre lies further along the beam
         los = centre_xy - sensor_xy
         los /= max(float(np.linalg.norm(los)), 1e-6)
         seen_depth = float(np.ptp((xy - centre_xy) @ los))
