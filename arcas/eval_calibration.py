@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from arcas.eval_cli import parse_seeds
+from arcas.eval_cli import parse_seeds, without_nan
 from arcas.progress import bar
 
 
@@ -61,14 +60,7 @@ def _advio(args: argparse.Namespace) -> int:
         sys.stderr.write(f"arcas eval-calibration: {exc}\n")
         return 2
 
-    def clean(value: object) -> object:  # JSON has no NaN: a figure with no samples is null
-        if isinstance(value, float):
-            return None if math.isnan(value) else round(value, 4)
-        if isinstance(value, dict):
-            return {k: clean(v) for k, v in value.items()}
-        return value
-
-    cleaned: dict[str, Any] = clean(report)  # type: ignore[assignment]
+    cleaned: dict[str, Any] = without_nan(report, digits=4)  # type: ignore[assignment]
     if args.json:
         print(json.dumps(cleaned))
     else:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 
@@ -22,6 +23,18 @@ def parse_seeds(text: str) -> list[int]:
         low, _, high = part.partition("-")
         seeds += list(range(int(low), int(high or low) + 1))
     return seeds
+
+
+def without_nan(value: object, digits: int | None = None) -> object:
+    """``value`` for JSON, which has no NaN: a figure with no samples (MOTA of a run with no truth in
+    view) is null; floats rounded to ``digits`` when given."""
+    if isinstance(value, float):
+        return None if math.isnan(value) else (round(value, digits) if digits is not None else value)
+    if isinstance(value, dict):
+        return {k: without_nan(v, digits) for k, v in value.items()}
+    if isinstance(value, list):
+        return [without_nan(v, digits) for v in value]
+    return value
 
 
 def run_evaluation(
@@ -93,5 +106,6 @@ def run_evaluation(
     except (ConfigError, DataFileError) as exc:
         sys.stderr.write(f"{prog}: {exc}\n")
         return 2
+    result = without_nan(result)  # type: ignore[assignment]
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0

@@ -171,12 +171,16 @@ def test_only_agents_in_the_scene_return_points_and_hits_keep_the_scenes_numbers
     assert seen  # and some of them were seen
 
 
-def test_eval_tracking_on_real_motion_reports_every_subset(tmp_path: Path) -> None:
-    done = subprocess.run(
+def _eval_tracking(trajectories: Path, duration: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
         [sys.executable, "-m", "arcas", "eval-tracking", "--scene", "real_motion",
-         "--trajectories", str(SHARED), "--seeds", "1", "--duration", "10", "--json"],
+         "--trajectories", str(trajectories), "--seeds", "1", "--duration", duration, "--json"],
         cwd=REPO, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
+
+
+def test_eval_tracking_on_real_motion_reports_every_subset(tmp_path: Path) -> None:
+    done = _eval_tracking(SHARED, "10")
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
     assert {"mota", "id_switches", "gt_tracks", "vel_rmse_mps", "pos_rmse_m"} <= set(result)
@@ -184,11 +188,7 @@ def test_eval_tracking_on_real_motion_reports_every_subset(tmp_path: Path) -> No
     subsets = result["subsets"]
     assert {"moving", "starting", "stopping", "waiting"} <= set(subsets)
     assert all("vel_rmse_mps" in s and "mota" in s for s in subsets.values())
-    missing = subprocess.run(
-        [sys.executable, "-m", "arcas", "eval-tracking", "--scene", "real_motion", "--trajectories",
-         str(tmp_path / "none"), "--seeds", "1", "--duration", "5", "--json"],
-        cwd=REPO, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    missing = _eval_tracking(tmp_path / "none", "5")
     assert missing.returncode == 2 and "no such trajectory folder" in missing.stderr
 
 
@@ -203,3 +203,11 @@ def test_the_unmatched_records_are_a_subset_of_the_misses_and_false_positives() 
     assert len(misses) <= int(result["misses"])  # type: ignore[call-overload]
     assert len(false_positives) <= int(result["false_positives"])  # type: ignore[call-overload]
     assert all(r["kind"] in ("pedestrian", "cyclist") for r in misses)
+
+
+def test_a_run_with_nobody_in_view_prints_valid_json_with_null_figures() -> None:
+    # the scene is empty for its first 3 s: MOTA over no truth is undefined, and JSON has no NaN
+    done = _eval_tracking(SHARED, "2")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout, parse_constant=lambda name: pytest.fail(f"{name} in the JSON"))
+    assert result["gt_tracks"] == 0 and result["mota"] is None
