@@ -74,7 +74,7 @@ def run_evaluation(
         type=float,
         metavar="SHARE",
         help="share of beams straddling a depth edge that return a range between the two surfaces, "
-        "on every sensor (default: the scene's, 0 in the shipped scenes)",
+        "on every sensor (default: the scene's, 0.3 in the shipped scenes but two_sensors)",
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)

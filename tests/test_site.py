@@ -326,3 +326,15 @@ def test_the_agreement_pairs_detections_by_their_own_times_and_moves_one_by_the_
     assert result["pairs"] == 10
     assert result["agreement_p50_m"] == pytest.approx(0.04, abs=1e-6)  # the motion taken out, the offset left
     assert result["pairs_on_one_track"] == 10 and result["pairs_on_two_tracks_or_more"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_both_sensors_place_the_walker_within_5_cm_of_each_other(seed: int) -> None:
+    from arcas.site.agreement import offline
+
+    # the shipped corner at its true poses, shaped walker, mixed pixels: each sensor sees the near half
+    # of the body from its own side, so a centre taken from what returned would put the two apart
+    result = offline("two_sensors", seed, 20.0)
+    assert result["pairs"] >= 80
+    assert result["agreement_p50_m"] <= 0.05 and result["agreement_p90_m"] <= 0.12, result

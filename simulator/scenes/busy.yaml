@@ -3,6 +3,7 @@
 name: busy
 description: several pedestrians, a cyclist and two crossing cars; one pedestrian never conflicts
 ground: {z_m: 0.0, slope_x: 0.01, surface: asphalt}
+shapes: articulated  # bodies, riders, cars with windows (`--shapes boxes`: the old boxes)
 static:
   - {name: ne_building, center_m: [30.0, 30.0, 6.0], size_m: [30.0, 30.0, 12.0], surface: brick}
   - {name: nw_building, center_m: [-30.0, 30.0, 5.0], size_m: [30.0, 30.0, 10.0], surface: concrete}
@@ -12,7 +13,7 @@ static:
   - {kind: pole, position_m: [5.0, 5.0], radius_m: 0.1, height_m: 5.0}
   - {kind: pole, position_m: [5.0, -5.0], radius_m: 0.08, height_m: 3.0}
 sensors:
-  - {id: vlp16, model: VLP-16, position_m: [-8.0, -8.0, 2.0], yaw_deg: 45.0, rpm: 600, return_mode: strongest}
+  - {id: vlp16, model: VLP-16, position_m: [-8.0, -8.0, 2.0], yaw_deg: 45.0, rpm: 600, return_mode: strongest, mixed_pixel_share: 0.3}
 agents:
   - {id: car_east, kind: car, path_m: [[-45.0, -2.0], [45.0, -2.0]], speed_mps: {mean: 8.0, sd: 0.5}}
   - {id: car_south, kind: car, path_m: [[2.0, 45.0], [2.0, -45.0]], speed_mps: {mean: 7.0, sd: 0.5},

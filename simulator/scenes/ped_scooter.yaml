@@ -5,12 +5,13 @@
 name: ped_scooter
 description: pedestrian vs e-scooter at a fully occluded 90° corner
 ground: {z_m: 0.0, surface: asphalt}
+shapes: articulated  # bodies, riders, cars with windows (`--shapes boxes`: the old boxes)
 static:
   - {name: corner_building, center_m: [-20.75, 20.75, 4.0], size_m: [38.5, 38.5, 8.0], surface: brick}
   - {name: far_wall, center_m: [20.0, -14.0, 1.5], size_m: [30.0, 0.4, 3.0], surface: concrete}
   - {kind: pole, name: street_light, position_m: [3.5, 3.5], radius_m: 0.1, height_m: 5.0}
 sensors:
-  - {id: vlp16, model: VLP-16, position_m: [6.0, -6.0, 2.0], yaw_deg: 135.0, rpm: 600, return_mode: strongest}
+  - {id: vlp16, model: VLP-16, position_m: [6.0, -6.0, 2.0], yaw_deg: 135.0, rpm: 600, return_mode: strongest, mixed_pixel_share: 0.3}
 agents:
   - id: pedestrian
     kind: pedestrian

@@ -5,12 +5,13 @@
 name: ped_vehicle
 description: pedestrian vs vehicle from an occluded ~80° curved side road
 ground: {z_m: 0.0, surface: asphalt}
+shapes: articulated  # bodies, riders, cars with windows (`--shapes boxes`: the old boxes)
 static:
   - {name: inner_block, center_m: [12.0, 23.0, 5.0], size_m: [26.0, 34.0, 10.0], surface: brick}
   - {name: parked_car, center_m: [-8.0, 20.0, 0.75], size_m: [4.5, 1.8, 1.5], yaw_deg: 90.0, surface: painted_metal}
   - {kind: pole, name: sign, position_m: [16.0, -3.0], radius_m: 0.06, height_m: 2.5}
 sensors:
-  - {id: vlp16, model: VLP-16, position_m: [-10.0, -6.0, 2.0], yaw_deg: 30.0, rpm: 600, return_mode: strongest}
+  - {id: vlp16, model: VLP-16, position_m: [-10.0, -6.0, 2.0], yaw_deg: 30.0, rpm: 600, return_mode: strongest, mixed_pixel_share: 0.3}
 agents:
   - id: pedestrian
     kind: pedestrian

@@ -2,10 +2,12 @@
 # (each sensor's height and tilt) and `arcas register` (the second sensor's pose relative to the first)
 # are tested on it, and `arcas up --site-file` runs it with both sensors. The sensor `south` is mounted
 # a little off level. A pedestrian (with a headset) crosses where both sensors see it (each stands 9 m
-# back from the walk: a VLP-16 3.6 m up cannot see a walker within about 7 m); a cyclist passes.
+# back from the walk: a VLP-16 3.6 m up cannot see a walker within about 7 m); a cyclist passes. The
+# road users are shaped (each sensor sees the near half of a round body from its own side).
 name: two_sensors
 description: one corner seen by two VLP-16s from opposite sides
 ground: {z_m: 0.0, surface: asphalt}
+shapes: articulated
 static:
   - {name: corner_building, center_m: [-18.0, 16.0, 5.0], size_m: [24.0, 20.0, 10.0], surface: brick}
   - {name: shop_front, center_m: [14.0, 17.0, 3.0], size_m: [16.0, 6.0, 6.0], surface: concrete}
