@@ -352,3 +352,25 @@ def test_a_walker_is_placed_on_its_axis_though_only_its_near_half_returns(bearin
     box = fit_box(np.array(points + legs), 0.0, np.zeros(2))
     assert box.object_class == "pedestrian"
     assert np.linalg.norm(box.center[:2] - axis) <= 0.015, box.center[:2] - axis
+
+
+def test_a_known_car_seen_at_its_corner_gives_its_own_heading_and_a_roof_alone_does_not() -> None:
+    from services.detector.boxes import ExpectedCar, fit_box
+
+    rng = np.random.default_rng(3)
+    # a windowless car at its corner, 20 m out, turned 25° from where its track last pointed: a low L,
+    # its side 3 m and its front 1.5 m seen (the rest hidden), sill to belt line
+    heading = np.radians(25.0)
+    axis, across = np.array([np.cos(heading), np.sin(heading)]), np.array([-np.sin(heading), np.cos(heading)])
+    corner = np.array([20.0, 0.0])
+    side = corner + np.outer(np.linspace(0.0, 3.0, 40), axis)
+    front = corner + np.outer(np.linspace(0.0, 1.5, 20), across)
+    xy = np.vstack([side, front]) + rng.normal(0, 0.02, (60, 2))
+    low_l = np.column_stack([xy, rng.uniform(0.3, 0.9, 60)])
+    track = ExpectedCar(yaw=0.0, length=4.5, width=1.8, center_xy=corner + 2.25 * axis + 0.9 * across)
+    box = fit_box(low_l, 0.0, np.zeros(2), track)
+    assert box.yaw_measured and np.degrees(abs(box.yaw - heading)) < 2.0
+    # a roof: a filled patch with no faces, its axes are not worth the track's
+    roof = corner + rng.uniform(0, 1.2, (60, 1)) * axis + rng.uniform(0, 1.0, (60, 1)) * across
+    box = fit_box(np.column_stack([roof, np.full(60, 1.45)]), 0.0, np.zeros(2), track)
+    assert not box.yaw_measured and box.yaw == pytest.approx(0.0)

@@ -152,16 +152,27 @@ class ExpectedCar:
     width: float
     center_xy: np.ndarray
     # a short piece of the car (a strip of its roof between two things in front of it) has no faces
-    # to give the axes: the track's heading does (and does for any piece that is not one face)
+    # to give the axes: the track's heading does (and does for any piece that shows no faces)
     track_axes: bool = False
 
 
 FACE_THICKNESS_M = 0.3  # points within this of a line are one face of a car, whose direction is an axis
+# a piece with this share of its points within this of its rectangle's sides is two faces (an L): half
+# a face's thickness, or any strip of roof narrower than twice that would count
+ON_FACES_SHARE, ON_FACES_M = 0.9, FACE_THICKNESS_M / 2
 
 
-def _one_face(xy: np.ndarray, yaw: float) -> bool:
+def _on_faces(xy: np.ndarray, yaw: float) -> bool:
+    """Whether the points are faces of a car on these axes: one face (no thicker than a face), or two at
+    a right angle (an L, a car seen at its corner), not a patch (a strip of roof, pieces). Only faces
+    give the axes: a windowless car seen at its corner is a low L, and taking the track's heading for
+    it instead held a turning car's track to its old course."""
     local = xy @ np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
-    return bool(np.ptp(local, axis=0).min() <= FACE_THICKNESS_M)
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    to_side = np.minimum(local - lo, hi - local).min(axis=1)
+    return bool(
+        np.ptp(local, axis=0).min() <= FACE_THICKNESS_M or np.mean(to_side <= ON_FACES_M) >= ON_FACES_SHARE
+    )
 
 
 def _walker_centre(xyz: np.ndarray, upper_from_z: float, sensor_xy: np.ndarray) -> np.ndarray:
@@ -198,7 +209,7 @@ def fit_box(
     if known_car is not None:  # the faces give the axes; the track says which one is the length
         turns = np.round((known_car.yaw - yaw) / (np.pi / 2))
         yaw = yaw + turns * np.pi / 2
-        if len(xy) < 3 or known_car.track_axes or not _one_face(xy - mean, yaw):
+        if len(xy) < 3 or known_car.track_axes or not _on_faces(xy - mean, yaw):
             yaw, yaw_measured = known_car.yaw, False
     rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
     local = (xy - mean) @ rot.T
