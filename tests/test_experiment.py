@@ -44,6 +44,17 @@ def test_trials_are_deterministic_per_seed_and_ar_warns_the_pedestrian_earlier_a
         assert ped_a is not None and ped_b is not None and ped_b > ped_a
 
 
+@pytest.mark.parametrize("seed", [7, 10, 11])
+def test_ar_warns_the_pedestrian_earlier_than_the_eye_against_the_shaped_turning_car(seed: int) -> None:
+    # trials in which a windowless car, seen at its corner as a low L, once took its track's heading,
+    # so its track held its old course into the turn and the alert came after the unaided eye's
+    scene = load_scene("ped_vehicle")
+    assert scene.shapes == "articulated"
+    settings = ExperimentSettings()
+    (ped_a, _), (ped_b, _) = (run_trial(scene, seed, condition, settings) for condition in "AB")
+    assert ped_a is not None and ped_b is not None and ped_b > ped_a
+
+
 def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
     processes: Processes, tmp_path: Path
 ) -> None:
