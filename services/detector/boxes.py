@@ -181,13 +181,14 @@ def _walker_centre(xyz: np.ndarray, upper_from_z: float, sensor_xy: np.ndarray) 
     the beam it spans the whole body (the middle of its extent), along the beam the returns' median lies
     short of its axis by ``WALKER_AXIS_BEHIND_M`` (a circle sampled evenly across its width)."""
     upper = xyz[:, 2] >= upper_from_z
-    xy = xyz[upper, :2] if upper.sum() >= 3 else xyz[:, :2]
-    beam = xy.mean(axis=0) - sensor_xy
-    beam /= max(float(np.linalg.norm(beam)), 1e-6)
-    across = np.array([-beam[1], beam[0]])
-    along_m, across_m = (xy - sensor_xy) @ beam, (xy - sensor_xy) @ across
-    middle_across = (across_m.min() + across_m.max()) / 2
-    return sensor_xy + beam * (float(np.median(along_m)) + WALKER_AXIS_BEHIND_M) + across * middle_across
+    rel = (xyz[upper, :2] if np.count_nonzero(upper) >= 3 else xyz[:, :2]) - sensor_xy
+    bx, by = rel.mean(axis=0)
+    norm = max(float(np.hypot(bx, by)), 1e-6)
+    axes = np.array([[bx, -by], [by, bx]]) / norm  # columns: along the beam, across it
+    local = rel @ axes
+    along = float(np.median(local[:, 0])) + WALKER_AXIS_BEHIND_M
+    across = float(local[:, 1].min() + local[:, 1].max()) / 2
+    return sensor_xy + axes @ np.array([along, across])
 
 
 def fit_box(
