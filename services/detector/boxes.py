@@ -169,10 +169,10 @@ def _on_faces(xy: np.ndarray, yaw: float) -> bool:
     it instead held a turning car's track to its old course."""
     local = xy @ np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
     lo, hi = local.min(axis=0), local.max(axis=0)
+    if (hi - lo).min() <= FACE_THICKNESS_M:
+        return True
     to_side = np.minimum(local - lo, hi - local).min(axis=1)
-    return bool(
-        np.ptp(local, axis=0).min() <= FACE_THICKNESS_M or np.mean(to_side <= ON_FACES_M) >= ON_FACES_SHARE
-    )
+    return bool(np.mean(to_side <= ON_FACES_M) >= ON_FACES_SHARE)
 
 
 def _walker_centre(xyz: np.ndarray, upper_from_z: float, sensor_xy: np.ndarray) -> np.ndarray:
