@@ -12,6 +12,48 @@ import numpy as np
 from simulator.scene import SURFACE_REFLECTIVITY, Agent, Ground, Scene
 from simulator.shapes import Body, draw_body, envelope
 
+# How far from a waypoint its corner's rounding may begin: a road vehicle or a rider cannot turn on the
+# spot (its heading changes along an arc), a walker turns within a step or two
+CORNER_REACH_M = {"pedestrian": 0.5}
+CORNER_STEP_RAD = np.deg2rad(1.0)  # an arc is walked as chords that each turn at most this
+
+
+def rounded_corners(vertices: np.ndarray, reach_m: float = np.inf) -> np.ndarray:
+    """The polyline with each corner replaced by the circular arc tangent to both of its segments, the
+    arc starting at most ``reach_m`` before the corner and at most halfway along either segment (so that
+    neighbouring arcs never overlap), as chords turning at most ``CORNER_STEP_RAD`` each.
+
+    A path drawn as waypoints turns by a step at each one: walked as it is, a car's heading (and its
+    true velocity) jumped by the corner's angle from one instant to the next, which no vehicle does and
+    no tracker can follow; a curve given as a chain of chords (ped_vehicle's arc, 10° a chord) comes out
+    as the circle it approximates."""
+    if len(vertices) < 3:
+        return vertices
+    out = [vertices[0]]
+    for i in range(1, len(vertices) - 1):
+        a, corner, b = vertices[i - 1], vertices[i], vertices[i + 1]
+        u, w = corner - a, b - corner
+        lu, lw = float(np.hypot(*u)), float(np.hypot(*w))
+        if lu < 1e-9 or lw < 1e-9:
+            continue
+        u, w = u / lu, w / lw
+        turn = float(np.arctan2(u[0] * w[1] - u[1] * w[0], u @ w))  # signed, left positive
+        if abs(turn) < 1e-6:
+            out.append(corner)
+            continue
+        tangent = min(reach_m, 0.5 * lu, 0.5 * lw)
+        radius = tangent / np.tan(abs(turn) / 2)
+        normal = np.sign(turn) * np.array([-u[1], u[0]])  # towards the arc's centre
+        centre = corner - tangent * u + radius * normal
+        start = np.arctan2(*(corner - tangent * u - centre)[::-1])
+        steps = max(1, int(np.ceil(abs(turn) / CORNER_STEP_RAD)))
+        angles = start + np.linspace(0.0, turn, steps + 1)
+        out.extend(centre + radius * np.column_stack([np.cos(angles), np.sin(angles)]))
+    out.append(vertices[-1])
+    points = np.asarray(out)
+    keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 1e-9])
+    return points[keep]
+
 
 @dataclass(frozen=True)
 class Trajectory:
@@ -26,7 +68,9 @@ class Trajectory:
 
     @classmethod
     def of(cls, agent: Agent, rng: np.random.Generator) -> Trajectory:
-        vertices = np.asarray(agent.path_m, np.float64)
+        vertices = rounded_corners(
+            np.asarray(agent.path_m, np.float64), CORNER_REACH_M.get(agent.kind, np.inf)
+        )
         seg = np.linalg.norm(np.diff(vertices, axis=0), axis=1)
         return cls(
             agent,

@@ -352,6 +352,44 @@ def test_agents_brake_to_a_stop_at_the_end_of_their_path(accel: float | None) ->
         assert s[-1] == pytest.approx(trajectory.length_m) and v[-1] == 0.0
 
 
+def test_a_corner_is_rounded_by_the_arc_tangent_to_both_segments() -> None:
+    """A 90° corner between two 20 m legs: the arc starts halfway along each (radius 10 m), passes
+    R (√2 − 1) from the corner, and turns by at most 1° a chord; a walker's starts 0.5 m before it."""
+    from simulator.motion import rounded_corners
+
+    legs = np.array([[0.0, 0.0], [20.0, 0.0], [20.0, 20.0]])
+    path = rounded_corners(legs)
+    headings = np.arctan2(*np.diff(path, axis=0).T[::-1])
+    assert np.degrees(np.abs(np.diff(headings))).max() <= 1.0 + 1e-9
+    assert headings[0] == 0.0 and headings[-1] == pytest.approx(np.pi / 2)
+    arc = path[1:-1]
+    np.testing.assert_allclose(np.hypot(*(arc - [10.0, 10.0]).T), 10.0)  # on the circle about (10, 10)
+    assert np.hypot(*(path - legs[1]).T).min() == pytest.approx(10.0 * (np.sqrt(2) - 1))
+    walker = rounded_corners(legs, reach_m=0.5)
+    assert np.hypot(*(walker - legs[1]).T).min() == pytest.approx(0.5 * (np.sqrt(2) - 1))
+    # straight on (collinear waypoints) and a two-point path stay as they are
+    np.testing.assert_array_equal(
+        rounded_corners(np.array([[0.0, 0], [5, 0], [9, 0]])), [[0, 0], [5, 0], [9, 0]]
+    )
+    np.testing.assert_array_equal(rounded_corners(legs[:2]), legs[:2])
+
+
+def test_a_curve_given_as_chords_is_driven_as_its_circle() -> None:
+    """ped_vehicle's 80° bend is waypoints 10° apart on a 10 m circle about (6, 12): the car follows
+    that circle (within the chords' 4 cm sagitta) and its true heading turns smoothly, where before
+    it jumped 10° at each waypoint."""
+    scene = load_scene("ped_vehicle")
+    car = next(t for t in trial(scene, 1) if t.agent.kind == "car")
+    t = np.arange(0.0, 12.0, 0.01)
+    centre, velocity, heading = car.state(t, scene.ground)
+    in_bend = (centre[:, 1] < 12.0) & (centre[:, 0] < 4.2) & (centre[:, 1] > 2.2)
+    assert in_bend.sum() > 100
+    np.testing.assert_allclose(np.hypot(*(centre[in_bend, :2] - [6.0, 12.0]).T), 10.0, atol=0.04)
+    steps = np.degrees(np.abs(np.diff(np.unwrap(heading))))
+    assert steps.max() <= 1.0 + 1e-9
+    np.testing.assert_allclose(np.hypot(*velocity[:, :2].T), car.speed(t), atol=1e-9)
+
+
 def test_colliding_agents_are_those_whose_footprints_intersect() -> None:
     from simulator.motion import colliding
 
