@@ -374,3 +374,29 @@ def test_a_known_car_seen_at_its_corner_gives_its_own_heading_and_a_roof_alone_d
     roof = corner + rng.uniform(0, 1.2, (60, 1)) * axis + rng.uniform(0, 1.0, (60, 1)) * across
     box = fit_box(np.column_stack([roof, np.full(60, 1.45)]), 0.0, np.zeros(2), track)
     assert not box.yaw_measured and box.yaw == pytest.approx(0.0)
+
+
+def test_a_known_car_going_away_is_placed_from_its_rear_face_not_from_its_lagging_track() -> None:
+    """A car driving away 25 m out shows its rear (bumper to belt line across its width); its track's
+    prediction lags 0.6 m. The rear is where the car ends: the box goes from it, its centre half the
+    track's length beyond (before, any centre the points allowed was taken, the prediction's among them,
+    and the lag stayed). A roof strip, no face, still leaves the centre to the prediction."""
+    from services.detector.boxes import ExpectedCar, fit_box
+
+    rng = np.random.default_rng(5)
+    heading = np.radians(10.0)
+    axis, across = np.array([np.cos(heading), np.sin(heading)]), np.array([-np.sin(heading), np.cos(heading)])
+    centre = 25.0 * axis  # the sensor at the origin, behind the car
+    rear = centre - 2.25 * axis
+    xy = rear + np.outer(rng.uniform(-0.9, 0.9, 50), across) + rng.normal(0, 0.02, (50, 2))
+    face = np.column_stack([xy, rng.uniform(0.3, 0.9, 50)])
+    lagging = ExpectedCar(yaw=heading, length=4.5, width=1.8, center_xy=centre - 0.6 * axis)
+    box = fit_box(face, 0.0, np.zeros(2), lagging)
+    assert np.linalg.norm(box.center[:2] - centre) <= 0.05, box.center[:2] - centre
+    # the roof, 1.5 m of it seen above something in front, its near end not the car's end
+    roof_xy = (
+        centre + np.outer(rng.uniform(-0.8, 0.7, 50), axis) + np.outer(rng.uniform(-0.8, 0.8, 50), across)
+    )
+    roof = np.column_stack([roof_xy, np.full(50, 1.45)])
+    box = fit_box(roof, 0.0, np.zeros(2), lagging)
+    assert np.linalg.norm(box.center[:2] - lagging.center_xy) <= 0.05

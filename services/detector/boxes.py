@@ -175,6 +175,39 @@ def _on_faces(xy: np.ndarray, yaw: float) -> bool:
     return bool(np.mean(to_side <= ON_FACES_M) >= ON_FACES_SHARE)
 
 
+FACE_SPAN_SHARE = 0.7  # a face seen across this share of the car's other dimension is seen whole
+FACE_LOW_M = 0.8  # its points below this height: a car's body under its windows (a roof strip is not a face)
+FACE_GAP_M = 0.5  # with no gap across them wider than this
+
+
+def _facing_face(
+    local: np.ndarray,
+    z: np.ndarray,
+    axis: int,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    sensor_local: np.ndarray,
+    span_m: float,
+    bottom: float,
+) -> int:
+    """-1 or +1 when the points' low or high end along ``axis`` (in box axes) is a face of the car seen
+    whole from the sensor: the sensor lies beyond that end, and the points within a face's thickness of
+    it, below ``FACE_LOW_M`` (its body below the windows), span ``FACE_SPAN_SHARE`` of the car across
+    (``span_m``) without a gap; else 0."""
+    for side, end in ((-1, lo[axis]), (1, hi[axis])):
+        if side * (sensor_local[axis] - end) <= 0:
+            continue
+        # the body below the windows only: a roof's edge and one wheel under it are no face
+        near = (np.abs(local[:, axis] - end) <= FACE_THICKNESS_M) & (z <= bottom + FACE_LOW_M)
+        if np.count_nonzero(near) < 3:
+            continue
+        spread = np.sort(local[near, 1 - axis])
+        # a face is continuous across: two wheels seen under a dark body span its width with a gap
+        if spread[-1] - spread[0] >= FACE_SPAN_SHARE * span_m and np.diff(spread).max() <= FACE_GAP_M:
+            return side
+    return 0
+
+
 def _walker_centre(xyz: np.ndarray, upper_from_z: float, sensor_xy: np.ndarray) -> np.ndarray:
     """Where a walker stands: its legs and arms swing out ahead and behind, the trunk and head stay over
     the hips, so the centre is the upper body's. Only the near half of that round body returns: across
@@ -228,9 +261,18 @@ def fit_box(
         )
     if known_car is not None:  # the track's car, holding every point, as near its prediction as that allows
         predicted = (known_car.center_xy - mean) @ rot.T
-        for axis, nominal in enumerate((known_car.length, known_car.width)):
+        sensor_local = (sensor_xy - mean) @ rot.T
+        nominals = (known_car.length, known_car.width)
+        for axis, nominal in enumerate(nominals):
             if nominal > extent[axis]:
                 centre_local[axis] = np.clip(predicted[axis], hi[axis] - nominal / 2, lo[axis] + nominal / 2)
+                # the face across this axis on the sensor's side, seen whole, is where the car ends: the
+                # prediction alone there let a going-away car's track lag it, revolution after revolution
+                side = _facing_face(local, xyz[:, 2], axis, lo, hi, sensor_local, nominals[1 - axis], bottom)
+                if side < 0:
+                    centre_local[axis] = lo[axis] + nominal / 2
+                elif side > 0:
+                    centre_local[axis] = hi[axis] - nominal / 2
                 extent[axis] = nominal
         size = np.array([extent[0], extent[1], height])
     elif object_class == "car":  # grow the visible faces to a whole car, away from the sensor
