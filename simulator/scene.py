@@ -152,7 +152,11 @@ class Agent(_Model):
 
     id: str
     kind: AgentKind
-    path_m: list[tuple[float, float]] = Field(min_length=2, description="waypoints (x, y) on the ground")
+    path_m: list[tuple[float, float]] = Field(
+        min_length=2,
+        description="waypoints (x, y) on the ground; each corner is driven as the arc tangent to both "
+        "segments (simulator.motion.rounded_corners)",
+    )
     speed_mps: Distribution
     start_s: Distribution = Field(default_factory=lambda: Distribution(mean=0.0))
     accel_mps2: float | None = Field(
