@@ -48,7 +48,7 @@ class FittedBox:
     yaw_measured: bool = True
 
 
-def _score(size: np.ndarray, ranges: tuple[tuple[float, float], ...]) -> float:
+def _score(size: list[float], ranges: tuple[tuple[float, float], ...]) -> float:
     score = 1.0
     for value, (low, high) in zip(size, ranges, strict=True):
         if value < low:
@@ -61,15 +61,18 @@ def _score(size: np.ndarray, ranges: tuple[tuple[float, float], ...]) -> float:
 def classify(size: np.ndarray, not_car: bool = False) -> tuple[str, float]:
     """The class a box's size says, and how sure; ``not_car``: the best of the other classes (its track
     says it is not a car)."""
+    values = [float(v) for v in size]  # Python floats: numpy scalars made this 10 µs a box
     scores = {
-        name: _score(size, ranges) for name, ranges in CLASS_SIZES.items() if not (not_car and name == "car")
+        name: _score(values, ranges)
+        for name, ranges in CLASS_SIZES.items()
+        if not (not_car and name == "car")
     }
     best = max(scores, key=scores.__getitem__)
     if scores[best] < 0.3:
         return "unknown", 1 - scores[best]
     # a partial car seen end-on (about 1.8 m wide and short) still scores as a car
     others = sorted(scores.values())[-2]
-    return best, float(np.clip(scores[best] - 0.5 * others, 0.05, 1.0))
+    return best, min(max(scores[best] - 0.5 * others, 0.05), 1.0)
 
 
 COARSE_ANGLES = np.deg2rad(np.arange(0.0, 90.0, 5.0))
@@ -86,7 +89,7 @@ def _edge_directions(angles: np.ndarray) -> np.ndarray:
 
 COARSE_DIRECTIONS = _edge_directions(COARSE_ANGLES)
 FINE_ANGLES = COARSE_ANGLES[:, None] + FINE_OFFSETS[None, :]  # the fine search around each coarse angle
-FINE_DIRECTIONS = [_edge_directions(row) for row in FINE_ANGLES]
+FINE_DIRECTIONS = np.stack([_edge_directions(row) for row in FINE_ANGLES])  # (coarse, 2 × fine, 2)
 
 
 def _closeness(xy: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -132,12 +135,31 @@ def rectangle_yaw(xy: np.ndarray) -> float:
     in 5° steps and then 1° steps around the best."""
     if len(xy) < 3:
         return 0.0
-    if len(xy) > MAX_FIT_POINTS:
-        xy = xy[np.linspace(0, len(xy) - 1, MAX_FIT_POINTS).astype(int)]
-    xy = np.ascontiguousarray(xy - xy.mean(axis=0), dtype=np.float64)
-    coarse = _best_rectangle(xy, COARSE_DIRECTIONS)
-    fine = _best_rectangle(xy, FINE_DIRECTIONS[coarse])
-    return float(FINE_ANGLES[coarse, fine] % (np.pi / 2))
+    return float(_rectangle_yaw(np.ascontiguousarray(xy, np.float64)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _rectangle_yaw(xy: np.ndarray) -> float:  # pragma: no cover - compiled
+    """``rectangle_yaw`` compiled whole: the subset, the centring and both searches (the steps between
+    them in numpy took as long as the searches)."""
+    n = len(xy)
+    m = min(n, MAX_FIT_POINTS)
+    picked = np.empty((m, 2))
+    step = (n - 1) / (m - 1)
+    for k in range(m):  # evenly spread over the points, as np.linspace(0, n - 1, m).astype(int)
+        i = k if m == n else (n - 1 if k == m - 1 else int(k * step))
+        picked[k, 0], picked[k, 1] = xy[i, 0], xy[i, 1]
+    mx, my = 0.0, 0.0
+    for k in range(m):
+        mx += picked[k, 0]
+        my += picked[k, 1]
+    mx, my = mx / m, my / m
+    for k in range(m):
+        picked[k, 0] -= mx
+        picked[k, 1] -= my
+    coarse = _best_rectangle(picked, COARSE_DIRECTIONS)
+    fine = _best_rectangle(picked, FINE_DIRECTIONS[coarse])
+    return FINE_ANGLES[coarse, fine] % (np.pi / 2)
 
 
 KNOWN_CAR_CONFIDENCE = 0.5  # the shape alone did not say car; the track did
@@ -213,15 +235,71 @@ def _walker_centre(xyz: np.ndarray, upper_from_z: float, sensor_xy: np.ndarray) 
     the hips, so the centre is the upper body's. Only the near half of that round body returns: across
     the beam it spans the whole body (the middle of its extent), along the beam the returns' median lies
     short of its axis by ``WALKER_AXIS_BEHIND_M`` (a circle sampled evenly across its width)."""
-    upper = xyz[:, 2] >= upper_from_z
-    rel = (xyz[upper, :2] if np.count_nonzero(upper) >= 3 else xyz[:, :2]) - sensor_xy
-    bx, by = rel.mean(axis=0)
-    norm = max(float(np.hypot(bx, by)), 1e-6)
-    axes = np.array([[bx, -by], [by, bx]]) / norm  # columns: along the beam, across it
-    local = rel @ axes
-    along = float(np.median(local[:, 0])) + WALKER_AXIS_BEHIND_M
-    across = float(local[:, 1].min() + local[:, 1].max()) / 2
-    return sensor_xy + axes @ np.array([along, across])
+    x, y = _walker_centre_kernel(
+        np.ascontiguousarray(xyz, np.float64), float(upper_from_z), float(sensor_xy[0]), float(sensor_xy[1])
+    )
+    return np.array([x, y])
+
+
+@numba.njit(cache=True, nogil=True)
+def _walker_centre_kernel(
+    xyz: np.ndarray, upper_from_z: float, sx: float, sy: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """``_walker_centre`` in one compiled pass (it ran for every walker, every revolution: 40 µs of
+    small numpy calls each)."""
+    n = len(xyz)
+    upper = 0
+    for i in range(n):
+        upper += xyz[i, 2] >= upper_from_z
+    use_all = upper < 3
+    m = n if use_all else upper
+    rx, ry = np.empty(m), np.empty(m)
+    k = 0
+    for i in range(n):
+        if use_all or xyz[i, 2] >= upper_from_z:
+            rx[k], ry[k] = xyz[i, 0] - sx, xyz[i, 1] - sy
+            k += 1
+    bx, by = 0.0, 0.0
+    for i in range(m):
+        bx += rx[i]
+        by += ry[i]
+    bx, by = bx / m, by / m
+    norm = max(np.hypot(bx, by), 1e-6)
+    ax, ay = bx / norm, by / norm  # along the beam; across it: (-ay, ax)
+    along = np.empty(m)
+    lo, hi = np.inf, -np.inf
+    for i in range(m):
+        along[i] = rx[i] * ax + ry[i] * ay
+        across = -rx[i] * ay + ry[i] * ax
+        lo, hi = min(lo, across), max(hi, across)
+    a = np.median(along) + WALKER_AXIS_BEHIND_M
+    c = (lo + hi) / 2
+    return sx + ax * a - ay * c, sy + ay * a + ax * c
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments(xyz: np.ndarray) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Mean x, mean y, lowest and highest z of (N, 3) points, in one pass."""
+    sx, sy, lo, hi = 0.0, 0.0, np.inf, -np.inf
+    for i in range(len(xyz)):
+        sx += xyz[i, 0]
+        sy += xyz[i, 1]
+        lo, hi = min(lo, xyz[i, 2]), max(hi, xyz[i, 2])
+    return sx / len(xyz), sy / len(xyz), lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _extent(
+    xyz: np.ndarray, mx: float, my: float, cos: float, sin: float
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """The points' lowest and highest coordinates on the box axes (yaw's cos and sin) about the mean."""
+    lo0, lo1, hi0, hi1 = np.inf, np.inf, -np.inf, -np.inf
+    for i in range(len(xyz)):
+        dx, dy = xyz[i, 0] - mx, xyz[i, 1] - my
+        a, b = dx * cos + dy * sin, -dx * sin + dy * cos
+        lo0, hi0 = min(lo0, a), max(hi0, a)
+        lo1, hi1 = min(lo1, b), max(hi1, b)
+    return lo0, lo1, hi0, hi1
 
 
 def fit_box(
@@ -236,8 +314,10 @@ def fit_box(
     every point and, along what was not seen, as near the predicted centre as that allows. ``not_car``:
     its track says it is a road user that is not a car (a cyclist whose rider is hidden shows a low strip,
     its bicycle, shaped like a car's end): it is not completed to one."""
+    xyz = np.ascontiguousarray(xyz, np.float64)
     xy = xyz[:, :2]
-    mean = xy.mean(axis=0)
+    mean_x, mean_y, z_min, z_max = _moments(xyz)
+    mean = np.array([mean_x, mean_y])
     yaw = rectangle_yaw(xy)
     yaw_measured = True
     if known_car is not None:  # the faces give the axes; the track says which one is the length
@@ -245,13 +325,18 @@ def fit_box(
         yaw = yaw + turns * np.pi / 2
         if len(xy) < 3 or known_car.track_axes or not _on_faces(xy - mean, yaw):
             yaw, yaw_measured = known_car.yaw, False
-    rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> box axes
-    local = (xy - mean) @ rot.T
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    cos, sin = float(np.cos(yaw)), float(np.sin(yaw))
+    rot = np.array([[cos, sin], [-sin, cos]])  # world -> box axes
+    if known_car is not None:
+        local = (xy - mean) @ rot.T
+        lo, hi = local.min(axis=0), local.max(axis=0)
+    else:
+        lo0, lo1, hi0, hi1 = _extent(xyz, mean_x, mean_y, cos, sin)
+        lo, hi = np.array([lo0, lo1]), np.array([hi0, hi1])
     extent = np.maximum(hi - lo, 0.1)
     centre_local = (lo + hi) / 2
-    bottom = min(float(xyz[:, 2].min()), ground_z) if np.isfinite(ground_z) else float(xyz[:, 2].min())
-    height = float(xyz[:, 2].max()) - bottom
+    bottom = min(z_min, ground_z) if np.isfinite(ground_z) else z_min
+    height = z_max - bottom
     size = np.array([extent[0], extent[1], height])
     object_class, confidence = classify(np.array([max(extent), min(extent), height]), not_car)
     if known_car is not None:
