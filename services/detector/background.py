@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 NO_BACKGROUND = np.float32(np.inf)
@@ -73,6 +74,24 @@ class RangeImageBackground:
         az_bin = (azimuth_deg / self.settings.azimuth_bin_deg).astype(np.int64) % self.bins
         return ring.astype(np.int64) * self.bins + az_bin
 
+    def cells_and_ranges(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A cloud's points (``POINT_DTYPE``): each one's ``cells`` and its range from the sensor
+        (float32, as ``sqrt(x² + y² + z²)`` on the float32 fields), in one compiled pass."""
+        return _cells_and_ranges(
+            points["ring"],
+            points["azimuth_deg"],
+            points["x"],
+            points["y"],
+            points["z"],
+            np.float32(self.settings.azimuth_bin_deg),
+            self.bins,
+        )
+
+    @property
+    def _margin32(self) -> tuple[np.float32, np.float32]:
+        # as ``margin`` computes it on float32 ranges (a Python float meets them as float32)
+        return np.float32(self.settings.margin_m), np.float32(self.settings.margin_per_m)
+
     def margin(self, background_m: np.ndarray) -> np.ndarray:
         s = self.settings
         return s.margin_m + s.margin_per_m * np.where(np.isfinite(background_m), background_m, 0.0)
@@ -109,9 +128,7 @@ class RangeImageBackground:
                 self._modes_m = np.zeros((0, 0), np.float32)  # not needed any more
                 self._support = self._first = self._last = np.zeros((0, 0), np.int32)
             return np.zeros(len(range_m), bool)
-        background = flat[cell]
-        margin = self.margin(background)
-        closer = range_m < background - margin
+        closer, farther, finite = _against(flat, cell, range_m, *self._margin32)
         if closer.any():  # the nearer surface of a static edge
             near = self.near_m.reshape(-1)[cell[closer]]
             closer[closer] = ~(np.abs(range_m[closer] - near) < self.margin(near))
@@ -119,11 +136,9 @@ class RangeImageBackground:
             # sees the object and sometimes what is behind it; a return that matches a neighbour bin's
             # background is background
             closer[closer] = ~self._matches_neighbour(cell[closer], range_m[closer])
-        farther = np.isfinite(background) & (range_m > background + margin)
-        static = ~closer & ~farther & np.isfinite(background)
+        static = ~closer & ~farther & finite
         # follow small changes of static surfaces (rain, vegetation, drift)
-        follow = cell[static]
-        flat[follow] += self.settings.follow_rate * (range_m[static] - flat[follow])
+        _follow(flat, cell, range_m, static, np.float32(self.settings.follow_rate))
         self._candidates(
             cell[closer | farther], range_m[closer | farther], farther[closer | farther], stamp_s
         )
@@ -209,3 +224,55 @@ class RangeImageBackground:
         model.learned = True
         model.started_s = -np.inf
         return model
+
+
+@numba.njit(cache=True, nogil=True)
+def _against(
+    flat: np.ndarray, cell: np.ndarray, range_m: np.ndarray, margin_m: np.float32, margin_per_m: np.float32
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Per return, against its cell's background (``margin`` on float32, as numpy has it): closer by
+    more than the margin, farther by more than it, and whether the cell has a background. One pass over
+    the revolution's 28,800 returns, where the same in numpy took seven (about 0.2 ms)."""
+    n = len(cell)
+    closer, farther, finite = np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_)
+    zero = np.float32(0.0)
+    for i in range(n):
+        background = flat[cell[i]]
+        known = np.isfinite(background)
+        margin = margin_m + margin_per_m * (background if known else zero)
+        closer[i] = range_m[i] < background - margin
+        farther[i] = known and range_m[i] > background + margin
+        finite[i] = known
+    return closer, farther, finite
+
+
+@numba.njit(cache=True, nogil=True)
+def _follow(
+    flat: np.ndarray, cell: np.ndarray, range_m: np.ndarray, static: np.ndarray, rate: np.float32
+) -> None:  # pragma: no cover - compiled
+    """``flat[cell[static]] += rate * (range_m[static] - flat[cell[static]])`` as numpy does it: every
+    new value from the cells as they were, written in order (of two returns in one cell, the last)."""
+    new = np.empty(len(cell), np.float32)
+    for i in range(len(cell)):
+        if static[i]:
+            new[i] = flat[cell[i]] + rate * (range_m[i] - flat[cell[i]])
+    for i in range(len(cell)):
+        if static[i]:
+            flat[cell[i]] = new[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _cells_and_ranges(
+    ring: np.ndarray,
+    azimuth_deg: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    bin_deg: np.float32,
+    bins: int,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    cell, range_m = np.empty(len(ring), np.int64), np.empty(len(ring), np.float32)
+    for i in range(len(ring)):
+        cell[i] = np.int64(ring[i]) * bins + np.int64(azimuth_deg[i] / bin_deg) % bins
+        range_m[i] = np.sqrt(x[i] * x[i] + y[i] * y[i] + z[i] * z[i])
+    return cell, range_m

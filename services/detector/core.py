@@ -123,9 +123,8 @@ class Detector:
         def site(index: np.ndarray | slice) -> np.ndarray:  # only the points needed go to the site frame
             return np.column_stack([x[index], y[index], z[index]]).astype(np.float64) @ rot.T + origin
 
-        range_m = np.sqrt(x * x + y * y + z * z)
         background = state.background
-        cell = background.cells(pts["ring"], pts["azimuth_deg"])
+        cell, range_m = background.cells_and_ranges(pts)
         foreground = background.update(pts["ring"], pts["azimuth_deg"], range_m, cloud.stamp_s, cell)
         if not state.background.learned:
             state.ground.learn(site(slice(None)))
