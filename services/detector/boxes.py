@@ -278,7 +278,7 @@ def _walker_centre_kernel(
 
 
 @numba.njit(cache=True, nogil=True)
-def _moments(xyz: np.ndarray) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+def moments(xyz: np.ndarray) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
     """Mean x, mean y, lowest and highest z of (N, 3) points, in one pass."""
     sx, sy, lo, hi = 0.0, 0.0, np.inf, -np.inf
     for i in range(len(xyz)):
@@ -316,7 +316,7 @@ def fit_box(
     its bicycle, shaped like a car's end): it is not completed to one."""
     xyz = np.ascontiguousarray(xyz, np.float64)
     xy = xyz[:, :2]
-    mean_x, mean_y, z_min, z_max = _moments(xyz)
+    mean_x, mean_y, z_min, z_max = moments(xyz)
     mean = np.array([mean_x, mean_y])
     yaw = rectangle_yaw(xy)
     yaw_measured = True

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from services.detector.background import BackgroundSettings, RangeImageBackground
-from services.detector.boxes import ExpectedCar, FittedBox, fit_box, rectangle_yaw
+from services.detector.boxes import ExpectedCar, FittedBox, fit_box, moments, rectangle_yaw
 from services.detector.clustering import cluster
 from services.detector.ground import GroundGrid
 from services.detector.mixed import MixedPixelSettings, between_surfaces, isolated
@@ -198,13 +198,14 @@ class Detector:
         deskew_seam(members, xyz, times, revolution_s, prior_distance, priors)
         members.sort(key=len, reverse=True)
         # one ground lookup for all clusters (a lookup costs as much as a small cluster's box)
+        parts = [xyz[m] for m in members]
         grounds = (
-            state.ground.height_at(np.array([xyz[m, :2].mean(axis=0) for m in members]))
+            state.ground.height_at(np.array([moments(part)[:2] for part in parts]))
             if members
             else np.empty(0)
         )
         boxes: list[FittedBox | None] = [
-            fit_box(xyz[m], float(g), origin[:2]) for m, g in zip(members, grounds, strict=True)
+            fit_box(part, float(g), origin[:2]) for part, g in zip(parts, grounds, strict=True)
         ]
         expected: list[ExpectedCar | None] = [None] * len(members)
         # inside a car's predicted footprint: not a car by its shape, or a piece of one
