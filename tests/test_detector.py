@@ -679,6 +679,38 @@ def test_a_strip_of_a_cars_roof_takes_its_tracks_axes() -> None:
     assert abs(det.box.yaw_rad) < np.radians(1.0)
 
 
+def _car_side(rng: np.random.Generator, x0: float, x1: float) -> np.ndarray:
+    """A windowless car's near side 2.1 m off the x axis (its body, sill to belt line) between x0 and x1,
+    and its roof over the cabin: what a sensor at the origin sees of a car at y = 3 m."""
+    side = np.column_stack([rng.uniform(x0, x1, 120), np.full(120, 2.1), rng.uniform(0.3, 0.9, 120)])
+    cabin = (x0 + x1) / 2
+    roof = np.column_stack(
+        [rng.uniform(cabin - 1.3, cabin + 0.8, 40), rng.uniform(2.2, 3.8, 40), np.full(40, 1.45)]
+    )
+    return np.vstack([side, roof])
+
+
+def test_someone_a_step_behind_a_tracked_car_is_split_off_it_and_a_piece_of_the_car_is_not() -> None:
+    """A pedestrian 0.6 m behind a tracked car's rear, their own track lost while the car hid them,
+    joins the car's cluster: the car's box stretched over both (its centre 0.4 m back). An upright,
+    person-sized group beyond the car's predicted footprint is split off. The car's own low front, beyond
+    a prediction 0.8 m behind, is not."""
+    rng = np.random.default_rng(12)
+    car = _car_side(rng, 17.75, 22.25)
+    walker = np.column_stack(
+        [rng.normal(17.0, 0.08, 40), rng.normal(2.3, 0.08, 40), rng.uniform(0.1, 1.7, 40)]
+    )
+    prior = _prior([(20.0, 3.0)], [0.0], [(4.5, 1.8)], [True], [(6.0, 0.0)])
+    found = _objects_with(np.vstack([car, walker]), prior)
+    assert sorted(d.object_class for d in found) == ["car", "pedestrian"], [d.box for d in found]
+    by_class = {d.object_class: d for d in found}
+    assert np.hypot(*(np.array(by_class["car"].box.center_m[:2]) - (20.0, 3.0))) <= 0.15
+    assert np.hypot(*(np.array(by_class["pedestrian"].box.center_m[:2]) - (17.0, 2.3))) <= 0.3
+    ahead = _car_side(rng, 18.55, 23.05)  # the car 0.8 m ahead of its prediction
+    (det,) = _objects_with(ahead, prior)
+    assert det.object_class == "car"
+
+
 def test_a_cars_prediction_is_moved_on_to_the_time_its_points_were_scanned() -> None:
     from services.detector.priors import known_car
 

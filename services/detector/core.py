@@ -30,6 +30,7 @@ from services.detector.priors import (
     known_other,
     riding,
     split_by_priors,
+    split_off_cars,
 )
 from shared.files import inside
 from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
@@ -194,6 +195,7 @@ class Detector:
         prior_distance = priors.distances(xyz[:, :2]) if len(priors) and members else None
         if prior_distance is not None:
             members = split_by_priors(members, prior_distance, priors, s.min_points)
+            members = split_off_cars(members, prior_distance, priors, xyz, s.min_points)
             members = join_by_priors(members, prior_distance, priors)
         deskew_seam(members, xyz, times, revolution_s, prior_distance, priors)
         members.sort(key=len, reverse=True)

@@ -125,6 +125,43 @@ def split_by_priors(
     return out
 
 
+BESIDE_M = 1.0  # a group off a car's footprint no larger than this across (a person, not a piece of car)
+UPRIGHT_M = 1.2  # and this tall above the car's lowest point: a person stands, a car's piece lies low
+
+
+def split_off_cars(
+    members: list[np.ndarray], distance: np.ndarray, priors: Priors, xyz: np.ndarray, min_points: int
+) -> list[np.ndarray]:
+    """A cluster mostly on one established car's predicted footprint with an upright, person-sized group
+    of its points beyond ``CAR_HOLDS_M`` of it is the car and someone a step from it: a pedestrian
+    coming out from behind the car's end, whose own track was lost while the car hid them (so
+    ``split_by_priors``, which needs both tracks, kept them together, and the car's box stretched over
+    both, its centre up to 0.9 m off). The group is split off; a piece of the car beyond a lagging
+    prediction is low or as wide as the car, and stays."""
+    cars = np.nonzero(priors.is_car)[0]
+    if not len(cars):
+        return members
+    out = []
+    for m in members:
+        d = distance[m][:, cars]
+        on = (d <= TOUCH_M).mean(axis=0)
+        k = int(np.argmax(on))
+        beyond = d[:, k] > CAR_HOLDS_M
+        if on[k] < 0.5 or np.count_nonzero(beyond) < min_points:
+            out.append(m)
+            continue
+        yaw = float(priors.yaw[cars[k]])
+        axes = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        group = xyz[m[beyond]]
+        spread = np.ptp(group[:, :2] @ axes, axis=0)
+        upright = group[:, 2].max() - xyz[m, 2].min() >= UPRIGHT_M
+        if spread.max() <= BESIDE_M and upright:
+            out += [m[~beyond], m[beyond]]
+        else:
+            out.append(m)
+    return out
+
+
 def _overlapping(priors: Priors, which: np.ndarray) -> bool:
     """Whether any two of these footprints overlap (two tracks on one object: not a reason to split)."""
     sub = Priors(
