@@ -19,7 +19,7 @@ from services.detector.clustering import cluster
 from services.detector.core import Detector, DetectorSettingsCore, detection_score
 from services.lidar_ingest.offline import decode_capture
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from shared.schemas import DetectionList, Pose
+from shared.schemas import DetectionList, PointCloud, Pose
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
@@ -789,3 +789,30 @@ def test_a_cyclist_cut_in_two_by_a_pedestrian_in_front_is_joined_by_its_track() 
     walkers = np.vstack([piece(19.0, 19.4, 40), piece(20.6, 21.0, 40)])
     two = _prior([(19.2, 4.0), (20.8, 4.0)], [0.0, 0.0], [(0.5, 0.5), (0.5, 0.5)], [False, False])
     assert len(_objects_with(walkers, two)) == 2
+
+
+def test_warm_up_compiles_every_loop_the_service_meets_on_clouds_from_the_bus() -> None:
+    """Compiled on the first cloud instead, the detector's loops held it for seconds and the service's
+    inbox dropped the clouds behind it (the fault tests counted one rejection short). After ``warm_up``,
+    clouds as the bus delivers them (read-only, decoded) through learning and detection compile nothing."""
+    import numba
+
+    from arcas.bench.detector import clouds
+    from services.detector import background, boxes, clustering, core
+    from shared.schemas.codec import decode, encode
+
+    core.warm_up()
+    kernels = [
+        obj
+        for module in (background, boxes, clustering, core)
+        for obj in vars(module).values()
+        if isinstance(obj, numba.core.registry.CPUDispatcher)
+    ]
+    assert len(kernels) >= 8
+    compiled = {k: len(k.signatures) for k in kernels}
+    detector = core.Detector(core.DetectorSettingsCore(background=background.BackgroundSettings(learn_s=0.3)))
+    found = 0
+    for cloud in clouds(1.0):
+        found += len(detector.detect(decode(encode(cloud), PointCloud)).detections)
+    assert found > 0
+    assert {k.__name__: len(k.signatures) for k in kernels} == {k.__name__: n for k, n in compiled.items()}

@@ -87,6 +87,13 @@ class RangeImageBackground:
             self.bins,
         )
 
+    def warm_up(self, points: np.ndarray) -> None:
+        """Run the compiled passes once on ``points`` (typed as the clouds will be), changing nothing."""
+        cell, range_m = self.cells_and_ranges(points)
+        flat = self.range_m.reshape(-1).copy()
+        closer, farther, finite = _against(flat, cell, range_m, *self._margin32)
+        _follow(flat, cell, range_m, ~closer & ~farther & finite, np.float32(self.settings.follow_rate))
+
     @property
     def _margin32(self) -> tuple[np.float32, np.float32]:
         # as ``margin`` computes it on float32 ranges (a Python float meets them as float32)

@@ -33,7 +33,7 @@ from services.detector.priors import (
     split_off_cars,
 )
 from shared.files import inside
-from shared.schemas import Box, Detection, DetectionList, PointCloud, Pose
+from shared.schemas import POINT_DTYPE, Box, Detection, DetectionList, PointCloud, Pose
 from shared.topics import check_chunk
 
 GROUND_EVERY_FRAMES = 20
@@ -347,7 +347,13 @@ def _inside(point: np.ndarray, box: FittedBox, margin_m: float) -> bool:
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the clustering and box loops now, not on the first cloud."""
+    """Compile (or load from numba's cache) the clustering, box and per-point loops now, not on the first
+    cloud (compiled on it, they held that cloud for seconds and the inbox dropped the next ones), on
+    arrays typed as the service meets them: a cloud's fields are read-only views of the bus payload."""
     xy = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.05], [0.1, 0.2]])
     cluster(xy, np.ones(len(xy)))
     rectangle_yaw(xy)
+    walker = np.column_stack([xy + 8.0, np.linspace(0.2, 1.7, len(xy))])
+    fit_box(walker, 0.0, np.zeros(2))
+    received = np.frombuffer(np.zeros(4, POINT_DTYPE).tobytes(), POINT_DTYPE)
+    RangeImageBackground(16).warm_up(received)
