@@ -19,7 +19,7 @@ from services.detector.clustering import cluster
 from services.detector.core import Detector, DetectorSettingsCore, detection_score
 from services.lidar_ingest.offline import decode_capture
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
-from shared.schemas import DetectionList, PointCloud, Pose
+from shared.schemas import POINT_DTYPE, DetectionList, PointCloud, Pose
 from shared.velodyne import MODELS
 from simulator.bus_sink import sensor_pose
 from simulator.lidar import SimulatedLidar
@@ -816,3 +816,25 @@ def test_warm_up_compiles_every_loop_the_service_meets_on_clouds_from_the_bus() 
         found += len(detector.detect(decode(encode(cloud), PointCloud)).detections)
     assert found > 0
     assert {k.__name__: len(k.signatures) for k in kernels} == {k.__name__: n for k, n in compiled.items()}
+
+
+def test_the_compiled_cells_and_ranges_are_numpys_to_the_bit() -> None:
+    """``cells_and_ranges`` (one compiled pass) against ``cells`` and numpy's float32 range, on
+    simulated revolutions and on azimuths either side of every bin edge."""
+    from arcas.bench.detector import clouds
+
+    model = RangeImageBackground(16)
+    for cloud in clouds(0.3):
+        p = cloud.points
+        cell, range_m = model.cells_and_ranges(p)
+        np.testing.assert_array_equal(cell, model.cells(p["ring"], p["azimuth_deg"]))
+        np.testing.assert_array_equal(range_m, np.sqrt(p["x"] * p["x"] + p["y"] * p["y"] + p["z"] * p["z"]))
+        assert range_m.dtype == np.float32
+    edges = np.arange(0.0, 360.0, 0.2, dtype=np.float32)
+    points = np.zeros(3 * len(edges), POINT_DTYPE)
+    points["azimuth_deg"] = np.concatenate(
+        [edges, np.nextafter(edges, np.float32(0.0)), np.nextafter(edges, np.float32(400.0))]
+    )
+    points["ring"] = np.arange(len(points)) % 16
+    cell, _ = model.cells_and_ranges(points)
+    np.testing.assert_array_equal(cell, model.cells(points["ring"], points["azimuth_deg"]))
