@@ -223,16 +223,16 @@ class Detector:
                 tracked = known_car(prior_distance[m], priors, cloud.stamp_s + float(times[m].mean()))
                 if tracked is None:
                     if box.object_class == "car" and known_other(prior_distance[m], priors):
-                        boxes[i] = fit_box(xyz[m], float(g), origin[:2], not_car=True)
+                        boxes[i] = fit_box(parts[i], float(g), origin[:2], not_car=True)
                     continue
                 if box.object_class == "car":
-                    seen = _seen_length(xyz[m, :2], tracked)
+                    seen = _seen_length(parts[i][:, :2], tracked)
                     if seen >= SHORTER_THAN * tracked.length:
                         continue
                     if seen < PIECE_OF_LENGTH * tracked.length:
                         tracked = dataclasses.replace(tracked, track_axes=True)
                 expected[i] = tracked
-                boxes[i] = fit_box(xyz[m], float(g), origin[:2], tracked)
+                boxes[i] = fit_box(parts[i], float(g), origin[:2], tracked)
         # a car seen in pieces (occluded in part, or a gap between its faces): smaller clusters inside its
         # completed box are part of it
         reach: np.ndarray | None = None  # each cluster's points: their centre and the farthest one from it
