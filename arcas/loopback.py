@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import random
+import signal
 import socket
+import subprocess
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Literal
 
@@ -60,3 +64,18 @@ def zenoh_config(mode: Literal["router", "client"], endpoint: str) -> zenoh.Conf
     conf.insert_json5(key, json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+def stop_processes(procs: Iterable[subprocess.Popen[bytes]], timeout_s: float = 10.0) -> None:
+    """SIGTERM to each process still running, then each waited for; one that outlives ``timeout_s`` is
+    killed with its process group (each was started in a session of its own)."""
+    procs = list(procs)
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    for proc in procs:
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

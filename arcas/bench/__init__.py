@@ -7,6 +7,7 @@ arcas bench detector                           detector ms per revolution vs clu
 arcas bench tracker                            tracker ms per update, 50 tracks x 50 detections
 arcas bench gateway --clients 100 --duration 60   headset gateway: bus -> hazards on 100 sockets vs a relay
 arcas bench e2e --rate 10 --duration 30          last packet of a revolution -> hazards at a headset, by stage
+arcas bench capacity --sensors 8 --duration 60   N LiDARs, a detector each, 20 headsets: drops, e2e, CPU
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ BENCHES = {
     "tracker": "arcas.bench.tracker",
     "gateway": "arcas.bench.gateway",
     "e2e": "arcas.bench.e2e",
+    "capacity": "arcas.bench.capacity",
 }
 
 

@@ -27,7 +27,6 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
-import signal
 import socket
 import struct
 import subprocess
@@ -43,7 +42,7 @@ import numpy as np
 import yaml
 import zenoh
 
-from arcas.loopback import free_port, zenoh_config
+from arcas.loopback import free_port, stop_processes, zenoh_config
 from arcas.progress import elapsed
 from shared.bus import BusSettings, open_bus
 from shared.bus import zenoh_config as bus_config
@@ -453,14 +452,7 @@ def run(
     finally:
         if viewer is not None:
             viewer.join(5)
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
+        stop_processes(procs)
         router.close()
 
     # Join the stages by stamp: a track list is stamped at its detections' mean firing time, so it
