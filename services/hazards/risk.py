@@ -106,10 +106,17 @@ def compute_batch(
     fx, fy = forward[:, 0:1], forward[:, 1:2]
     theta = np.ascontiguousarray(-np.degrees(np.arctan2(fx * ry - fy * rx, fx * rx + fy * ry)), f8)
     arc = np.zeros((2, h_count, m_count))
-    if np.any(np.abs(turn) > MIN_TURN_RAD_S):
-        vx, vy = v[:, :, 0], v[:, :, 1]
+    # the arcs of the targets some wearer sees turning only (the pair loop reads no other): their
+    # samples over the horizon are most of this function's work
+    turning = np.nonzero((np.abs(turn) > MIN_TURN_RAD_S).any(axis=0))[0]
+    if len(turning):
+        vx, vy = v[:, turning, 0], v[:, turning, 1]
+        ux, uy = wearer_v[:, 0:1], wearer_v[:, 1:2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            arc[0], arc[1] = _closest_on_arc(rx, ry, wearer_v[:, 0:1], wearer_v[:, 1:2], vx, vy, turn)
+            closest, t_star = _closest_on_arc(
+                rx[:, turning], ry[:, turning], ux, uy, vx, vy, turn[:, turning]
+            )
+        arc[0][:, turning], arc[1][:, turning] = closest, t_star
     out = np.empty((8, h_count, m_count))
     eip = np.empty((h_count, m_count, 3))
     codes = np.empty((4, h_count, m_count), np.int64)
