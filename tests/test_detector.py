@@ -263,6 +263,43 @@ def test_the_roadside_capture_is_a_static_scene_once_learned() -> None:
     assert len(counts) == 14 and max(counts[5:]) <= 2 and sum(counts[5:]) <= 4
 
 
+def test_the_detector_takes_track_lists_at_most_at_its_rate(
+    processes: Processes, router_endpoint: str
+) -> None:
+    """Eight sensors' worth of fused track lists (80 a second) for 2 s: the detector decodes about 20 a
+    second (``tracks_max_hz``), not every one (each detector decoding each list grew as N²)."""
+    from shared.bus import BusSettings, open_bus
+    from shared.schemas import TrackList
+    from shared.topics import Topics
+
+    topics = Topics("detrate")
+    proc = processes.python(
+        "-m", "services.detector", "--bus.site", "detrate", "--bus.connect", router_endpoint,
+        "--instance", "d1", "--tracks-max-hz", "20",
+    )  # fmt: skip
+    with open_bus(BusSettings(site="detrate", connect=[router_endpoint])) as bus:
+        assert wait_until(lambda: bool(bus.alive_keys(topics.alive("detector", "d1"), 1.0)), 20.0)
+        publisher = bus.publisher(topics.tracks(), TrackList)
+        time.sleep(0.5)
+        sent = 0
+        started = time.monotonic()
+        while time.monotonic() - started < 2.0:
+            publisher.put(TrackList(stamp_s=time.time(), frame_id="site", tracks=[], sensors=["s"]))
+            sent += 1
+            time.sleep(1 / 80)
+
+        def received() -> int:
+            replies = bus.get_json(topics.status("detector", "d1"), 2.0)
+            return int(replies[0][1]["counters"].get("tracks_received", 0)) if replies else -1
+
+        assert wait_until(lambda: received() >= 30, 5.0)
+        time.sleep(0.5)
+        taken = received()
+    assert sent >= 120 and 30 <= taken <= 48, (sent, taken)  # 2 s at 20 Hz, give or take the edges
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(10) == 0
+
+
 def test_detector_service_publishes_detections(processes: Processes, router_endpoint: str) -> None:
     from shared.bus import BusSettings, Inbox, open_bus
     from shared.schemas import decode
@@ -313,7 +350,9 @@ def test_detector_service_publishes_detections(processes: Processes, router_endp
     assert any(len(d.detections) >= 1 for d in lists[-20:])
     assert status["state"]["background"] == {"vlp16": "ready"}
     assert set(status["state"]["processing_ms"]) == {"p50", "p90"}
-    assert status["counters"]["tracks_received"] >= 0.5 * len(lists)
+    # the tracker's lists came back as priors: at most tracks_max_hz of them (20 a second), and the
+    # clouds came faster than real time
+    assert status["counters"]["tracks_received"] >= 5
     for p in (proc, tracker):
         p.send_signal(signal.SIGTERM)
         assert p.wait(10) == 0

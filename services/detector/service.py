@@ -79,7 +79,13 @@ def setup(ctx: ServiceContext[DetectorSettings]) -> dict[str, Handler]:
         name = ctx.bus.subscribe(ctx.bus.topics.lidar_cloud(sensor), ctx.inbox, depth=2, accepts=PointCloud)
         handlers[name] = typed(ctx, PointCloud, "clouds_received", on_cloud)
     if ctx.settings.use_tracks:
-        name = ctx.bus.subscribe(ctx.bus.topics.tracks(), ctx.inbox, depth=2, accepts=TrackList)
+        name = ctx.bus.subscribe(
+            ctx.bus.topics.tracks(),
+            ctx.inbox,
+            depth=2,
+            accepts=TrackList,
+            min_interval_s=1.0 / ctx.settings.tracks_max_hz,
+        )
         handlers[name] = typed(ctx, TrackList, "tracks_received", on_tracks)
     ctx.board.add_state_provider(state)
     ctx.every(ctx.settings.save_every_s, detector.save)

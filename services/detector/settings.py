@@ -37,3 +37,10 @@ class DetectorSettings(ServiceSettings):
         default=True,
         description="take the tracker's established tracks as priors (cars seen end-on, neighbours split)",
     )
+    tracks_max_hz: float = Field(
+        default=20.0,
+        gt=0,
+        description="fused track lists taken as priors at most this often (they are predicted to each "
+        "revolution): the tracker publishes one per detection list of any sensor, and every detector "
+        "decoding every one of them grew as the square of the sensors",
+    )
