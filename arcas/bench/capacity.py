@@ -299,6 +299,8 @@ def run(
                 for service in ("tracker", "hazards", "tcp_gateway")
                 for replies in [bus.get_json(topics.status(service, "cap"), 2.0)]
             }
+            ingest = bus.get_json(topics.status("lidar_ingest", "cap"), 2.0)
+            ingest_sensors = ingest[0][1]["state"].get("sensors", {}) if ingest else {}
             sub.undeclare()
     finally:
         for child in (player, wearers):
@@ -349,6 +351,12 @@ def run(
         "cpu_percent": {name: round(100.0 * s / duration_s, 1) for name, s in cpu.items()},
         "detector_clouds_dropped": dict(zip(sensor_ids, drops, strict=True)),
         "stage_timings_ms": timings,
+        # where a revolution can go missing before the detector: the socket (kernel drops) or assembly
+        # (the pipeline's counts), over the whole run
+        "ingest": {
+            sid: {k: v for k, v in st.items() if isinstance(v, int | float) or k == "kernel_drops"}
+            for sid, st in ingest_sensors.items()
+        },
     }
 
 
