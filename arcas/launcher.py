@@ -219,6 +219,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(default 9100), printed at start",
     )
     parser.add_argument(
+        "--detector-per-sensor",
+        action="store_true",
+        help="one detector process for each sensor (instances 0, 1, … in the sensors' order), each taking "
+        "that sensor's clouds only: the way to spread detection over the cores (arcas bench capacity)",
+    )
+    parser.add_argument(
         "--no-headsets",
         action="store_true",
         help="with sim://: do not connect the scene's simulated headsets to the gateway",
@@ -402,6 +408,9 @@ def child_commands(
                 argv += [f"--bus.{field.replace('_', '-')}", str(path)]
         if args.metrics is not None:
             argv += ["--metrics.port", str(metrics_ports(args)[name])]
+        if name == "detector" and args.detector_per_sensor:
+            commands += per_sensor_detectors(args, argv, ingest_env, service_env["detector"])
+            continue
         commands.append((name, argv, service_env.get(name, {})))
     if simulator is not None and "lidar_ingest" in args.services:
         commands.append(("simulator", simulator, simulator_env))
@@ -416,6 +425,22 @@ def child_commands(
             recorder += ["--zenoh-config", str(args.zenoh_config)]
         commands.append(("recorder", recorder, {}))
     return commands
+
+
+def per_sensor_detectors(
+    args: argparse.Namespace, argv: list[str], ingest_env: dict[str, str], env: dict[str, str]
+) -> list[tuple[str, list[str], dict[str, str]]]:
+    """The detector's command once per sensor lidar_ingest reads: instance k takes sensor k's clouds
+    (its metrics, with ``--metrics``, on the ports after every service's)."""
+    sensors = [s["id"] for s in json.loads(ingest_env.get("ARCAS_LIDAR_INGEST__SENSORS", "[]"))]
+    out = []
+    for k, sensor in enumerate(sensors):
+        mine = list(argv)
+        mine[mine.index("--instance") + 1] = str(k)
+        if k and args.metrics is not None:
+            mine[mine.index("--metrics.port") + 1] = str(args.metrics + len(args.services) + k - 1)
+        out.append((f"detector-{k}" if k else "detector", [*mine, "--sensors", json.dumps([sensor])], env))
+    return out
 
 
 def metrics_ports(args: argparse.Namespace) -> dict[str, int]:

@@ -274,9 +274,32 @@ def test_the_shipped_two_sensor_site_is_valid_and_wires_a_simulator_per_sensor(t
     assert commands["tcp_gateway"][1]["ARCAS_TCP_GATEWAY__MAX_DATA_AGE_S"] == "0.4"
 
 
+def test_up_can_start_a_detector_per_sensor(tmp_path: Path) -> None:
+    """``--detector-per-sensor``: instance k takes sensor k's clouds, its metrics on a port of its own."""
+    from arcas.launcher import build_parser, child_commands
+
+    site = REPO / "config" / "sites" / "two_sensors.yaml"
+    argv = ["--site-file", str(site), "--state-dir", str(tmp_path), "--metrics", "9300"]
+    one = {name: cmd for name, cmd, _ in child_commands(build_parser().parse_args(argv), tmp_path)}
+    assert [n for n in one if n.startswith("detector")] == ["detector"] and "--sensors" not in one["detector"]
+    each = {
+        name: cmd
+        for name, cmd, _ in child_commands(
+            build_parser().parse_args([*argv, "--detector-per-sensor"]), tmp_path
+        )
+    }
+    detectors = {n: c for n, c in each.items() if n.startswith("detector")}
+    assert list(detectors) == ["detector", "detector-1"]
+    assert [json.loads(c[c.index("--sensors") + 1]) for c in detectors.values()] == [["north"], ["south"]]
+    assert [c[c.index("--instance") + 1] for c in detectors.values()] == ["0", "1"]
+    ports = [c[c.index("--metrics.port") + 1] for c in each.values() if "--metrics.port" in c]
+    assert len(ports) == len(set(ports))  # every service and both detectors on ports of their own
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("per_sensor", [False, True], ids=["one detector", "a detector per sensor"])
 def test_up_with_the_two_sensor_site_tracks_what_both_sensors_see(
-    processes: Processes, tmp_path: Path
+    processes: Processes, tmp_path: Path, per_sensor: bool
 ) -> None:
     from shared.bus import BusSettings, Inbox, open_bus
     from shared.schemas import TrackList, decode
@@ -287,10 +310,13 @@ def test_up_with_the_two_sensor_site_tracks_what_both_sensors_see(
     launcher = processes.python(
         "-m", "arcas", "up", "--site-file", str(site), "--listen", endpoint, "--state-dir", str(tmp_path),
         "--gateway-port", str(free_port()), "--web-port", str(free_port()), "--no-foxglove",
-        "--view", "lines",
+        "--view", "lines", *(["--detector-per-sensor"] if per_sensor else []),
     )  # fmt: skip
     inbox = Inbox()
     with open_bus(BusSettings(site="corner", connect=[endpoint])) as bus:
+        if per_sensor:  # two detector instances, alive
+            alive = Topics("corner").alive("detector", "*")
+            assert wait_until(lambda: len(bus.alive_keys(alive, 1.0)) == 2, 60.0)
         bus.subscribe(Topics("corner").tracks(), inbox, depth=256)
         fused: list[TrackList] = []
 
