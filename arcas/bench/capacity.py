@@ -129,7 +129,9 @@ def _play(streams: list[tuple[str, int, str]], t0: float, stop_s: float, phase_s
     sock.close()
 
 
-def _wearers(endpoint: str, gw_port: int, headsets: int, until: float, frames_out: Any, ready: Any) -> None:
+def _wearers(
+    endpoint: str, gw_port: int, headsets: int, until: float, frames_out: Any, ready: Any, shm: bool
+) -> None:
     """``headsets`` reference headsets on the gateway, each calibrated (site = its SLAM frame), standing
     around the crossing; every hazards frame's (track stamp, time read) sent back at the end."""
     from services.calibration.core import site_transform_message
@@ -173,7 +175,7 @@ def _wearers(endpoint: str, gw_port: int, headsets: int, until: float, frames_ou
         for client in clients:
             await client.close()
 
-    with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
+    with open_bus(BusSettings(site=SITE, connect=[endpoint], shared_memory=shm)) as bus:
         asyncio.run(play(bus))
     frames_out.put(frames)
 
@@ -193,16 +195,24 @@ def run(
     headsets: int = 20,
     clip_s: float = 20.0,
     warm_up_s: float = 8.0,
+    shared_memory: bool = True,
 ) -> dict[str, object]:
+    """One run; ``shared_memory`` False: every process's bus (the router's too) without Zenoh's shared
+    memory, the clouds copied through the router's TCP sockets as between hosts."""
     tmp = Path(tempfile.mkdtemp(prefix="arcas-capacity-"))
     rendered = [_render(scene, k + 1, min(clip_s, duration_s + warm_up_s), tmp) for k in range(sensors)]
     sensor_ids = [f"vlp16_{k}" for k in range(sensors)]
     ports = [free_port(socket.SOCK_DGRAM) for _ in range(sensors)]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     gw_port = free_port()
-    router = zenoh.open(zenoh_config("router", endpoint))
+    router_config = zenoh_config("router", endpoint)
+    if not shared_memory:
+        router_config.insert_json5("transport/shared_memory/enabled", "false")
+    router = zenoh.open(router_config)
     topics = Topics(SITE)
     common = ["--bus.site", SITE, "--bus.connect", endpoint, "--log-level", "WARNING"]
+    if not shared_memory:
+        common.append("--no-bus.shared-memory")
     sources = json.dumps(
         [
             {"id": sid, "source": f"udp://127.0.0.1:{port}"}
@@ -241,7 +251,7 @@ def run(
                 "--host", "127.0.0.1", "--open-access", "--allow-plaintext",
             ],
         )  # fmt: skip
-        with open_bus(BusSettings(site=SITE, connect=[endpoint])) as bus:
+        with open_bus(BusSettings(site=SITE, connect=[endpoint], shared_memory=shared_memory)) as bus:
             deadline = time.monotonic() + 60
             expected = [("lidar_ingest", "cap"), *(("detector", f"cap{k}") for k in range(sensors))]
             for service, instance in [
@@ -265,7 +275,8 @@ def run(
             t0 = time.time() + 6.0  # the headsets connected and calibrated first
             window = (t0 + warm_up_s, t0 + warm_up_s + duration_s)
             wearers = spawn.Process(
-                target=_wearers, args=(endpoint, gw_port, headsets, window[1] + 1.5, frames_back, ready)
+                target=_wearers,
+                args=(endpoint, gw_port, headsets, window[1] + 1.5, frames_back, ready, shared_memory),
             )
             wearers.start()
             if not ready.wait(30):
@@ -339,6 +350,7 @@ def run(
     return {
         "sensors": sensors,
         "scene": scene,
+        "shared_memory": shared_memory,
         "headsets": headsets,
         "duration_s": duration_s,
         "revolutions_in": sum(revolutions_in.values()),
@@ -381,11 +393,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--clip", type=float, default=20.0, help="seconds rendered per stream, played in a loop"
     )
+    parser.add_argument(
+        "--no-shared-memory",
+        action="store_true",
+        help="every bus without Zenoh's shared memory (clouds copied through the router, as between hosts)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.sensors < 1 or args.duration <= 0 or args.headsets < 1:
         parser.error("--sensors and --headsets must be at least 1, --duration positive")
     with elapsed(f"bench capacity, {args.sensors} sensors, {args.duration:g} s measured", args.json):
-        result = run(args.sensors, args.duration, args.scene, args.headsets, args.clip)
+        shm = not args.no_shared_memory
+        result = run(args.sensors, args.duration, args.scene, args.headsets, args.clip, shared_memory=shm)
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0
