@@ -180,12 +180,12 @@ def _wearers(
     frames_out.put(frames)
 
 
-def _clouds_dropped(bus: Any, topics: Topics, instance: str) -> int:
-    """Clouds a detector instance's inbox let go unprocessed (a newer one came first); its inbox also
-    holds the track lists it takes priors from, whose drops are of no account."""
-    replies = bus.get_json(topics.status("detector", instance), 2.0)
+def _inbox_dropped(bus: Any, topics: Topics, service: str, instance: str, of: str) -> int:
+    """What a service's inbox let go unprocessed (a newer one came first) of the keys containing ``of``:
+    a detector's clouds (its track lists' drops are of no account), the tracker's detection lists."""
+    replies = bus.get_json(topics.status(service, instance), 2.0)
     dropped = replies[0][1]["state"].get("inbox_dropped", {}) if replies else {}
-    return sum(n for key, n in dropped.items() if "/lidar/" in key)
+    return sum(n for key, n in dropped.items() if of in key)
 
 
 def run(
@@ -295,10 +295,14 @@ def run(
             named.update(headsets=wearers.pid, bench=os.getpid())
             time.sleep(max(0.0, window[0] - time.time()))
             cpu = {name: _cpu_s(pid) for name, pid in named.items()}
-            drops = [_clouds_dropped(bus, topics, f"cap{k}") for k in range(sensors)]
+            drops = [_inbox_dropped(bus, topics, "detector", f"cap{k}", "/lidar/") for k in range(sensors)]
+            tracker_drops = _inbox_dropped(bus, topics, "tracker", "cap", "/detections/")
             time.sleep(max(0.0, window[1] - time.time()))
             cpu = {name: _cpu_s(pid) - cpu[name] for name, pid in named.items()}
-            drops = [_clouds_dropped(bus, topics, f"cap{k}") - d for k, d in enumerate(drops)]
+            drops = [
+                _inbox_dropped(bus, topics, "detector", f"cap{k}", "/lidar/") - d for k, d in enumerate(drops)
+            ]
+            tracker_drops = _inbox_dropped(bus, topics, "tracker", "cap", "/detections/") - tracker_drops
             frames = frames_back.get(timeout=60)
             wearers.join(10)
             timings = {
@@ -362,6 +366,7 @@ def run(
         "frames_timed": len(latency),
         "cpu_percent": {name: round(100.0 * s / duration_s, 1) for name, s in cpu.items()},
         "detector_clouds_dropped": dict(zip(sensor_ids, drops, strict=True)),
+        "tracker_detection_lists_dropped": tracker_drops,
         "stage_timings_ms": timings,
         # where a revolution can go missing before the detector: the socket (kernel drops) or assembly
         # (the pipeline's counts), over the whole run
