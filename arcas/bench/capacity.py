@@ -27,6 +27,7 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
+import shutil
 import socket
 import struct
 import subprocess
@@ -78,6 +79,11 @@ def _render(scene: str, seed: int, seconds: float, directory: Path) -> Path:
     return path
 
 
+def _loop_length_s(t: np.ndarray) -> float:
+    """How long a rendered stream plays before it starts again: its last firing time and one packet."""
+    return float(t[-1]) + float(np.diff(t).mean())
+
+
 def revolution_ends(packets: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Firing times of each revolution's last packet: where the next packet's azimuth wraps around."""
     azimuth = packets[:, AZIMUTH_AT].astype(np.int64) | (packets[:, AZIMUTH_AT + 1].astype(np.int64) << 8)
@@ -96,7 +102,7 @@ def _play(streams: list[tuple[str, int, str]], t0: float, stop_s: float, phase_s
     for k, (_, _, path) in enumerate(streams):
         with np.load(path) as d:
             t, data = np.asarray(d["t"], np.float64), bytearray(d["packets"].tobytes())
-        clip = float(t[-1]) + float(np.diff(t).mean())
+        clip = _loop_length_s(t)
         laps = int(stop_s / clip) + 1
         due = (t[None, :] + clip * np.arange(laps)[:, None]).ravel() + t0 + k * phase_s
         packets.append(data)
@@ -225,7 +231,7 @@ def run(
     def start(name: str, argv: list[str], env: dict[str, str] | None = None) -> None:
         procs[name] = subprocess.Popen(argv, env={**os.environ, **(env or {})}, start_new_session=True)
 
-    tracks_seen: dict[float, tuple[str, float]] = {}  # track stamp -> (sensor, when it arrived)
+    tracks_seen: dict[float, str] = {}  # track stamp -> the sensor whose revolution it is
     frames: list[tuple[float, float]] = []  # (track stamp, read by a headset)
     lock = threading.Lock()
     player: Any = None
@@ -253,9 +259,9 @@ def run(
         )  # fmt: skip
         with open_bus(BusSettings(site=SITE, connect=[endpoint], shared_memory=shared_memory)) as bus:
             deadline = time.monotonic() + 60
-            expected = [("lidar_ingest", "cap"), *(("detector", f"cap{k}") for k in range(sensors))]
             for service, instance in [
-                *expected,
+                ("lidar_ingest", "cap"),
+                *(("detector", f"cap{k}") for k in range(sensors)),
                 ("tracker", "cap"),
                 ("hazards", "cap"),
                 ("tcp_gateway", "cap"),
@@ -265,10 +271,9 @@ def run(
                         raise SystemExit(f"arcas bench capacity: {service} {instance} did not come up")
 
             def on_tracks(sample: zenoh.Sample) -> None:
-                now = time.time()
                 message = decode(bytes(sample.payload.to_bytes()), TrackList)
                 with lock:
-                    tracks_seen[message.stamp_s] = (message.sensors[0] if message.sensors else "", now)
+                    tracks_seen[message.stamp_s] = message.sensors[0] if message.sensors else ""
 
             sub = bus.session.declare_subscriber(topics.tracks(), on_tracks)
             frames_back, ready = spawn.Queue(), spawn.Event()
@@ -331,13 +336,14 @@ def run(
     for k, (sid, path) in enumerate(zip(sensor_ids, rendered, strict=True)):
         with np.load(path) as d:
             one = revolution_ends(d["packets"], d["t"])
-            clip = float(d["t"][-1]) + float(np.diff(d["t"]).mean())
+            clip = _loop_length_s(d["t"])
         laps = np.arange(int((warm_up_s + duration_s) / clip) + 2)[:, None] * clip
         ends[sid] = np.sort((one[None, :] + laps).ravel()) + t0 + k * 0.1 / sensors
+    shutil.rmtree(tmp, ignore_errors=True)  # the rendered streams: ~18 MB each
     in_window = {sid: e[(e >= window[0]) & (e < window[1])] for sid, e in ends.items()}
     matched: dict[str, set[float]] = {sid: set() for sid in sensor_ids}
     end_of: dict[float, float] = {}  # track stamp -> its revolution's last packet
-    for stamp, (sid, _) in tracks_seen.items():
+    for stamp, sid in tracks_seen.items():
         if sid not in ends:
             continue
         k = int(np.searchsorted(ends[sid], stamp))  # the revolution that ends after its mean firing time
