@@ -42,6 +42,14 @@ services:
       ARCAS_TRACKER__BUS__TLS_KEY: /run/secrets/tracker.key
     secrets: [ca.pem, tracker.pem, tracker.key]
 
+  paths:
+    environment:
+      ARCAS_PATHS__BUS__CONNECT: '["tls/router:7447"]'
+      ARCAS_PATHS__BUS__TLS_CA: /run/secrets/ca.pem
+      ARCAS_PATHS__BUS__TLS_CERT: /run/secrets/paths.pem
+      ARCAS_PATHS__BUS__TLS_KEY: /run/secrets/paths.key
+    secrets: [ca.pem, paths.pem, paths.key]
+
   calibration:
     environment:
       ARCAS_CALIBRATION__BUS__CONNECT: '["tls/router:7447"]'
@@ -127,6 +135,10 @@ secrets:
     file: ./certs/tracker.pem
   tracker.key:
     file: ./certs/tracker.key
+  paths.pem:
+    file: ./certs/paths.pem
+  paths.key:
+    file: ./certs/paths.key
   calibration.pem:
     file: ./certs/calibration.pem
   calibration.key:

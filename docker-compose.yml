@@ -48,6 +48,16 @@ services:
     environment:
       ARCAS_TRACKER__BUS__CONNECT: '["tcp/router:7447"]'
 
+  # Where the site's cars, cyclists and pedestrians go, learned from the tracks (hazards predicts along it).
+  paths:
+    <<: *arcas-service
+    command: ["arcas", "paths"]
+    environment:
+      ARCAS_PATHS__BUS__CONNECT: '["tcp/router:7447"]'
+      ARCAS_PATHS__STATE_DIR: /var/lib/arcas/paths  # learned tracks survive a restart
+    volumes:
+      - arcas-state:/var/lib/arcas
+
   calibration:
     <<: *arcas-service
     command: ["arcas", "calibration"]

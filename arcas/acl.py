@@ -23,6 +23,7 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
     "lidar_ingest": ([f"{S}/lidar/*/packets", f"{S}/lidar/*/cloud"], []),
     "detector": ([f"{S}/detections/*"], [f"{S}/lidar/*/cloud", f"{S}/tracks"]),
     "tracker": ([f"{S}/tracks"], [f"{S}/detections/*"]),
+    "paths": ([f"{S}/paths"], [f"{S}/tracks"]),
     "calibration": (
         [f"{S}/headsets/*/transform"],
         [f"{S}/tracks", f"{S}/headsets/*/pose", f"{S}/headsets/*/calibrate"],
@@ -35,6 +36,7 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
         [f"{S}/hazards", f"{S}/headsets/*/hazards"],
         [
             f"{S}/tracks",
+            f"{S}/paths",
             f"{S}/headsets/*/pose",
             f"{S}/headsets/*/transform",
             f"{S}/groups/*/transforms/*",

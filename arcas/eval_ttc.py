@@ -7,12 +7,16 @@ sharing. See ``evaluation/ttc.py`` for the awareness and reaction model.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from arcas.progress import bar
+
+TRAIN_SEED = 1_000_001  # the trials the site's paths are learned from: far from any evaluated seed
+NO_CONFLICT_TRIAL_S = 60.0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -28,6 +32,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="alert",
         help="what makes a wearer aware in B and C: alert = a box in view or an arrow at a risk above low "
         "(default); shown = any box in view or arrow, however far",
+    )
+    parser.add_argument(
+        "--no-paths",
+        action="store_true",
+        help="B without the site's learned paths: the straight-line and constant-turn prediction alone",
+    )
+    parser.add_argument(
+        "--train-trials",
+        type=int,
+        default=10,
+        metavar="N",
+        help="trials per scene whose tracks the paths are learned from, seeds %(default)s apart from the "
+        f"evaluated ones (from {TRAIN_SEED}; default %(default)s)",
+    )
+    parser.add_argument(
+        "--no-conflict-trials",
+        type=int,
+        default=60,
+        metavar="N",
+        help="60 s trials of the no_conflict scene whose false alerts are counted (default 60: an hour; "
+        "0: none)",
     )
     parser.add_argument("--json", action="store_true")
     parser.add_argument(
@@ -47,7 +72,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "compare each awareness time with the simulated-time path (about (N + 1) × 22 s per scenario)",
     )
     args = parser.parse_args(argv)
-    from evaluation.ttc import CONDITIONS, ExperimentSettings, TrialResult, evaluate
+    from evaluation.false_alerts import evaluate_no_conflict
+    from evaluation.ttc import CONDITIONS, ExperimentSettings, TrialResult, evaluate, learn_paths
+    from shared.schemas import PathSet
     from simulator.scene import load_scene
 
     if args.realtime is not None:
@@ -65,9 +92,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         perception_reaction_s=args.reaction, human_fov_deg=args.human_fov, awareness=args.awareness
     )
     scenes = {s: load_scene(s) for s in args.scenes}
+    quiet = load_scene("no_conflict") if args.no_conflict_trials > 0 else None
+    paths: dict[str, PathSet] = {}
+    if not args.no_paths and args.train_trials > 0:
+        learning = {**scenes, **({"no_conflict": quiet} if quiet is not None else {})}
+        train = range(TRAIN_SEED, TRAIN_SEED + args.train_trials)
+        with bar(len(learning) * args.train_trials, "trials learned from", args.json) as progress:
+            for name, scene in learning.items():
+                duration = NO_CONFLICT_TRIAL_S if name == "no_conflict" else settings.duration_s
+                paths[name] = learn_paths(
+                    scene, train, dataclasses.replace(settings, duration_s=duration), progress.update
+                )
     details: dict[str, dict[str, list[TrialResult]]] = {}
     with bar(len(scenes) * len(CONDITIONS) * args.trials, "trials", args.json) as progress:
-        report = evaluate(scenes, args.trials, args.seed, settings, details, tick=progress.update)
+        report = evaluate(scenes, args.trials, args.seed, settings, details, progress.update, paths)
+    if quiet is not None:
+        with bar(args.no_conflict_trials, "no_conflict trials", args.json) as progress:
+            report["no_conflict"] = evaluate_no_conflict(
+                quiet, args.no_conflict_trials, args.seed, settings, paths.get("no_conflict"),
+                NO_CONFLICT_TRIAL_S, progress.update, paths_off=args.no_paths,
+            )  # fmt: skip
+    report["paths_learned"] = {
+        name: {"paths": len(found.paths), "tracks_learned": found.tracks_learned}
+        for name, found in paths.items()
+    }
     if args.plot is not None:
         from evaluation.ttc_plot import plot_scenario
 
@@ -80,21 +128,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(report))
         return 0
     header = f"{'scenario / condition':34s} {'pedestrian TTC [s]':>22s} {'other party TTC [s]':>22s}"
-    print(f"{header}   paper (ped, other)")
+    print(f"{header} {'missed':>6s} {'PET [s]':>8s} {'DRAC [m/s²]':>11s}   paper (ped, other)")
     names = {"A": "Unaided eye (baseline)", "B": "AR + LiDAR detection", "C": "AR + multi-headset sharing"}
-    for scene, rows in report.items():
-        print(scene)
+    for scene in scenes:
+        rows = report[scene]
+        print(scene + ("" if args.no_paths or scene not in paths else " (B with the learned paths)"))
         for condition in CONDITIONS:
             r = rows[condition]  # type: ignore[index]
 
             def fmt(mean: object, sd: object) -> str:
                 return "n/a" if mean is None else f"{mean:.3f} ± {sd if sd is not None else 0:.3f}"
 
+            def num(value: object, width: int) -> str:
+                return f"{value:>{width}.3f}" if isinstance(value, float) else f"{'n/a':>{width}s}"
+
             print(
                 f"  {names[condition]:32s} {fmt(r['pedestrian_ttc_mean_s'], r['pedestrian_ttc_sd_s']):>22s}"
-                f" {fmt(r['other_ttc_mean_s'], r['other_ttc_sd_s']):>22s}"
+                f" {fmt(r['other_ttc_mean_s'], r['other_ttc_sd_s']):>22s} {r['missed_conflicts']:>6d}"
+                f" {num(r['pet_mean_s'], 8)} {num(r['drac_mean_mps2'], 11)}"
                 f"   ({r['paper_pedestrian_ttc_mean_s']}, {r['paper_other_ttc_mean_s']})"
             )
+    quiet_rows = report.get("no_conflict")
+    if isinstance(quiet_rows, dict):
+        b, c = quiet_rows["B"], quiet_rows["C"]
+        line = f"no_conflict ({b['hours']} h): false alerts per hour B {b['false_alerts_per_hour']}"
+        if "without_paths" in b:
+            line += f" (without the paths {b['without_paths']['false_alerts_per_hour']})"
+        print(line + f", C {c['false_alerts_per_hour']}")
     return 0
 
 

@@ -362,6 +362,7 @@ def child_commands(
         "web": {"ARCAS_WEB__LISTEN": f"127.0.0.1:{args.web_port}", **web_env},
         # A restarted detector reloads the background it learned instead of learning it again.
         "detector": {"ARCAS_DETECTOR__MODEL_DIR": str(state_dir / "detector")},
+        "paths": {"ARCAS_PATHS__STATE_DIR": str(state_dir / "paths")},
     }
     if not args.no_router:
         router = [

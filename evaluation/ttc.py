@@ -22,7 +22,7 @@ crossing when one of them stands). Everything runs in simulated time, determinis
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -31,11 +31,14 @@ import numpy as np
 from evaluation.perception import Perception
 from services.hazards.core import HazardStage
 from services.lidar_ingest.pipeline import SensorPipeline, scan_to_cloud
+from services.paths.core import PathLearner
 from shared.schemas import (
     FrameTransform,
     GroupCommand,
+    PathSet,
     SharedPose,
     SiteHazards,
+    TrackList,
     TransformQuality,
     headset_rows,
 )
@@ -47,6 +50,7 @@ from simulator.motion import Trajectory, trial
 from simulator.scene import Scene, StaticBox
 
 CONDITIONS = ("A", "B", "C")
+RESUME_ACCEL_MPS2 = 1.0  # a party that yielded sets off again gently
 
 # Table I of the paper (means over 30 trials; the paper gives no SDs).
 PAPER_TABLE_I = {
@@ -111,6 +115,11 @@ class TrialResult:
     pedestrian_aware: tuple[float, np.ndarray] | None  # (trial time, position)
     other_aware: tuple[float, np.ndarray] | None
     crossing_m: np.ndarray
+    # the pedestrian was not aware before it entered the conflict area (or never was)
+    missed: bool = False
+    pet_s: float | None = None  # post-encroachment time (None: one of them never passed in the trial)
+    pedestrian_drac_mps2: float | None = None  # deceleration to avoid the crash, at awareness
+    other_drac_mps2: float | None = None
 
 
 class Party:
@@ -126,9 +135,16 @@ class Party:
         self.aware_at: float | None = None
         self.aware_where: np.ndarray | None = None
         self.ttc: float | None = None
+        self.drac: float | None = None
+        self.resumed_at: float | None = None  # it went on again after yielding
+        self.entered_at: float | None = None  # its front reached the conflict area
+        self.left_at: float | None = None  # its back left it
 
     def step(self, t: float, dt: float, stop_at_m: float) -> None:
-        if self.react_at is not None and t >= self.react_at:
+        if self.resumed_at is not None:  # back up to its speed at its kind's ramp, then on along the path
+            cruise = self.trajectory.speed_mps
+            self.v = min(cruise, self.v + RESUME_ACCEL_MPS2 * dt)
+        elif self.react_at is not None and t >= self.react_at:
             if self.decel == 0.0:
                 room = stop_at_m - self.s
                 self.decel = self.max_decel if room <= 0.05 else min(self.max_decel, self.v**2 / (2 * room))
@@ -188,40 +204,74 @@ def ttc_pair(
     return ttc_p, ttc_q
 
 
-def lidar_first_cue(
-    scene: Scene, seed: int, ped: int, other: int, settings: ExperimentSettings
-) -> float | None:
-    """(B): when the pedestrian's headset first renders the counterpart, through the real pipeline."""
+def pipeline_tracks(
+    scene: Scene, seed: int, duration_s: float
+) -> Iterator[tuple[TrackList, list[Trajectory]]]:
+    """Every track list of one seeded trial through the real pipeline (simulated packets → decoder and
+    assembler → detector → tracker), with the trial's trajectories; nobody reacts."""
     spec = scene.sensors[0]
     model = MODELS[spec.model]
     trajectories = trial(scene, seed)
     lidar = SimulatedLidar(scene, spec, trajectories, seed, epoch_s=0.0)
     pipeline = SensorPipeline(spec.id, model, lambda reason, detail: None)
     perception = Perception()
-    stage = HazardStage()
-    stage.on_transform(_calibrated(WEARER, "site"))  # the wearer's SLAM frame is the site frame here
-    for chunk in lidar.stream(0.0, settings.duration_s):
+    for chunk in lidar.stream(0.0, duration_s):
         for payload, stamp in zip(chunk.payloads, chunk.times_s, strict=True):
             for scan in pipeline.feed(payload, float(stamp)).scans:
                 _, tracks = perception(scan_to_cloud(scan, spec.id, model, sensor_pose(spec)))
-                t = tracks.stamp_s
-                ped_c, ped_v, ped_h = trajectories[ped].state(np.array([t]), scene.ground)
-                oth_c, _, _ = trajectories[other].state(np.array([t]), scene.ground)
-                confirmed = [tr for tr in tracks.tracks if tr.state != "tentative"]
-                if not confirmed:
-                    continue
-                eye = ped_c[0] + np.array([0.0, 0.0, 0.7])
-                stage.place(WEARER, t, tuple(eye), tuple(ped_v[0]), float(ped_h[0]), settings.headset_fov_deg)
-                hazards = stage.update(tracks, t)
-                positions = np.array([tr.position_m for tr in confirmed])
-                near_other = np.hypot(*(positions[:, :2] - oth_c[0, :2]).T)
-                k = int(np.argmin(near_other))
-                if near_other[k] > 2.0 or hazards is None:
-                    continue
-                rows = headset_rows(hazards, WEARER)
-                mine = [r for r in rows if hazards.targets[int(r["target"])].id == confirmed[k].track_id]
-                if mine and alerts(settings, CUES[mine[0]["cue"]], RISKS[mine[0]["risk"]]):
-                    return t + settings.pipeline_latency_s
+                yield tracks, trajectories
+
+
+def learn_paths(
+    scene: Scene,
+    seeds: Sequence[int],
+    settings: ExperimentSettings,
+    tick: Callable[[], object] = lambda: None,
+) -> PathSet:
+    """The site's paths as the paths service learns them: from the confirmed tracks of ``seeds``' trials
+    through the real pipeline (seeds apart from the evaluated ones)."""
+    learner = PathLearner()
+    for seed in seeds:
+        for tracks, _ in pipeline_tracks(scene, seed, settings.duration_s):
+            learner.on_tracks(tracks)
+        for track_id in list(learner.open):
+            learner.finish(track_id)  # the trial is over: each of its tracks ended
+        tick()
+    return learner.paths()
+
+
+def lidar_first_cue(
+    scene: Scene,
+    seed: int,
+    ped: int,
+    other: int,
+    settings: ExperimentSettings,
+    paths: PathSet | None = None,
+) -> float | None:
+    """(B): when the pedestrian's headset first renders the counterpart, through the real pipeline."""
+    stage = HazardStage()
+    stage.on_transform(_calibrated(WEARER, "site"))  # the wearer's SLAM frame is the site frame here
+    if paths is not None:
+        stage.on_paths(paths)
+    for tracks, trajectories in pipeline_tracks(scene, seed, settings.duration_s):
+        t = tracks.stamp_s
+        ped_c, ped_v, ped_h = trajectories[ped].state(np.array([t]), scene.ground)
+        oth_c, _, _ = trajectories[other].state(np.array([t]), scene.ground)
+        confirmed = [tr for tr in tracks.tracks if tr.state != "tentative"]
+        if not confirmed:
+            continue
+        eye = ped_c[0] + np.array([0.0, 0.0, 0.7])
+        stage.place(WEARER, t, tuple(eye), tuple(ped_v[0]), float(ped_h[0]), settings.headset_fov_deg)
+        hazards = stage.update(tracks, t)
+        positions = np.array([tr.position_m for tr in confirmed])
+        near_other = np.hypot(*(positions[:, :2] - oth_c[0, :2]).T)
+        k = int(np.argmin(near_other))
+        if near_other[k] > 2.0 or hazards is None:
+            continue
+        rows = headset_rows(hazards, WEARER)
+        mine = [r for r in rows if hazards.targets[int(r["target"])].id == confirmed[k].track_id]
+        if mine and alerts(settings, CUES[mine[0]["cue"]], RISKS[mine[0]["risk"]]):
+            return t + settings.pipeline_latency_s
     return None
 
 
@@ -248,8 +298,11 @@ def run_trial(
     return result.pedestrian_ttc_s, result.other_ttc_s
 
 
-def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSettings) -> TrialResult:
-    """One seeded trial of one condition, with where each party became aware."""
+def trial_result(
+    scene: Scene, seed: int, condition: str, settings: ExperimentSettings, paths: PathSet | None = None
+) -> TrialResult:
+    """One seeded trial of one condition, with where each party became aware; ``paths``: the site's
+    learned paths, for the hazards of condition B."""
     ped_id, other_id = scene.conflicts[0]
     ids = [a.id for a in scene.agents]
     ped_i, other_i = ids.index(ped_id), ids.index(other_id)
@@ -264,7 +317,7 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
         trajectories[other_i], settings.car_decel_mps2 if other_kind == "car" else settings.max_decel_mps2
     )
     boxes = [s for s in scene.static if isinstance(s, StaticBox)]
-    b_aware = lidar_first_cue(scene, seed, ped_i, other_i, settings) if condition == "B" else None
+    b_aware = lidar_first_cue(scene, seed, ped_i, other_i, settings, paths) if condition == "B" else None
     half_fov = np.radians(settings.human_fov_deg) / 2
 
     def sees(p: Party, q: Party) -> bool:
@@ -310,20 +363,51 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
         qp, hq = q.pose()
         ttc_p, _ = ttc_pair(pp, hp * p.v, qp, hq * q.v, point)
         p.aware_at, p.aware_where, p.ttc = t, pp, ttc_p
+        # DRAC = v² / (2 d_EIP), d_EIP = TTC · v: the braking that would just stop it at the EIP
+        p.drac = p.v / (2.0 * ttc_p) if ttc_p is not None and ttc_p > 0 else None
         p.react_at = t + settings.perception_reaction_s
+
+    # The conflict area: the crossing, as far out along each path as half the party's own length and
+    # half the other's width (where their bodies can touch); PET is from the first one's back leaving
+    # it to the second one's front entering it.
+    ped_size, other_size = trajectories[ped_i].agent.size, trajectories[other_i].agent.size
+    reach = {
+        id(ped): (ped_stop, ped_size[0] / 2 + other_size[1] / 2),
+        id(other): (other_stop, other_size[0] / 2 + ped_size[1] / 2),
+    }
+
+    def passage(p: Party, t: float) -> None:
+        at, margin = reach[id(p)]
+        if p.entered_at is None and p.s >= at - margin:
+            p.entered_at = t
+        if p.left_at is None and p.s >= at + margin:
+            p.left_at = t
+
+    def resume(p: Party, q: Party, t: float) -> None:
+        """A party that stopped to yield goes on once the other has left the conflict area, or once both
+        have stood a second (the pedestrian first: the car yields to it)."""
+        if p.resumed_at is not None or p.react_at is None or p.v > 0.0 or t < p.react_at:
+            return
+        deadlock = q.v == 0.0 and q.react_at is not None and p is ped and t - p.react_at > 1.0
+        if q.left_at is not None or deadlock:
+            p.resumed_at = t
 
     t = 0.0
     while t < settings.duration_s:
-        ped.step(t, settings.dt_s, ped_stop - settings.stop_short_m)
-        other.step(t, settings.dt_s, other_stop - settings.stop_short_m)
+        # a party that yields stops short of the conflict area, its front stop_short_m before it
+        ped.step(t, settings.dt_s, ped_stop - reach[id(ped)][1] - settings.stop_short_m)
+        other.step(t, settings.dt_s, other_stop - reach[id(other)][1] - settings.stop_short_m)
         t += settings.dt_s
+        for p, q in ((ped, other), (other, ped)):
+            passage(p, t)
+            resume(p, q, t)
         hazards = None
         if condition == "C":
             share(t)
             hazards = stage.update(None, t, idle=True)
         for p, q, is_ped in ((ped, other, True), (other, ped, False)):
-            if p.aware_at is not None:
-                continue
+            if p.aware_at is not None or p.entered_at is not None:
+                continue  # aware already, or in the conflict area: too late to be warned of it
             if condition == "A" or (condition == "B" and not is_ped):
                 aware = sees(p, q)
             elif condition == "B":
@@ -336,7 +420,17 @@ def trial_result(scene: Scene, seed: int, condition: str, settings: ExperimentSe
     def awareness(p: Party) -> tuple[float, np.ndarray] | None:
         return None if p.aware_at is None or p.aware_where is None else (p.aware_at, p.aware_where)
 
-    return TrialResult(ped.ttc, other.ttc, awareness(ped), awareness(other), point)
+    first, second = sorted((ped, other), key=lambda p: np.inf if p.left_at is None else p.left_at)
+    # 0 when the second entered before the first had left: both in the area at once (a collision here)
+    pet = (
+        max(0.0, second.entered_at - first.left_at)
+        if first.left_at is not None and second.entered_at is not None
+        else None
+    )
+    missed = ped.aware_at is None
+    return TrialResult(
+        ped.ttc, other.ttc, awareness(ped), awareness(other), point, missed, pet, ped.drac, other.drac
+    )
 
 
 def evaluate(
@@ -346,17 +440,19 @@ def evaluate(
     settings: ExperimentSettings,
     details: dict[str, dict[str, list[TrialResult]]] | None = None,
     tick: Callable[[], object] = lambda: None,
+    paths: dict[str, PathSet] | None = None,
 ) -> dict[str, object]:
     """Table I per scene; ``details`` (if given) receives every trial's result, for plotting; ``tick`` is
-    called after each trial (a progress bar's step)."""
+    called after each trial (a progress bar's step); ``paths``: each scene's learned paths, for B."""
     report: dict[str, object] = {}
     for name, scene in scenes.items():
         rows: dict[str, dict[str, object]] = {}
         per_condition: dict[str, list[tuple[float | None, float | None]]] = {}
         for condition in CONDITIONS:
             full = []
+            scene_paths = (paths or {}).get(name)
             for k in range(trials):
-                full.append(trial_result(scene, seed + k, condition, settings))
+                full.append(trial_result(scene, seed + k, condition, settings, scene_paths))
                 tick()
             if details is not None:
                 details.setdefault(name, {})[condition] = full
@@ -374,6 +470,12 @@ def evaluate(
                 "trials_with_other_ttc": len(oth),
                 "paper_pedestrian_ttc_mean_s": paper[0] if paper else None,
                 "paper_other_ttc_mean_s": paper[1] if paper else None,
+                "missed_conflicts": sum(r.missed for r in full),
+                "pet_mean_s": _mean([r.pet_s for r in full]),
+                "pet_trials": sum(r.pet_s is not None for r in full),
+                "collisions": sum(r.pet_s == 0.0 for r in full),
+                "drac_mean_mps2": _mean([r.pedestrian_drac_mps2 for r in full]),
+                "other_drac_mean_mps2": _mean([r.other_drac_mps2 for r in full]),
             }
         for condition in ("B", "C"):
             gains_p = [
@@ -392,3 +494,8 @@ def evaluate(
             rows[condition]["other_lead_gained_s"] = round(float(np.mean(gains_o)), 3) if gains_o else None
         report[name] = rows
     return report
+
+
+def _mean(values: Sequence[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return round(float(np.mean(known)), 3) if known else None

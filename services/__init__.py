@@ -4,6 +4,7 @@ SERVICE_NAMES = (
     "lidar_ingest",
     "detector",
     "tracker",
+    "paths",
     "calibration",
     "multi_headset_sync",
     "hazards",

@@ -8,6 +8,7 @@ one edit. Layout (``<site>`` defaults to ``demo``)::
     arcas/<site>/lidar/<sensor>/latest           the latest revolution, asked for (a queryable)
     arcas/<site>/detections/<sensor>             detections of one revolution, site frame
     arcas/<site>/tracks                          fused tracks, site frame
+    arcas/<site>/paths                           the site's motion paths (learned, or given)
     arcas/<site>/headsets/<headset>/pose         headset pose in its own SLAM frame
     arcas/<site>/headsets/<headset>/transform    calibration result, site -> headset frame
     arcas/<site>/headsets/<headset>/calibrate    calibration commands from the headset
@@ -79,6 +80,9 @@ class Topics:
 
     def tracks(self) -> str:
         return f"{self.prefix}/tracks"
+
+    def paths(self) -> str:
+        return f"{self.prefix}/paths"
 
     def headset_pose(self, headset: str) -> str:
         return f"{self.prefix}/headsets/{_chunk_or_any(headset, 'headset id')}/pose"

@@ -9,7 +9,7 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
-from simulator.scene import SURFACE_REFLECTIVITY, Agent, Ground, Scene
+from simulator.scene import SURFACE_REFLECTIVITY, Agent, Flow, Ground, Scene
 from simulator.shapes import Body, draw_body, envelope
 
 # How far from a waypoint its corner's rounding may begin: a road vehicle or a rider cannot turn on the
@@ -83,8 +83,12 @@ class Trajectory:
     subset = None  # recorded agents (simulator.recorded) name the manoeuvre their recording holds
 
     def present(self, t: np.ndarray) -> np.ndarray:
-        """Whether the agent is in the scene at ``t``: a waypoint agent always is."""
-        return np.ones(np.shape(t), bool)
+        """Whether the agent is in the scene at ``t``: a waypoint agent always is, passing traffic from
+        its start until it reaches its path's end."""
+        if not self.agent.passing:
+            return np.ones(np.shape(t), bool)
+        t = np.asarray(t, np.float64)
+        return (t >= self.start_s) & (self.distance(t) < self.length_m)
 
     scored = present  # and is scored whenever it is eligible
 
@@ -101,7 +105,7 @@ class Trajectory:
         v, a, b = self.speed_mps, self.agent.accel_mps2, self.agent.brake
         t_ramp, d_ramp = (v / a, 0.5 * v * v / a) if a is not None else (0.0, 0.0)
         d_brake_start = self.length_m - 0.5 * v * v / b
-        if d_brake_start < d_ramp:
+        if self.agent.passing or d_brake_start < d_ramp:  # passing traffic leaves at speed
             return t_ramp, d_ramp, np.inf, self.length_m
         return t_ramp, d_ramp, t_ramp + (d_brake_start - d_ramp) / v, d_brake_start
 
@@ -174,7 +178,33 @@ def trial(scene: Scene, seed: int) -> list[Trajectory]:
     """Every waypoint agent's trajectory for one seeded trial (deterministic per seed), shaped as the
     scene says."""
     rng = np.random.default_rng(seed)
-    return with_bodies([Trajectory.of(agent, rng) for agent in scene.agents], scene, seed, 0)
+    motions = [Trajectory.of(agent, rng) for agent in scene.agents]
+    for k, flow in enumerate(scene.traffic):  # a stream of their own: the agents' draws do not move
+        motions += flow_trajectories(flow, np.random.default_rng([seed, 0xF10, k]))
+    return with_bodies(motions, scene, seed, 0)
+
+
+def flow_trajectories(flow: Flow, rng: np.random.Generator) -> list[Trajectory]:
+    """One trial's arrivals of a flow, each an agent passing along the flow's path."""
+    vertices = rounded_corners(np.asarray(flow.path_m, np.float64), CORNER_REACH_M.get(flow.kind, np.inf))
+    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(vertices, axis=0), axis=1))])
+    lead = float(cumulative[-1]) / max(flow.speed_mps.min or flow.speed_mps.mean / 2, 0.1)
+    out = []
+    for k, start in enumerate(flow.arrivals(rng, lead)):
+        agent = Agent(
+            id=f"{flow.id}-{k}",
+            kind=flow.kind,
+            path_m=flow.path_m,
+            speed_mps=flow.speed_mps,
+            size_m=flow.size_m,
+            surface=flow.surface,
+            wears_headset=flow.wears_headset,
+            passing=True,
+        )
+        speed = max(0.05, flow.speed_mps.draw(rng))
+        if start + float(cumulative[-1]) / speed > 0.0:  # not gone before the trial begins
+            out.append(Trajectory(agent, speed, start, vertices, cumulative))
+    return out
 
 
 def agents_of(scene: Scene, seed: int) -> list[AgentMotion]:

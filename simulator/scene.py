@@ -168,6 +168,11 @@ class Agent(_Model):
     size_m: tuple[float, float, float] | None = None
     surface: str | None = None
     wears_headset: bool = Field(default=False, description="this agent wears an AR headset")
+    passing: bool = Field(
+        default=False,
+        description="traffic passing through: in the scene from its start until it reaches its path's "
+        "end, at speed (no braking, not standing at either end before or after)",
+    )
 
     @field_validator("id")
     @classmethod
@@ -185,6 +190,37 @@ class Agent(_Model):
     @property
     def reflectivity(self) -> int:
         return SURFACE_REFLECTIVITY[self.surface or DEFAULT_SURFACE[self.kind]]
+
+
+class Flow(_Model):
+    """Road users of one kind arriving on one path again and again (ordinary traffic): arrivals a
+    Poisson process with mean gap ``every_s`` (at least ``min_gap_s`` apart) from before the trial
+    begins — the road is busy at t = 0 — until ``until_s``; each one passing (``Agent.passing``) at a
+    speed drawn per arrival. Its agents are ``<id>-<k>``."""
+
+    id: str
+    kind: AgentKind
+    path_m: list[tuple[float, float]] = Field(min_length=2)
+    speed_mps: Distribution
+    every_s: float = Field(gt=0)
+    min_gap_s: float = Field(default=1.0, ge=0)
+    until_s: float = Field(default=60.0, gt=0)
+    size_m: tuple[float, float, float] | None = None
+    surface: str | None = None
+    wears_headset: bool = False
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, value: str) -> str:
+        return check_chunk(value, "flow id")
+
+    def arrivals(self, rng: np.random.Generator, lead_s: float) -> list[float]:
+        """Arrival times from ``-lead_s`` to ``until_s``."""
+        out, t = [], -lead_s + float(rng.uniform(0.0, self.every_s))
+        while t < self.until_s:
+            out.append(t)
+            t += self.min_gap_s + float(rng.exponential(max(self.every_s - self.min_gap_s, 1e-3)))
+        return out
 
 
 RecordedKind = Literal["pedestrian", "cyclist"]
@@ -235,6 +271,7 @@ class Scene(_Model):
     static: list[StaticBox | Pole] = Field(default_factory=list)
     sensors: list[SensorSpec] = Field(min_length=1)
     agents: list[Agent] = Field(default_factory=list)
+    traffic: list[Flow] = Field(default_factory=list, description="road users arriving again and again")
     conflicts: list[tuple[str, str]] = Field(default_factory=list, description="agent pairs meant to meet")
     recorded: RecordedAgents | None = Field(default=None, description="agents replaying recorded road users")
     shapes: Shapes = Field(
@@ -251,7 +288,11 @@ class Scene(_Model):
             missing = set(pair) - set(ids)
             if missing:
                 raise ValueError(f"conflict {pair} names unknown agents {sorted(missing)}")
+        flows = [f.id for f in self.traffic]
+        if len(flows) != len(set(flows)):
+            raise ValueError(f"flow ids must be unique, got {flows}")
         surfaces = {s.surface for s in self.static} | {a.surface for a in self.agents if a.surface}
+        surfaces |= {f.surface for f in self.traffic if f.surface}
         unknown = surfaces - set(SURFACE_REFLECTIVITY)
         if unknown:
             raise ValueError(f"unknown surfaces {sorted(unknown)}; known: {sorted(SURFACE_REFLECTIVITY)}")

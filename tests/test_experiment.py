@@ -59,9 +59,10 @@ def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
     processes: Processes, tmp_path: Path
 ) -> None:
     proc = processes.python(
-        "-m", "arcas", "eval-ttc", "--trials", "2", "--seed", "1", "--json", "--plot", str(tmp_path / "plots")
+        "-m", "arcas", "eval-ttc", "--trials", "2", "--seed", "1", "--json",
+        "--plot", str(tmp_path / "plots"), "--train-trials", "3", "--no-conflict-trials", "1",
     )  # fmt: skip
-    out, _ = proc.communicate(timeout=300)
+    out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, out
     for name in ("ped_scooter", "ped_vehicle"):
         png = tmp_path / "plots" / f"{name}.png"
@@ -72,8 +73,9 @@ def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
         assert image.shape[0] > 400 and image.shape[1] > 400
         assert (image[..., :3] < 0.9).any()  # something is drawn
     report = json.loads(out.strip().splitlines()[-1])
-    assert set(report) == {"ped_scooter", "ped_vehicle"}
-    for rows in report.values():
+    assert set(report) == {"ped_scooter", "ped_vehicle", "no_conflict", "paths_learned"}
+    for name in ("ped_scooter", "ped_vehicle"):
+        rows = report[name]
         assert set(rows) == {"A", "B", "C"}
         for row in rows.values():
             assert {
@@ -81,7 +83,20 @@ def test_eval_ttc_prints_the_table_layout_and_plots_each_scenario(
                 "pedestrian_ttc_sd_s",
                 "other_ttc_mean_s",
                 "other_ttc_sd_s",
+                "missed_conflicts",
+                "pet_mean_s",
+                "drac_mean_mps2",
             } <= set(row)
+            assert 0 <= row["missed_conflicts"] <= 2
+    quiet = report["no_conflict"]
+    assert quiet["A"]["false_alerts_per_hour"] is None  # the unaided eye raises no alerts
+    for condition in "BC":
+        assert quiet[condition]["false_alerts_per_hour"] >= 0 and quiet[condition]["hours"] == pytest.approx(
+            1 / 60, abs=1e-3
+        )
+    assert "without_paths" in quiet["B"]
+    # three trials of the turning vehicle are enough for its path (three tracks make one)
+    assert report["paths_learned"]["ped_vehicle"]["paths"] >= 1
 
 
 def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch: pytest.MonkeyPatch) -> None:

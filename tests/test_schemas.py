@@ -29,10 +29,12 @@ from shared.schemas import (
     HeadsetPose,
     Message,
     PacketBatch,
+    PathSet,
     PointCloud,
     Pose,
     SharedPose,
     SiteHazards,
+    SitePath,
     Track,
     TrackList,
     TransformQuality,
@@ -135,6 +137,20 @@ def site_hazards(draw: st.DrawFn) -> SiteHazards:
         counts=np.array(counts, np.int32),
         targets=who,
         items=items,
+    )
+
+
+@st.composite
+def site_paths(draw: st.DrawFn) -> SitePath:
+    n = draw(st.integers(2, 12))
+    return SitePath(
+        path_id=draw(st.integers(0, 1000)),
+        group=draw(st.sampled_from(["vehicle", "cyclist", "pedestrian"])),
+        source=draw(st.sampled_from(["learned", "site_file"])),
+        centre_m=draw(hnp.arrays(np.float64, (n, 2), elements=finite)),
+        width_m=draw(hnp.arrays(np.float64, (n,), elements=st.floats(0.01, 10.0))),
+        speed_mps=draw(hnp.arrays(np.float64, (n,), elements=st.floats(0.0, 40.0))),
+        tracks=draw(hnp.arrays(np.int32, (n,), elements=st.integers(0, 10_000))),
     )
 
 
@@ -247,6 +263,15 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Message]] = {
         frame_id=ident,
         headset_id=ident,
         action=st.sampled_from(["start", "cancel", "reset"]),
+    ),
+    PathSet: st.builds(
+        PathSet,
+        stamp_s=stamp,
+        frame_id=st.just("site"),
+        paths=st.lists(site_paths(), max_size=4),
+        tracks_learned=st.dictionaries(
+            st.sampled_from(["vehicle", "cyclist", "pedestrian"]), st.integers(0, 99)
+        ),
     ),
     GroupCommand: st.builds(
         GroupCommand,

@@ -16,7 +16,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.hazards.risk import CueSettings, TurnRates, compute_batch
+from services.hazards.futures import FutureSettings, PathIndex, combined_risk, pair_futures
+from services.hazards.risk import (
+    ARC_TIMES_S,
+    STANDING_MPS,
+    CueSettings,
+    HazardColumns,
+    TurnRates,
+    compute_batch,
+    cue_code,
+    risk_level,
+)
 from shared.alignment import RigidTransform
 from shared.schemas import (
     HAZARD_ITEM_DTYPE,
@@ -24,6 +34,7 @@ from shared.schemas import (
     GroupCommand,
     HazardTarget,
     HeadsetPose,
+    PathSet,
     SharedPose,
     SiteHazards,
     Track,
@@ -45,6 +56,9 @@ class HazardConfig:
     max_data_age_s: float = 0.4
     max_headsets: int = 1024  # headsets remembered; the one heard from least recently goes first
     max_teammates: int = 4096
+    # LiDAR targets predicted along the site's paths too (``futures.py``), once a path set has come
+    use_paths: bool = True
+    futures: FutureSettings = field(default_factory=FutureSettings)
 
 
 @dataclass
@@ -140,6 +154,7 @@ class HazardStage:
         # own estimator, stepped once per update in which it sent a newer pose.
         self.teammate_turns: dict[tuple[str, str], tuple[TurnRates, float, float]] = {}  # (est, stamp, rate)
         self.last_tracks: TrackList | None = None
+        self.paths: PathIndex | None = None
         self.counters: Counter[str] = Counter()
 
     # --- inputs -------------------------------------------------------------------------------------
@@ -209,6 +224,13 @@ class HazardStage:
             self.teammates.pop(oldest)
             self.teammate_turns.pop(oldest, None)
         self.teammates[key] = pose
+
+    def on_paths(self, paths: PathSet) -> None:
+        """The site's paths (the paths service's newest set; an empty one: straight lines only)."""
+        if not self.config.use_paths:
+            return
+        self.paths = PathIndex(paths, self.config.futures) if paths.paths else None
+        self.counters["path_sets"] += 1
 
     def place(
         self,
@@ -310,6 +332,8 @@ class HazardStage:
         fov = rows.fov_deg[fresh]
         cue = self.config.cue
         cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
+        if self.paths is not None and n:
+            self._along_paths(cols, targets, site_p, site_v, wearer_p, wearer_v, rotations, translations, fov)
 
         items = np.zeros(int(valid.sum()), dtype=HAZARD_ITEM_DTYPE)
         items["target"] = which[valid]
@@ -342,6 +366,58 @@ class HazardStage:
             counts=valid.sum(axis=1).astype(np.int32),
             targets=table,
             items=items,
+        )
+
+    def _along_paths(
+        self,
+        cols: HazardColumns,
+        targets: list[Track],
+        site_p: np.ndarray,
+        site_v: np.ndarray,
+        wearer_p: np.ndarray,
+        wearer_v: np.ndarray,
+        rotations: np.ndarray,
+        translations: np.ndarray,
+        fov: np.ndarray,
+    ) -> None:
+        """The LiDAR columns' risk from every target's futures along the site's paths, and where a path
+        future is the one shown, its closest approach, TTC and EIP (in the columns, in place)."""
+        assert self.paths is not None
+        n = len(targets)
+        futures = self.paths.futures(
+            [tr.object_class for tr in targets], site_p[:, :2], site_v[:, :2], ARC_TIMES_S
+        )
+        if not len(futures.weight):
+            return
+        # the wearers in the site frame (p_site = Rᵀ (p_headset − t)), where the paths are
+        w_site = np.einsum("hji,hj->hi", rotations, wearer_p - translations)
+        u_site = np.einsum("hji,hj->hi", rotations, wearer_v)
+        pairs = pair_futures(futures, w_site[:, :2], u_site[:, :2], ARC_TIMES_S, STANDING_MPS)
+        future_risk = risk_level(pairs.closest_m, pairs.closest_t_s)
+        risk, shown = combined_risk(cols.risk[:, :n], futures, future_risk, n, self.config.futures.p_alert)
+        cols.risk[:, :n] = risk
+        hs, ms = np.nonzero(shown >= 0)
+        if not len(hs):
+            return
+        f = shown[hs, ms]
+        self.counters["path_futures_shown"] += len(hs)
+        cols.closest_dist_m[hs, ms] = pairs.closest_m[hs, f]
+        cols.closest_t_s[hs, ms] = pairs.closest_t_s[hs, f]
+        cols.ttc_s[hs, ms] = pairs.ttc_s[hs, f]
+        cols.ttc_other_s[hs, ms] = pairs.ttc_other_s[hs, f]
+        eip_site = np.column_stack([pairs.eip[hs, f], w_site[hs, 2]])
+        eip = np.einsum("kij,kj->ki", rotations[hs], eip_site) + translations[hs]
+        eip[:, 2] = wearer_p[hs, 2]
+        cols.eip[hs, ms] = np.where(np.isnan(eip_site[:, :1]), np.nan, eip)
+        cue = self.config.cue
+        cols.cue[hs, ms] = cue_code(
+            cols.distance_m[hs, ms],
+            cols.bearing_deg[hs, ms],
+            cols.ttc_s[hs, ms],
+            cols.ttc_other_s[hs, ms],
+            fov[hs],
+            cue.close_m,
+            cue.arrow_ttc_s,
         )
 
     def _turn_rates(self, tracks: TrackList, targets: list[Track], idle: bool) -> np.ndarray:

@@ -207,6 +207,30 @@ def _pairs(
             codes[3, h, m] = abs_theta < 180.0 - half
 
 
+def risk_level(closest_m: np.ndarray, t_star_s: np.ndarray) -> np.ndarray:
+    """The risk rule on arrays: 2 (high) within 1.5 m in 3 s, 1 (medium) within 3 m in 6 s, else 0."""
+    high = (closest_m <= 1.5) & (t_star_s <= 3.0)
+    return np.where(high, 2, np.where((closest_m <= 3.0) & (t_star_s <= 6.0), 1, 0))
+
+
+def cue_code(
+    distance_m: np.ndarray,
+    theta_deg: np.ndarray,
+    ttc_s: np.ndarray,
+    ttc_other_s: np.ndarray,
+    fov_deg: np.ndarray,
+    close_m: float = CLOSE_M,
+    arrow_ttc_s: float | None = 4.0,
+) -> np.ndarray:
+    """The cue rule on arrays (index into CUES): an arrow for a close target out of view (or one whose
+    TTC is under ``arrow_ttc_s``), a box in view, else none."""
+    out_of_view = np.abs(theta_deg) > fov_deg / 2.0
+    active = (distance_m <= close_m) & out_of_view
+    if arrow_ttc_s is not None:
+        active |= out_of_view & (np.fmin(ttc_s, ttc_other_s) < arrow_ttc_s)
+    return np.where(active, 2, np.where(out_of_view, 0, 1))
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the loop now, not on the first track list a wearer waits for."""
     one = np.zeros((1, 1, 3))
@@ -282,16 +306,11 @@ def _compute_batch(
         arc_closest, arc_t = _closest_on_arc(rx, ry, ux, uy, vx, vy, turn_rate)
         closest = np.where(turning, arc_closest, closest)
         t_star = np.where(turning, arc_t, t_star)
-    risk = np.where((closest <= 1.5) & (t_star <= 3.0), 2, np.where((closest <= 3.0) & (t_star <= 6.0), 1, 0))
+    risk = risk_level(closest, t_star)
 
     half = (fov_deg / 2.0)[:, None]
     abs_theta = np.abs(theta)
-    out_of_view = abs_theta > half
-    active = (distance <= close_m) & out_of_view
-    if arrow_ttc_s is not None:
-        soonest = np.fmin(ttc, ttc_other)  # NaN only where both are
-        active |= out_of_view & (soonest < arrow_ttc_s)
-    cue = np.where(active, 2, np.where(out_of_view, 0, 1))
+    cue = cue_code(distance, theta, ttc, ttc_other, fov_deg[:, None], close_m, arrow_ttc_s)
     return HazardColumns(
         distance, theta, ttc, ttc_other, eip, closest, t_star, risk, cue, theta > 0, abs_theta < 180.0 - half
     )

@@ -21,6 +21,7 @@ from shared.schemas import (
     GroupCommand,
     HazardList,
     HeadsetPose,
+    PathSet,
     SharedPose,
     SiteHazards,
     TrackList,
@@ -125,7 +126,9 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
     )
     commands = ctx.bus.subscribe(topics.group_command("*", "*"), ctx.inbox, depth=64, accepts=GroupCommand)
     shared = ctx.bus.subscribe(topics.group_pose("*", "*"), ctx.inbox, depth=512, accepts=SharedPose)
+    paths = ctx.bus.subscribe(topics.paths(), ctx.inbox, depth=2, accepts=PathSet)
     return {
+        paths: typed(ctx, PathSet, "path_sets_received", locked(stage.on_paths)),
         poses: typed(ctx, HeadsetPose, "poses_received", locked(stage.on_pose)),
         transforms: typed(ctx, FrameTransform, "transforms_received", locked(stage.on_transform)),
         group_transforms: typed(

@@ -42,8 +42,15 @@ class HazardsSettings(ServiceSettings):
         description="also publish headsets/<id>/hazards (HazardList) for each headset someone subscribes to",
     )
 
+    use_paths: bool = Field(
+        default=True,
+        description="predict LiDAR targets along the site's paths too (the paths service's), not only "
+        "straight on",
+    )
+
     def core(self) -> HazardConfig:
         return HazardConfig(
+            use_paths=self.use_paths,
             cue=CueSettings(arrow_ttc_s=self.arrow_ttc_s),
             max_data_age_s=self.max_data_age_s,
             pose_stale_s=self.pose_stale_s,

@@ -33,12 +33,15 @@ from shared.schemas.lidar import (
     PacketBatch,
     PointCloud,
 )
+from shared.schemas.paths import GROUP_OF_CLASS, PATH_GROUPS, PathGroup, PathSet, SitePath
 from shared.schemas.perception import Box, Detection, DetectionList, Track, TrackList
 from shared.schemas.status import ServiceStatus
 
 __all__ = [
+    "GROUP_OF_CLASS",
     "HAZARD_ITEM_DTYPE",
     "IDENTITY_QUAT",
+    "PATH_GROUPS",
     "POINT_DTYPE",
     "REGISTRY",
     "RETURN_BOTH",
@@ -58,12 +61,15 @@ __all__ = [
     "HeadsetPose",
     "Message",
     "PacketBatch",
+    "PathGroup",
+    "PathSet",
     "PointCloud",
     "Pose",
     "Quat",
     "ServiceStatus",
     "SharedPose",
     "SiteHazards",
+    "SitePath",
     "Track",
     "TrackList",
     "TransformQuality",

@@ -1,0 +1,1 @@
+"""paths: the site's motion paths, learned from confirmed tracks."""

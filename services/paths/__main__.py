@@ -1,0 +1,5 @@
+import sys
+
+from services.paths.service import main
+
+sys.exit(main())
