@@ -66,7 +66,7 @@ FLOWS: dict[str, tuple[list[str], list[str]]] = {
     # The web view: what its page draws, nothing put.
     "web": (
         [],
-        [f"{S}/tracks", f"{S}/hazards", f"{S}/headsets/*/pose", f"{S}/headsets/*/transform"],
+        [f"{S}/tracks", f"{S}/paths", f"{S}/hazards", f"{S}/headsets/*/pose", f"{S}/headsets/*/transform"],
     ),
 }
 # Services that ask other services for their status (a query out, the replies back).

@@ -23,14 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from evaluation.ttc import WEARER, ExperimentSettings, _calibrated, alerts, pipeline_tracks
+from evaluation.ttc import CONFLICT_M, WEARER, ExperimentSettings, _calibrated, alerts, pipeline_tracks
 from services.hazards.core import HazardStage
 from shared.schemas import GroupCommand, PathSet, SharedPose, SiteHazards, headset_rows
 from shared.schemas.hazards import CUES, RISKS
 from simulator.motion import AgentMotion, trial
 from simulator.scene import Scene
-
-CONFLICT_M = 3.0
 
 
 @dataclass

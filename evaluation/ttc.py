@@ -115,7 +115,8 @@ class TrialResult:
     pedestrian_aware: tuple[float, np.ndarray] | None  # (trial time, position)
     other_aware: tuple[float, np.ndarray] | None
     crossing_m: np.ndarray
-    # the pedestrian was not aware before it entered the conflict area (or never was)
+    # a conflict (``conflicting``) of which the pedestrian was not aware before it entered the conflict
+    # area, or never
     missed: bool = False
     pet_s: float | None = None  # post-encroachment time (None: one of them never passed in the trial)
     pedestrian_drac_mps2: float | None = None  # deceleration to avoid the crash, at awareness
@@ -427,10 +428,22 @@ def trial_result(
         if first.left_at is not None and second.entered_at is not None
         else None
     )
-    missed = ped.aware_at is None
+    missed = ped.aware_at is None and conflicting(trajectories[ped_i], trajectories[other_i], scene, settings)
     return TrialResult(
         ped.ttc, other.ttc, awareness(ped), awareness(other), point, missed, pet, ped.drac, other.drac
     )
+
+
+CONFLICT_M = 3.0  # the parties of a trial are in conflict when, nobody reacting, they come this close
+
+
+def conflicting(a: Trajectory, b: Trajectory, scene: Scene, settings: ExperimentSettings) -> bool:
+    """Whether the two would come within ``CONFLICT_M`` of each other if neither reacted (a seed's
+    speeds can have one pass well before the other arrives: no conflict to miss)."""
+    times = np.arange(0.0, settings.duration_s, settings.dt_s)
+    pa, _, _ = a.state(times, scene.ground)
+    pb, _, _ = b.state(times, scene.ground)
+    return bool(np.hypot(*(pa[:, :2] - pb[:, :2]).T).min() <= CONFLICT_M)
 
 
 def evaluate(

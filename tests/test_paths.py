@@ -237,8 +237,15 @@ def test_the_combined_risk_is_the_level_the_futures_reach_with_probability() -> 
         ([[0, 2]], 2, -1),  # high with 0.25 + 0.25 = 0.5: the straight one (0.25) ties the path, shown
         ([[2, 2]], 2, 0),
     ):
-        risk, which = combined_risk(straight, futures, np.array(future_risk), 1, p_alert=0.3)
+        certain = (np.array([[1.0]]), np.array([[1.0]]))  # the straight-line future surely high
+        risk, which = combined_risk(certain, straight, futures, np.array(future_risk), 1, p_alert=0.3)
         assert risk[0, 0] == expected and which[0, 0] == shown, future_risk
+    # a straight-line future that is only 40 % likely to come within 3 m (its heading uncertain) adds 0.1
+    unsure = (np.array([[0.0]]), np.array([[0.4]]))
+    risk, _ = combined_risk(unsure, np.array([[1]]), futures, np.array([[0, 0]]), 1, p_alert=0.3)
+    assert risk[0, 0] == 0  # 0.25 · 0.4 = 0.1
+    risk, _ = combined_risk(unsure, np.array([[1]]), futures, np.array([[0, 1]]), 1, p_alert=0.3)
+    assert risk[0, 0] == 1  # 0.25 · 0.4 + 0.25 = 0.35
 
 
 def ped_vehicle_stage(with_paths: bool) -> tuple[HazardStage, TrackList]:
@@ -366,3 +373,25 @@ def test_the_paths_service_learns_from_the_bus_keeps_its_tracks_and_feeds_the_ha
 def _status(bus: object, topics: Topics, service: str, instance: str) -> dict:
     replies = bus.get_json(topics.status(service, instance), 2.0)  # type: ignore[attr-defined]
     return replies[0][1] if replies else {}
+
+
+def test_the_straight_line_risk_is_the_chance_the_miss_is_within_the_limit() -> None:
+    from services.hazards.risk import conflict_probability, miss_sd
+
+    rng = np.random.default_rng(7)
+    for closest, t_star, sd in ((0.0, 2.0, 1.0), (2.5, 4.0, 0.8), (4.0, 5.0, 2.0), (1.0, 7.0, 0.5)):
+        p_high, p_medium = conflict_probability(np.array([closest]), np.array([t_star]), np.array([sd]))
+        miss = rng.normal(closest, sd, 200_000)  # Monte Carlo of the same model
+        expect_medium = np.mean(np.abs(miss) <= 3.0) if t_star <= 6 else 0.0
+        expect_high = np.mean(np.abs(miss) <= 1.5) if t_star <= 3 else 0.0
+        assert p_medium[0] == pytest.approx(expect_medium, abs=0.005)
+        assert p_high[0] == pytest.approx(expect_high, abs=0.005)
+    # a velocity uncertain only along the relative motion changes when, not by how much, they miss
+    along = np.zeros((1, 6, 6))
+    along[0, 3, 3] = 4.0  # σ 2 m/s in x
+    relative = np.array([[[5.0, 0.0]]])  # moving in x
+    assert miss_sd(relative, np.array([[3.0]]), along, 0.0)[0, 0] == pytest.approx(0.0, abs=1e-9)
+    across = np.zeros((1, 6, 6))
+    across[0, 4, 4] = 4.0  # σ 2 m/s in y: after 3 s, 6 m across
+    across[0, 1, 1] = 0.25  # and 0.5 m of position in y
+    assert miss_sd(relative, np.array([[3.0]]), across, 0.1)[0, 0] == pytest.approx(np.sqrt(36 + 0.25 + 0.01))

@@ -103,6 +103,29 @@ def test_the_site_state_places_a_calibrated_headset_and_its_hazards_in_the_site(
     assert not row["placed"] and row["x"] is None and row["hazards"] == []
 
 
+def test_the_site_state_carries_the_site_paths_decimated_in_the_site_frame() -> None:
+    from shared.schemas import PathSet, SitePath
+
+    site = SiteState()
+    assert site.state(time.time())["paths"] == []
+    x = np.linspace(-20.0, 20.0, 81)  # every 0.5 m
+    centre = np.column_stack([x, 0.1 * x])
+    n = len(x)
+    path = SitePath(
+        path_id=3, group="vehicle", centre_m=centre, width_m=np.full(n, 0.6), speed_mps=np.full(n, 9.0),
+        tracks=np.full(n, 12, np.int32),
+    )  # fmt: skip
+    site.on_paths(PathSet(stamp_s=1.0, frame_id="site", paths=[path]))
+    (row,) = site.state(time.time())["paths"]
+    assert row["id"] == 3 and row["group"] == "vehicle" and row["tracks"] == 12 and row["source"] == "learned"
+    points = np.array(row["points"]).reshape(-1, 2)
+    assert 15 <= len(points) <= 25  # about every 2 m of the 40 m, not all 81
+    np.testing.assert_allclose(points[[0, -1]], centre[[0, -1]])
+    np.testing.assert_allclose(points[:, 1], 0.1 * points[:, 0], atol=0.01)
+    site.on_paths(PathSet(stamp_s=2.0, frame_id="site", paths=[]))
+    assert site.state(time.time())["paths"] == []
+
+
 def test_status_rows_become_rates_and_timings() -> None:
     site = SiteState()
     row = {

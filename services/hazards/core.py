@@ -24,7 +24,9 @@ from services.hazards.risk import (
     HazardColumns,
     TurnRates,
     compute_batch,
+    conflict_probability,
     cue_code,
+    miss_sd,
     risk_level,
 )
 from shared.alignment import RigidTransform
@@ -59,6 +61,10 @@ class HazardConfig:
     # LiDAR targets predicted along the site's paths too (``futures.py``), once a path set has come
     use_paths: bool = True
     futures: FutureSettings = field(default_factory=FutureSettings)
+    # A LiDAR target's straight-line risk as the probability its miss distance is within the limit,
+    # from its track's covariance (a young track's heading is a guess); False: the plain rule
+    uncertain_risk: bool = True
+    wearer_sd_m: float = 0.1  # the wearer's own place, as the calibration knows it
 
 
 @dataclass
@@ -332,8 +338,8 @@ class HazardStage:
         fov = rows.fov_deg[fresh]
         cue = self.config.cue
         cols = compute_batch(wearer_p, wearer_v, forward, p, v, fov, cue.close_m, cue.arrow_ttc_s, turn)
-        if self.paths is not None and n:
-            self._along_paths(cols, targets, site_p, site_v, wearer_p, wearer_v, rotations, translations, fov)
+        if n:
+            self._lidar_risk(cols, targets, site_p, site_v, wearer_p, wearer_v, rotations, translations, fov)
 
         items = np.zeros(int(valid.sum()), dtype=HAZARD_ITEM_DTYPE)
         items["target"] = which[valid]
@@ -368,7 +374,7 @@ class HazardStage:
             items=items,
         )
 
-    def _along_paths(
+    def _lidar_risk(
         self,
         cols: HazardColumns,
         targets: list[Track],
@@ -380,21 +386,33 @@ class HazardStage:
         translations: np.ndarray,
         fov: np.ndarray,
     ) -> None:
-        """The LiDAR columns' risk from every target's futures along the site's paths, and where a path
-        future is the one shown, its closest approach, TTC and EIP (in the columns, in place)."""
-        assert self.paths is not None
+        """The LiDAR columns' risk as a probability: of the straight-line (or arc) prediction, from each
+        track's covariance, and of its futures along the site's paths; where a path future is the one
+        shown, its closest approach, TTC and EIP (in the columns, in place)."""
         n = len(targets)
-        futures = self.paths.futures(
-            [tr.object_class for tr in targets], site_p[:, :2], site_v[:, :2], ARC_TIMES_S
-        )
-        if not len(futures.weight):
-            return
-        # the wearers in the site frame (p_site = Rᵀ (p_headset − t)), where the paths are
+        config = self.config
+        # the wearers in the site frame (p_site = Rᵀ (p_headset − t)), where tracks and paths are
         w_site = np.einsum("hji,hj->hi", rotations, wearer_p - translations)
         u_site = np.einsum("hji,hj->hi", rotations, wearer_v)
+        straight_risk = cols.risk[:, :n].copy()
+        if config.uncertain_risk:
+            covariance = np.array([tr.covariance for tr in targets], dtype=np.float64).reshape(n, 6, 6)
+            relative = site_v[None, :, :2] - u_site[:, None, :2]
+            sd = miss_sd(relative, cols.closest_t_s[:, :n], covariance, config.wearer_sd_m)
+            straight_p = conflict_probability(cols.closest_dist_m[:, :n], cols.closest_t_s[:, :n], sd)
+        else:
+            straight_p = ((straight_risk >= 2).astype(np.float64), (straight_risk >= 1).astype(np.float64))
+        p_alert = config.futures.p_alert
+        futures = None
+        if self.paths is not None:
+            classes = [tr.object_class for tr in targets]
+            futures = self.paths.futures(classes, site_p[:, :2], site_v[:, :2], ARC_TIMES_S)
+        if futures is None or not len(futures.weight):
+            cols.risk[:, :n] = np.where(straight_p[0] >= p_alert, 2, np.where(straight_p[1] >= p_alert, 1, 0))
+            return
         pairs = pair_futures(futures, w_site[:, :2], u_site[:, :2], ARC_TIMES_S, STANDING_MPS)
         future_risk = risk_level(pairs.closest_m, pairs.closest_t_s)
-        risk, shown = combined_risk(cols.risk[:, :n], futures, future_risk, n, self.config.futures.p_alert)
+        risk, shown = combined_risk(straight_p, straight_risk, futures, future_risk, n, p_alert)
         cols.risk[:, :n] = risk
         hs, ms = np.nonzero(shown >= 0)
         if not len(hs):

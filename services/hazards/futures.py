@@ -18,6 +18,7 @@ TTC and EIP shown are those of the most likely future at that level.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,7 +118,7 @@ class PathIndex:
         return len(self.paths)
 
     def futures(
-        self, classes: list[str], position: np.ndarray, velocity: np.ndarray, times: np.ndarray
+        self, classes: Sequence[str], position: np.ndarray, velocity: np.ndarray, times: np.ndarray
     ) -> Futures:
         """Futures of targets at ``position`` (n, 2) moving at ``velocity`` (n, 2), of these classes."""
         cfg = self.settings
@@ -247,16 +248,22 @@ def pair_futures(
 
 
 def combined_risk(
-    straight_risk: np.ndarray, futures: Futures, future_risk: np.ndarray, n: int, p_alert: float
+    straight_p: tuple[np.ndarray, np.ndarray],
+    straight_risk: np.ndarray,
+    futures: Futures,
+    future_risk: np.ndarray,
+    n: int,
+    p_alert: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, n) risk of each wearer-target pair from its futures, and which future is shown (-1: the
-    straight-line one). ``straight_risk`` (H, n), ``future_risk`` (H, F)."""
+    straight-line one). ``straight_p``: the straight-line future's own (P(high), P(medium or worse))
+    (H, n); ``straight_risk`` its level by the plain rule, ``future_risk`` (H, F) the path futures'."""
     h_count = straight_risk.shape[0]
     onehot = np.zeros((len(futures.weight), n))
     onehot[np.arange(len(futures.weight)), futures.target] = 1.0
     w0 = futures.straight[None, :]
-    p_high = w0 * (straight_risk >= 2) + (futures.weight * (future_risk >= 2)) @ onehot
-    p_medium = w0 * (straight_risk >= 1) + (futures.weight * (future_risk >= 1)) @ onehot
+    p_high = w0 * straight_p[0] + (futures.weight * (future_risk >= 2)) @ onehot
+    p_medium = w0 * straight_p[1] + (futures.weight * (future_risk >= 1)) @ onehot
     risk = np.where(p_high >= p_alert, 2, np.where(p_medium >= p_alert, 1, 0))
     shown = np.full((h_count, n), -1)
     for m in np.unique(futures.target):

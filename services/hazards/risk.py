@@ -9,7 +9,9 @@ horizontal plane, where people and vehicles meet. Definitions (the paper's where
   target's path nearest the wearer.
 - Closest approach: of the relative motion, ``t* = max(0, -r·w / |w|²)``, ``d* = |r + w t*|``; for
   a target that is turning (a vehicle on a curve), along its constant-turn-rate arc over 6 s instead.
-- Risk: ``high`` if d* ≤ 1.5 m within 3 s, ``medium`` if d* ≤ 3 m within 6 s, else ``low``.
+- Risk: ``high`` if d* ≤ 1.5 m within 3 s, ``medium`` if d* ≤ 3 m within 6 s, else ``low`` (the plain
+  rule, this module's; the stage makes a LiDAR target's risk a probability over its futures:
+  ``conflict_probability`` here, the paths in ``futures.py``).
 - Cue (Algorithm 3): bearing θ from the wearer's forward direction, positive to the right; a target
   within 3 m and |θ| > FoV/2 gets an arrow (side right if θ > 0, vertical up if |θ| < 180° − FoV/2,
   else down); optionally also an out-of-view target beyond 3 m whose TTC is under a threshold. A
@@ -28,6 +30,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy.special import ndtr
 
 from shared.schemas.hazards import CUES, RISKS
 
@@ -211,6 +214,37 @@ def risk_level(closest_m: np.ndarray, t_star_s: np.ndarray) -> np.ndarray:
     """The risk rule on arrays: 2 (high) within 1.5 m in 3 s, 1 (medium) within 3 m in 6 s, else 0."""
     high = (closest_m <= 1.5) & (t_star_s <= 3.0)
     return np.where(high, 2, np.where((closest_m <= 3.0) & (t_star_s <= 6.0), 1, 0))
+
+
+def conflict_probability(
+    closest_m: np.ndarray, t_star_s: np.ndarray, miss_sd_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(P(high), P(medium or worse)) of a prediction whose miss distance is uncertain: the miss is
+    N(closest_m, miss_sd_m²) across the relative motion, so P(|miss| ≤ R) = Φ((R − d)/σ) − Φ((−R − d)/σ)
+    for R = 1.5 m (within 3 s) and 3 m (within 6 s)."""
+    sd = np.maximum(miss_sd_m, 1e-6)
+
+    def within(radius: float) -> np.ndarray:
+        return np.asarray(ndtr((radius - closest_m) / sd) - ndtr((-radius - closest_m) / sd))
+
+    return np.where(t_star_s <= 3.0, within(1.5), 0.0), np.where(t_star_s <= 6.0, within(CLOSE_M), 0.0)
+
+
+def miss_sd(
+    relative_v: np.ndarray, t_star_s: np.ndarray, covariance: np.ndarray, wearer_sd_m: float
+) -> np.ndarray:
+    """σ of the miss distance across the relative motion, from each target's track covariance:
+    σ² = t*² n̂ᵀΣ_v n̂ + n̂ᵀΣ_p n̂ + σ_wearer², n̂ ⟂ the relative velocity. ``relative_v`` (H, n, 2) in the
+    covariance's frame, ``covariance`` (n, 6, 6) over x y z vx vy vz, ``t_star_s`` (H, n)."""
+    speed = np.hypot(relative_v[..., 0], relative_v[..., 1])
+    nx = np.where(speed > 1e-9, -relative_v[..., 1] / np.maximum(speed, 1e-9), 1.0)
+    ny = np.where(speed > 1e-9, relative_v[..., 0] / np.maximum(speed, 1e-9), 0.0)
+
+    def along(block: np.ndarray) -> np.ndarray:  # n̂ᵀ B n̂ for each target's 2×2 block
+        return nx * nx * block[:, 0, 0] + 2 * nx * ny * block[:, 0, 1] + ny * ny * block[:, 1, 1]
+
+    var = t_star_s**2 * along(covariance[:, 3:5, 3:5]) + along(covariance[:, 0:2, 0:2]) + wearer_sd_m**2
+    return np.sqrt(np.maximum(var, 0.0))
 
 
 def cue_code(

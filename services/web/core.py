@@ -53,6 +53,10 @@ def _r(value: float | None, digits: int = 3) -> float | None:
     return None if value is None or not math.isfinite(value) else round(float(value), digits)
 
 
+def _path_length(points: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(points, axis=0).T).sum()) if len(points) > 1 else 0.0
+
+
 def _yaw_of(rotation: np.ndarray) -> float:
     return float(math.atan2(rotation[1, 0], rotation[0, 0]))
 
@@ -92,6 +96,7 @@ class SiteState:
         self.hazards: schemas.SiteHazards | None = None
         self.tracks: schemas.TrackList | None = None
         self.tracks_s = 0.0  # when it arrived
+        self.paths: list[dict[str, Any]] = []  # the site's paths as drawn (the newest set)
         self.sensors: dict[str, dict[str, Any]] = {}
         self.clouds: dict[str, dict[str, Any]] = {}
         self.services: list[dict[str, Any]] = []
@@ -101,6 +106,25 @@ class SiteState:
 
     def on_tracks(self, tracks: schemas.TrackList, now_s: float) -> None:
         self.tracks, self.tracks_s = tracks, now_s
+
+    def on_paths(self, paths: schemas.PathSet) -> None:
+        """The site's paths, each centre-line at most every 2 m (cm), with its group, source and tracks."""
+        rows = []
+        for path in paths.paths:
+            step = max(1, int(np.ceil(len(path.centre_m) / max(1.0, _path_length(path.centre_m) / 2.0))))
+            keep = np.r_[0 : len(path.centre_m) : step, len(path.centre_m) - 1]
+            rows.append(
+                {
+                    "id": path.path_id,
+                    "group": path.group,
+                    "source": path.source,
+                    "tracks": int(path.tracks.max()),
+                    "width_m": _r(float(np.median(path.width_m)), 2),
+                    "speed_mps": _r(float(np.median(path.speed_mps)), 1),
+                    "points": np.round(path.centre_m[np.unique(keep)], 2).reshape(-1).tolist(),
+                }
+            )
+        self.paths = rows
 
     def _headset(self, headset_id: str) -> Headset:
         headset = self.headsets.get(headset_id)
@@ -306,6 +330,7 @@ class SiteState:
             "headsets": self.headset_rows(now_s),
             "sensors": list(self.sensors.values()),
             "services": self.services,
+            "paths": self.paths,
         }
 
 

@@ -44,7 +44,16 @@ from shared.errors import ConfigError
 from shared.headset_protocol.observer import Observer
 from shared.headset_protocol.tls import client_tls
 from shared.headset_protocol.tokens import TokenFile
-from shared.schemas import FrameTransform, HeadsetPose, Message, PointCloud, SiteHazards, TrackList, decode
+from shared.schemas import (
+    FrameTransform,
+    HeadsetPose,
+    Message,
+    PathSet,
+    PointCloud,
+    SiteHazards,
+    TrackList,
+    decode,
+)
 from shared.service import Handler, ServiceContext, main_for
 from shared.topics import parse_alive_key
 
@@ -371,6 +380,8 @@ def setup(ctx: ServiceContext[WebSettings]) -> dict[str, Handler]:
                     site.on_transform(message)
                 elif isinstance(message, SiteHazards):
                     site.on_hazards(message)
+                elif isinstance(message, PathSet):
+                    site.on_paths(message)
             if isinstance(message, TrackList):
                 fetcher.sensors = list(message.sensors)
                 fetcher.due.set()
@@ -383,6 +394,7 @@ def setup(ctx: ServiceContext[WebSettings]) -> dict[str, Handler]:
         (topics.hazards(), SiteHazards, "hazards_received", 4, None),
         (topics.headset_transform("*"), FrameTransform, "transforms_received", 64, None),
         (topics.headset_pose("*"), HeadsetPose, "poses_received", 256, 0.1),
+        (topics.paths(), PathSet, "path_sets_received", 2, None),
     ]
     for key, message_cls, counter, depth, interval in inputs:
         name = ctx.bus.subscribe(key, ctx.inbox, depth=depth, accepts=message_cls, min_interval_s=interval)

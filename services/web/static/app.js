@@ -4,6 +4,7 @@
 "use strict";
 
 const CLASS_COLOURS = { pedestrian: [255, 153, 26], cyclist: [51, 217, 77], car: [64, 128, 255], unknown: [178, 178, 178] };
+const PATH_CLASSES = { vehicle: "car", cyclist: "cyclist", pedestrian: "pedestrian" };  // a path group -> its road users' colour
 const RISK_COLOURS = { low: "#e6e34d", medium: "#ff9d2e", high: "#ff4d4d" };
 const STATE_COLOURS = { calibrated: "#33e64d", collecting: "#4db3ff", drifting: "#ff8c00", failed: "#ff1a1a", uncalibrated: "#cccccc" };
 const CONE_RANGE_M = 6;
@@ -184,6 +185,27 @@ function drawSite() {
     ctx.fillStyle = "#e0e6ee"; ctx.fillRect(sx - 5, sy - 5, 10, 10);
     ctx.fillText(`${s.id} (${s.model})`, sx + 8, sy + 14);
   }
+  // the site's paths (learned from its tracks, or given): centre-lines in their group's colour, as wide
+  // as their spread, with the direction of travel and how many tracks took them
+  let paths = 0;
+  for (const path of site.paths || []) {
+    const p = path.points;
+    if (p.length < 4) continue;
+    const rgb = CLASS_COLOURS[PATH_CLASSES[path.group]] || CLASS_COLOURS.unknown;
+    ctx.strokeStyle = rgba(rgb, 0.14); ctx.lineWidth = Math.max(2, 2 * path.width_m * camera.scale);
+    ctx.lineCap = "round"; ctx.lineJoin = "round";
+    ctx.beginPath();
+    for (let k = 0; k + 1 < p.length; k += 2) { const [sx, sy] = toScreen(p[k], p[k + 1]); if (k === 0) ctx.moveTo(sx, sy); else ctx.lineTo(sx, sy); }
+    ctx.stroke();
+    ctx.strokeStyle = rgba(rgb, 0.45); ctx.lineWidth = 1; ctx.setLineDash([4, 4]); ctx.stroke(); ctx.setLineDash([]);
+    const n = p.length;
+    const [ex, ey] = toScreen(p[n - 2], p[n - 1]), [bx, by] = toScreen(p[n - 4], p[n - 3]);
+    arrowLine(ctx, bx, by, ex, ey, rgba(rgb, 0.6));
+    ctx.fillStyle = rgba(rgb, 0.7); ctx.font = "10px system-ui";
+    const [lx, ly] = toScreen(p[0], p[1]);
+    ctx.fillText(`${path.group} path ${path.id} (${path.source === "learned" ? path.tracks + " tracks" : "site file"})`, lx + 4, ly - 4);
+    paths++;
+  }
   // tracks: oriented boxes, velocity arrows, labels; coasting ones faded
   let boxes = 0, confirmed = 0;
   for (const t of site.tracks) {
@@ -221,7 +243,7 @@ function drawSite() {
       ctx.fillText(`${hz.risk} ${hz.ttc_s === null ? "no TTC" : "TTC " + fmt(hz.ttc_s) + " s"} (${hz.cue})`, (hx + tx) / 2 + 4, (hy + ty) / 2 - 4);
     }
   }
-  Object.assign(siteCanvas.dataset, { boxes, confirmed, headsets: site.headsets.length, cones: placed, points, tracksStamp: site.tracks_stamp_s ?? "" });
+  Object.assign(siteCanvas.dataset, { boxes, confirmed, headsets: site.headsets.length, cones: placed, points, paths, tracksStamp: site.tracks_stamp_s ?? "" });
   remember(state.drawnSite, site.tracks_stamp_s, { stamp: site.tracks_stamp_s, boxes, confirmed, cones: placed });
 }
 
