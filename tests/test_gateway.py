@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from services.calibration.core import site_transform_message
-from services.hazards.core import HazardStage
+from services.hazards.core import HazardConfig, HazardStage
 from services.hazards.risk import CueSettings, Targets, arrow, compute
 from services.tcp_gateway.client import HeadsetClient
 from services.tcp_gateway.server import Gateway, GatewayConfig
@@ -152,7 +152,7 @@ class RecordingBus:
         self.poses: list[Any] = []
         self.commands: list[Any] = []
         self.groups: list[Any] = []
-        self.stage = HazardStage()
+        self.stage = HazardStage(HazardConfig(sustain_s=0.0))  # each update's risk as the rule gives it
         self.gateway: Gateway | None = None
         self.idle_after_s = idle_after_s
         self.last_tracks_s = 0.0

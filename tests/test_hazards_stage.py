@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from arcas.bench.gateway import NoBus, Sink
-from services.hazards.core import HazardStage
+from services.hazards.core import HazardConfig, HazardStage
 from services.tcp_gateway.client import HeadsetClient
 from services.tcp_gateway.server import Connection, Gateway, GatewayConfig, HeadsetState
 from shared.alignment import RigidTransform
@@ -62,7 +62,7 @@ def walking(
 
 
 def test_only_calibrated_headsets_get_lidar_items_and_never_their_own_track() -> None:
-    stage = HazardStage()
+    stage = HazardStage(HazardConfig(sustain_s=0.0))  # this update's risk by the rule
     now = time.time()
     walking(stage, "cal", now, (0.0, 0.0), (1.0, 0.0))
     walking(stage, "uncal", now, (0.0, 0.0), (1.0, 0.0))

@@ -3,6 +3,7 @@ the hazards stage predicting with them."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import time
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from services.hazards.core import HazardStage
+from services.hazards.core import HazardConfig, HazardStage
 from services.hazards.futures import PathIndex, combined_risk
 from services.hazards.risk import ARC_TIMES_S
 from services.paths.core import (
@@ -251,7 +252,7 @@ def test_the_combined_risk_is_the_level_the_futures_reach_with_probability() -> 
 def ped_vehicle_stage(with_paths: bool) -> tuple[HazardStage, TrackList]:
     """The paper's turning vehicle: a wearer walking north along x = 10 towards y = 1; a car coming
     south down x = -4, which turns east round a curve and crosses the wearer's line."""
-    stage = HazardStage()
+    stage = HazardStage(HazardConfig(sustain_s=0.0))  # one update's risk
     quality = TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof")
     frame = RigidTransform.from_yaw(0.7, np.array([3.0, -2.0, 0.0]))  # the headset's own SLAM frame
     stage.on_transform(
@@ -395,3 +396,40 @@ def test_the_straight_line_risk_is_the_chance_the_miss_is_within_the_limit() -> 
     across[0, 4, 4] = 4.0  # σ 2 m/s in y: after 3 s, 6 m across
     across[0, 1, 1] = 0.25  # and 0.5 m of position in y
     assert miss_sd(relative, np.array([[3.0]]), across, 0.1)[0, 0] == pytest.approx(np.sqrt(36 + 0.25 + 0.01))
+
+
+def test_a_risk_is_reported_once_it_has_held_and_drops_at_once() -> None:
+    """A pair's medium risk shows after sustain_s of it (one revolution's swing is no warning); high
+    needs its own sustain_s, medium below it showing meanwhile; a break of over sustain_gap_s starts
+    again."""
+    stage = HazardStage()
+    quality = TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof")
+    stage.on_transform(
+        FrameTransform(
+            stamp_s=0.0, frame_id="w", headset_id="w", source_frame="site", status="calibrated",
+            quality=quality,
+        )
+    )  # fmt: skip
+
+    def risk_at(t: float, gap_m: float) -> int:
+        """A car coming straight at the standing wearer from 10 m, passing ``gap_m`` to its side."""
+        stage.place("w", t, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
+        tracks = TrackList(stamp_s=t, frame_id="site", tracks=[track(5, (10.0, gap_m), (-5.0, 0.0))])
+        hazards = stage.update(tracks, t)
+        assert hazards is not None
+        return int(hazards.items[0]["risk"])
+
+    sustain = stage.config.sustain_s
+    steps = np.arange(0.0, 0.6, 0.1)
+    seen = [risk_at(100.0 + dt, 2.5) for dt in steps]  # 2.5 m to the side within 2 s: medium
+    assert seen == [1 if dt >= sustain - 1e-9 else 0 for dt in steps]
+    seen = [risk_at(100.6 + dt, 0.5) for dt in steps]  # now 0.5 m: high, after its own sustain_s
+    assert seen == [2 if dt >= sustain - 1e-9 else 1 for dt in steps]
+    assert risk_at(101.2, 8.0) == 0  # passing wide: low at once
+    assert risk_at(101.3, 2.5) == 0  # and medium again has to hold again
+    assert risk_at(102.5, 2.5) == 0  # after a break of more than sustain_gap_s as well
+    plain = HazardStage(dataclasses.replace(HazardConfig(), sustain_s=0.0))
+    plain.rows, plain.wearers = stage.rows, stage.wearers  # the same wearer
+    tracks = TrackList(stamp_s=103.0, frame_id="site", tracks=[track(5, (10.0, 2.5), (-5.0, 0.0))])
+    stage.place("w", 103.0, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
+    assert int(plain.update(tracks, 103.0).items[0]["risk"]) == 1  # type: ignore[union-attr]

@@ -65,6 +65,10 @@ class HazardConfig:
     # from its track's covariance (a young track's heading is a guess); False: the plain rule
     uncertain_risk: bool = True
     wearer_sd_m: float = 0.1  # the wearer's own place, as the calibration knows it
+    # A pair's risk is reported once it has held this long (0: at once); a pair unseen for
+    # sustain_gap_s starts again
+    sustain_s: float = 0.2  # two revolutions at 10 Hz
+    sustain_gap_s: float = 0.5
 
 
 @dataclass
@@ -161,6 +165,8 @@ class HazardStage:
         self.teammate_turns: dict[tuple[str, str], tuple[TurnRates, float, float]] = {}  # (est, stamp, rate)
         self.last_tracks: TrackList | None = None
         self.paths: PathIndex | None = None
+        # (headset, source, target) -> (at medium or above since, at high since, last seen): _sustained
+        self.held: dict[tuple[str, str, object], tuple[float, float | None, float]] = {}
         self.counters: Counter[str] = Counter()
 
     # --- inputs -------------------------------------------------------------------------------------
@@ -357,6 +363,8 @@ class HazardStage:
         items["yaw"] = yaw[valid]
         for name in ("distance_m", "bearing_deg", "ttc_s", "ttc_other_s", "closest_dist_m", "closest_t_s"):
             items[name] = getattr(cols, name)[valid]
+        if self.config.sustain_s > 0:
+            cols.risk[:] = self._sustained(cols.risk, valid, which, table, live, now)  # type: ignore[arg-type]
         items["risk"] = cols.risk[valid]
         items["cue"] = cols.cue[valid]
         items["side_right"] = cols.side_right[valid]
@@ -373,6 +381,39 @@ class HazardStage:
             targets=table,
             items=items,
         )
+
+    def _sustained(
+        self,
+        risk: np.ndarray,
+        valid: np.ndarray,
+        which: np.ndarray,
+        table: list[HazardTarget],
+        live: list[Wearer],
+        now: float,
+    ) -> np.ndarray:
+        """Each pair's risk once it has held: a level is reported after the pair has been at it (or above)
+        for ``sustain_s`` without a break (one revolution's phantom turn or a young track's swing is not a
+        warning); it drops at once."""
+        sustain, gap = self.config.sustain_s, self.config.sustain_gap_s
+        out = np.zeros_like(risk)
+        held: dict[tuple[str, str, object], tuple[float, float | None, float]] = {}
+        for h, m in zip(*np.nonzero(valid & (risk > 0)), strict=True):
+            target = table[which[h, m]]
+            key = (live[h].headset_id, target.source, target.id)
+            level = int(risk[h, m])
+            prev = self.held.get(key)
+            fresh = prev is not None and now - prev[2] <= gap
+            since_medium = prev[0] if prev is not None and fresh else now
+            since_high = None
+            if level >= 2:
+                since_high = prev[1] if prev is not None and fresh and prev[1] is not None else now
+            held[key] = (since_medium, since_high, now)
+            if since_high is not None and now - since_high >= sustain - 1e-6:
+                out[h, m] = 2
+            elif now - since_medium >= sustain - 1e-6:
+                out[h, m] = 1
+        self.held = held  # pairs no longer at risk are forgotten: memory stays bounded
+        return out
 
     def _lidar_risk(
         self,
