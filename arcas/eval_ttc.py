@@ -160,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _realtime(args: argparse.Namespace) -> int:
     from arcas.realtime_ttc import realtime_trials
-    from evaluation.ttc import ExperimentSettings
+    from evaluation.ttc import ExperimentSettings, path_learner
     from simulator.scene import load_scene
 
     settings = ExperimentSettings(
@@ -168,13 +168,19 @@ def _realtime(args: argparse.Namespace) -> int:
     )
     report = {}
     for name in args.scenes:
+        scene = load_scene(name)
+        learned = None
+        if not args.no_paths and args.train_trials > 0:
+            sys.stderr.write(f"{name}: learning the paths from {args.train_trials} trials\n")
+            learned = path_learner(scene, range(TRAIN_SEED, TRAIN_SEED + args.train_trials), settings)
         sys.stderr.write(f"{name}: a warm-up trial, then {args.realtime} through the processes\n")
         report[name] = realtime_trials(
-            load_scene(name),
+            scene,
             args.seed,
             args.realtime,
             settings,
             say=lambda line: sys.stderr.write(line + "\n"),
+            learned=learned,
         )
     if args.json:
         print(json.dumps(report))
@@ -193,7 +199,8 @@ def _realtime(args: argparse.Namespace) -> int:
                 f"{cell(row['simulated_pedestrian_ttc_s'], 30)} {cell(row['realtime_pedestrian_ttc_s'], 9)}"
             )
         print(
-            f"{name}: {result['compared']} of {len(result['trials'])} compared, |Δ| p50 "
+            f"{name}: {result['compared']} of {len(result['trials'])} compared "
+            f"({result['within_0_2_s']} within 0.2 s), |Δ| p50 "
             f"{result['abs_delta_p50_s']} s, max {result['abs_delta_max_s']} s; "
             f"wearer calibrated with rmse {result['calibration_rmse_m']} m"
         )

@@ -111,6 +111,7 @@ class LiveView:
         out.append(f"lidar      {self.cloud_rate_hz:4.1f} revolutions/s; background: {bg}")
         tracker = self.state("tracker")
         out.append(f"tracks     {tracker.get('confirmed', 0)} confirmed of {tracker.get('tracks', 0)}")
+        out.append(f"paths      {describe_paths(self.state('paths'))}")
         gateway = self.state("tcp_gateway")
         out.append(f"gateway    {gateway.get('connections', 0)} headset(s) connected")
         calibration = self.state("calibration").get("headsets", {})
@@ -132,6 +133,18 @@ class LiveView:
                 )
                 out.append(f"  hazards  {shown}")
         return out
+
+
+def describe_paths(state: dict[str, Any]) -> str:
+    """The paths service's status as a line: the paths it knows per group, and the tracks they come from."""
+    if not state:
+        return "no paths service"
+    found = state.get("paths", {})
+    traces = state.get("traces", {})
+    known = ", ".join(f"{n} {group}" for group, n in found.items() if n) or "none yet"
+    return (
+        f"{known} (from {sum(traces.values())} finished tracks; {state.get('open_tracks', 0)} being followed)"
+    )
 
 
 def describe_hazards(items: list[dict[str, Any]]) -> str:

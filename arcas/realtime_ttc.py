@@ -27,6 +27,7 @@ import numpy as np
 from arcas.loopback import free_port
 from arcas.supervisor import Supervisor
 from evaluation.ttc import ExperimentSettings, alerts, lidar_first_cue, path_crossing, ttc_pair
+from services.paths.core import PathLearner, save_traces
 from simulator.motion import trial
 from simulator.scene import Scene
 
@@ -88,9 +89,12 @@ def realtime_trials(
     settings: ExperimentSettings,
     say: Callable[[str], object] = print,
     keep_in: Path | None = None,
+    learned: PathLearner | None = None,
 ) -> dict[str, Any]:
     """Play ``trials`` seeds (after one warm-up) through the processes and compare with simulated time.
-    ``keep_in``: a directory for the headset log, calibrations and the services' output (else temporary)."""
+    ``keep_in``: a directory for the headset log, calibrations and the services' output (else temporary).
+    ``learned``: the site's paths, as the live paths service then starts with them (its saved tracks)
+    and the simulated path is given them."""
     ped_id, other_id = scene.conflicts[0]
     ids = [a.id for a in scene.agents]
     if not any(a.id == ped_id and a.wears_headset for a in scene.agents):
@@ -99,6 +103,11 @@ def realtime_trials(
     with tempfile.TemporaryDirectory(prefix="arcas-ttc-") as tmp:
         state = keep_in or Path(tmp)
         state.mkdir(parents=True, exist_ok=True)
+        paths = None
+        if learned is not None:  # the live service starts from the same tracks the simulated side learned
+            (state / "paths").mkdir(parents=True, exist_ok=True)
+            save_traces(learned, state / "paths" / "paths.npz")
+            paths = learned.paths()
         commands, log = _commands(scene, first_seed, duration, state), state / "headsets.jsonl"
         service_log = (state / "services.log").open("ab")
         supervisor = Supervisor(log=service_log)
@@ -134,7 +143,7 @@ def realtime_trials(
             where, _, _ = other.state(np.array([t]), scene.ground)
             if np.hypot(*(np.asarray(r["alert"]["site_p"][:2]) - where[0, :2])) <= COUNTERPART_GATE_M:
                 live = t if live is None else min(live, t)
-        simulated = lidar_first_cue(scene, seed, ids.index(ped_id), ids.index(other_id), settings)
+        simulated = lidar_first_cue(scene, seed, ids.index(ped_id), ids.index(other_id), settings, paths)
         row = {
             "seed": seed,
             "simulated_aware_s": None if simulated is None else round(simulated, 3),
@@ -150,6 +159,8 @@ def realtime_trials(
         "scene": scene.name,
         "trials": rows,
         "compared": len(deltas),
+        "within_0_2_s": sum(d <= 0.2 for d in deltas),
+        "paths": None if paths is None else len(paths.paths),
         "abs_delta_p50_s": round(float(np.median(deltas)), 3) if deltas else None,
         "abs_delta_max_s": round(float(max(deltas)), 3) if deltas else None,
         "calibration_rmse_m": next(

@@ -223,14 +223,14 @@ def pipeline_tracks(
                 yield tracks, trajectories
 
 
-def learn_paths(
+def path_learner(
     scene: Scene,
     seeds: Sequence[int],
     settings: ExperimentSettings,
     tick: Callable[[], object] = lambda: None,
-) -> PathSet:
-    """The site's paths as the paths service learns them: from the confirmed tracks of ``seeds``' trials
-    through the real pipeline (seeds apart from the evaluated ones)."""
+) -> PathLearner:
+    """The paths service's learner after the confirmed tracks of ``seeds``' trials through the real
+    pipeline (seeds apart from the evaluated ones)."""
     learner = PathLearner()
     for seed in seeds:
         for tracks, _ in pipeline_tracks(scene, seed, settings.duration_s):
@@ -238,7 +238,17 @@ def learn_paths(
         for track_id in list(learner.open):
             learner.finish(track_id)  # the trial is over: each of its tracks ended
         tick()
-    return learner.paths()
+    return learner
+
+
+def learn_paths(
+    scene: Scene,
+    seeds: Sequence[int],
+    settings: ExperimentSettings,
+    tick: Callable[[], object] = lambda: None,
+) -> PathSet:
+    """The site's paths as the paths service learns them from ``seeds``' trials (``path_learner``)."""
+    return path_learner(scene, seeds, settings, tick).paths()
 
 
 def lidar_first_cue(

@@ -127,10 +127,11 @@ def test_awareness_points_lie_on_the_parties_paths() -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_realtime_trial_through_the_processes_agrees_with_simulated_time(processes: Processes) -> None:
-    """Condition B via router, seven services, UDP and a calibrated headset on the gateway, against the
-    simulated-time path on the same seed."""
+    """Condition B via router, the services, UDP and a calibrated headset on the gateway, against the
+    simulated-time path on the same seed, both with the paths learned from three trials."""
     proc = processes.python(
-        "-m", "arcas", "eval-ttc", "--realtime", "1", "--scenes", "ped_scooter", "--seed", "2", "--json"
+        "-m", "arcas", "eval-ttc", "--realtime", "1", "--scenes", "ped_scooter", "--seed", "2", "--json",
+        "--train-trials", "3",
     )  # fmt: skip
     out, _ = proc.communicate(timeout=220)
     assert proc.returncode == 0, out
@@ -140,3 +141,5 @@ def test_realtime_trial_through_the_processes_agrees_with_simulated_time(process
     assert abs(row["delta_s"]) < 0.6, row
     assert abs(row["realtime_pedestrian_ttc_s"] - row["simulated_pedestrian_ttc_s"]) < 0.6, row
     assert result["calibration_rmse_m"] is not None and result["calibration_rmse_m"] < 0.15
+    assert result["paths"] >= 1  # the live paths service started from the tracks the simulated side learned
+    assert result["within_0_2_s"] == (abs(row["delta_s"]) <= 0.2)

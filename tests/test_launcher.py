@@ -301,7 +301,15 @@ def test_the_live_panel_reads_the_headset_log_and_skips_what_is_not_a_headset(tm
     lines = panel.lines({"tracker"})
     assert "headset    pedestrian: calibrated (rmse 0.050 m, ego track 3)" in lines
     assert "  hazards  cyclist #4 4.7 m TTC 2.0 s arrow left (high risk)" in lines
+    assert "paths      no paths service" in lines
     assert not any("?" in line for line in lines)
+    paths = {"vehicle": 2, "cyclist": 0, "pedestrian": 1}
+    panel.statuses["paths"] = {
+        "state": {"paths": paths, "traces": {"vehicle": 9, "pedestrian": 4}, "open_tracks": 3}
+    }
+    assert "paths      2 vehicle, 1 pedestrian (from 13 finished tracks; 3 being followed)" in panel.lines(
+        set()
+    )
 
 
 def test_up_refuses_to_start_on_a_taken_port_and_says_who_holds_it(tmp_path: Path) -> None:

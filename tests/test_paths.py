@@ -398,10 +398,8 @@ def test_the_straight_line_risk_is_the_chance_the_miss_is_within_the_limit() -> 
     assert miss_sd(relative, np.array([[3.0]]), across, 0.1)[0, 0] == pytest.approx(np.sqrt(36 + 0.25 + 0.01))
 
 
-def test_a_risk_is_reported_once_it_has_held_and_drops_at_once() -> None:
-    """A pair's medium risk shows after sustain_s of it (one revolution's swing is no warning); high
-    needs its own sustain_s, medium below it showing meanwhile; a break of over sustain_gap_s starts
-    again."""
+def standing_wearer_stage() -> HazardStage:
+    """A stage whose one headset "w" is calibrated, its SLAM frame the site's."""
     stage = HazardStage()
     quality = TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof")
     stage.on_transform(
@@ -410,6 +408,14 @@ def test_a_risk_is_reported_once_it_has_held_and_drops_at_once() -> None:
             quality=quality,
         )
     )  # fmt: skip
+    return stage
+
+
+def test_a_risk_is_reported_once_it_has_held_and_drops_at_once() -> None:
+    """A pair's medium risk shows after sustain_s of it (one revolution's swing is no warning); high
+    needs its own sustain_s, medium below it showing meanwhile; a break of over sustain_gap_s starts
+    again."""
+    stage = standing_wearer_stage()
 
     def risk_at(t: float, gap_m: float) -> int:
         """A car coming straight at the standing wearer from 10 m, passing ``gap_m`` to its side."""
@@ -433,3 +439,23 @@ def test_a_risk_is_reported_once_it_has_held_and_drops_at_once() -> None:
     tracks = TrackList(stamp_s=103.0, frame_id="site", tracks=[track(5, (10.0, 2.5), (-5.0, 0.0))])
     stage.place("w", 103.0, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
     assert int(plain.update(tracks, 103.0).items[0]["risk"]) == 1  # type: ignore[union-attr]
+
+
+def test_a_coasting_track_keeps_a_risk_it_had_while_seen_but_starts_none() -> None:
+    stage = standing_wearer_stage()
+
+    def risks(t: float) -> dict[int, int]:
+        stage.place("w", t, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
+        coming = [track(k, (10.0 - 5.0 * (t - 100.0), y), (-5.0, 0.0)) for k, y in
+                  ((1, 2.5), (2, -2.5))]  # fmt: skip
+        if t >= 100.3:  # track 1 has been seen at risk; now neither is seen
+            coming = [c.model_copy(update={"state": "coasting", "misses": 3}) for c in coming]
+        else:  # only track 1 is seen: track 2 coasts from its first appearance on
+            coming[1] = coming[1].model_copy(update={"state": "coasting", "misses": 3})
+        hazards = stage.update(TrackList(stamp_s=t, frame_id="site", tracks=coming), t)
+        assert hazards is not None
+        return {int(hazards.targets[int(r["target"])].id): int(r["risk"]) for r in hazards.items}
+
+    seen = [risks(100.0 + dt) for dt in np.arange(0.0, 0.8, 0.1)]
+    assert [s[1] for s in seen] == [0, 0, 1, 1, 1, 1, 1, 1]  # held, then kept while coasting
+    assert all(s[2] == 0 for s in seen)  # the same motion, only ever coasting: no alert

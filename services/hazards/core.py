@@ -364,7 +364,9 @@ class HazardStage:
         for name in ("distance_m", "bearing_deg", "ttc_s", "ttc_other_s", "closest_dist_m", "closest_t_s"):
             items[name] = getattr(cols, name)[valid]
         if self.config.sustain_s > 0:
-            cols.risk[:] = self._sustained(cols.risk, valid, which, table, live, now)  # type: ignore[arg-type]
+            coasting = np.zeros(len(table), dtype=bool)
+            coasting[:n] = [tr.state == "coasting" for tr in targets]
+            cols.risk[:] = self._sustained(cols.risk, valid, which, table, coasting, live, now)  # type: ignore[arg-type]
         items["risk"] = cols.risk[valid]
         items["cue"] = cols.cue[valid]
         items["side_right"] = cols.side_right[valid]
@@ -388,12 +390,15 @@ class HazardStage:
         valid: np.ndarray,
         which: np.ndarray,
         table: list[HazardTarget],
+        coasting: np.ndarray,
         live: list[Wearer],
         now: float,
     ) -> np.ndarray:
         """Each pair's risk once it has held: a level is reported after the pair has been at it (or above)
         for ``sustain_s`` without a break (one revolution's phantom turn or a young track's swing is not a
-        warning); it drops at once."""
+        warning); it drops at once. A coasting track (unseen for a while: its place is a guess straight on)
+        keeps a risk it had while it was seen but starts none: a car that turned out of the sensor's sight
+        was, straight on, a car heading for the wearer over ground the sensor sees empty."""
         sustain, gap = self.config.sustain_s, self.config.sustain_gap_s
         out = np.zeros_like(risk)
         held: dict[tuple[str, str, object], tuple[float, float | None, float]] = {}
@@ -403,6 +408,8 @@ class HazardStage:
             level = int(risk[h, m])
             prev = self.held.get(key)
             fresh = prev is not None and now - prev[2] <= gap
+            if coasting[which[h, m]] and not fresh:
+                continue
             since_medium = prev[0] if prev is not None and fresh else now
             since_high = None
             if level >= 2:

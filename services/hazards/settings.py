@@ -48,9 +48,16 @@ class HazardsSettings(ServiceSettings):
         "straight on",
     )
 
+    sustain_s: float = Field(
+        default=0.2,
+        ge=0,
+        description="a pair's risk is reported once it has held this long (0: each update's as it comes)",
+    )
+
     def core(self) -> HazardConfig:
         return HazardConfig(
             use_paths=self.use_paths,
+            sustain_s=self.sustain_s,
             cue=CueSettings(arrow_ttc_s=self.arrow_ttc_s),
             max_data_age_s=self.max_data_age_s,
             pose_stale_s=self.pose_stale_s,
