@@ -459,3 +459,18 @@ def test_a_coasting_track_keeps_a_risk_it_had_while_seen_but_starts_none() -> No
     seen = [risks(100.0 + dt) for dt in np.arange(0.0, 0.8, 0.1)]
     assert [s[1] for s in seen] == [0, 0, 1, 1, 1, 1, 1, 1]  # held, then kept while coasting
     assert all(s[2] == 0 for s in seen)  # the same motion, only ever coasting: no alert
+
+
+def test_bench_hazards_times_the_update_with_and_without_the_paths() -> None:
+    import contextlib
+    import io
+
+    from arcas.bench.hazards import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["--headsets", "3", "--targets", "8", "--updates", "20", "--json"]) == 0
+    result = json.loads(out.getvalue())
+    assert result["paths"] == 16  # the crossroads: 4 × (straight, right turn, cycle lane, pavement)
+    assert result["p50_ms"] > 0 and result["straight_p50_ms"] > 0
+    assert result["ratio_p50"] == pytest.approx(result["p50_ms"] / result["straight_p50_ms"], abs=0.01)

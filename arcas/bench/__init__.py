@@ -8,6 +8,7 @@ arcas bench tracker                            tracker ms per update, 50 tracks 
 arcas bench gateway --clients 100 --duration 60   headset gateway: bus -> hazards on 100 sockets vs a relay
 arcas bench e2e --rate 10 --duration 30          last packet of a revolution -> hazards at a headset, by stage
 arcas bench capacity --sensors 8 --duration 60   N LiDARs, a detector each, 20 headsets: drops, e2e, CPU
+arcas bench hazards --headsets 20 --targets 40   the hazards update with the site's paths vs without
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ BENCHES = {
     "gateway": "arcas.bench.gateway",
     "e2e": "arcas.bench.e2e",
     "capacity": "arcas.bench.capacity",
+    "hazards": "arcas.bench.hazards",
 }
 
 

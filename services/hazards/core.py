@@ -16,9 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.hazards.futures import FutureSettings, PathIndex, combined_risk, pair_futures
+from services.hazards.futures import FutureSettings, PathIndex, closest_on_futures, combined_risk, crossing
 from services.hazards.risk import (
     ARC_TIMES_S,
+    CLOSE_M,
     STANDING_MPS,
     CueSettings,
     HazardColumns,
@@ -44,6 +45,7 @@ from shared.schemas import (
 )
 
 TEAMMATE_SIZE_M = (0.5, 0.5, 1.8)
+WEARER_REACH_MPS = 2.0  # a wearer covers at most this much ground a second (a brisk walk, a jog)
 VELOCITY_WINDOW_S = 0.2  # the wearer's velocity: over its last 0.2 s of poses
 Vec3 = tuple[float, float, float]
 
@@ -453,13 +455,17 @@ class HazardStage:
         p_alert = config.futures.p_alert
         futures = None
         if self.paths is not None:
+            # only targets that could reach some wearer within the horizon are worth their futures
+            reach = np.hypot(*(site_p[None, :, :2] - w_site[:, None, :2]).transpose(2, 0, 1)).min(axis=0)
+            speed = np.hypot(site_v[:, 0], site_v[:, 1])
+            consider = reach <= (speed + WEARER_REACH_MPS) * ARC_TIMES_S[-1] + CLOSE_M
             classes = [tr.object_class for tr in targets]
-            futures = self.paths.futures(classes, site_p[:, :2], site_v[:, :2], ARC_TIMES_S)
+            futures = self.paths.futures(classes, site_p[:, :2], site_v[:, :2], ARC_TIMES_S, consider)
         if futures is None or not len(futures.weight):
             cols.risk[:, :n] = np.where(straight_p[0] >= p_alert, 2, np.where(straight_p[1] >= p_alert, 1, 0))
             return
-        pairs = pair_futures(futures, w_site[:, :2], u_site[:, :2], ARC_TIMES_S, STANDING_MPS)
-        future_risk = risk_level(pairs.closest_m, pairs.closest_t_s)
+        closest, t_star = closest_on_futures(futures, w_site[:, :2], u_site[:, :2], ARC_TIMES_S)
+        future_risk = risk_level(closest, t_star)
         risk, shown = combined_risk(straight_p, straight_risk, futures, future_risk, n, p_alert)
         cols.risk[:, :n] = risk
         hs, ms = np.nonzero(shown >= 0)
@@ -467,11 +473,14 @@ class HazardStage:
             return
         f = shown[hs, ms]
         self.counters["path_futures_shown"] += len(hs)
-        cols.closest_dist_m[hs, ms] = pairs.closest_m[hs, f]
-        cols.closest_t_s[hs, ms] = pairs.closest_t_s[hs, f]
-        cols.ttc_s[hs, ms] = pairs.ttc_s[hs, f]
-        cols.ttc_other_s[hs, ms] = pairs.ttc_other_s[hs, f]
-        eip_site = np.column_stack([pairs.eip[hs, f], w_site[hs, 2]])
+        cols.closest_dist_m[hs, ms] = closest[hs, f]
+        cols.closest_t_s[hs, ms] = t_star[hs, f]
+        ttc, ttc_other, eip_xy = crossing(
+            futures.xy[f], w_site[hs, :2], u_site[hs, :2], t_star[hs, f], ARC_TIMES_S, STANDING_MPS
+        )
+        cols.ttc_s[hs, ms] = ttc
+        cols.ttc_other_s[hs, ms] = ttc_other
+        eip_site = np.column_stack([eip_xy, w_site[hs, 2]])
         eip = np.einsum("kij,kj->ki", rotations[hs], eip_site) + translations[hs]
         eip[:, 2] = wearer_p[hs, 2]
         cols.eip[hs, ms] = np.where(np.isnan(eip_site[:, :1]), np.nan, eip)

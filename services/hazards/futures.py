@@ -21,10 +21,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
-from shared.schemas import GROUP_OF_CLASS, PathSet, SitePath
+from shared.schemas import GROUP_OF_CLASS, PATH_GROUPS, PathSet, SitePath
+
+GROUP_CODE: dict[str, int] = {group: k for k, group in enumerate(PATH_GROUPS)}
 
 
 @dataclass(frozen=True)
@@ -65,27 +67,43 @@ class Futures:
 
 
 class PathIndex:
-    """A path set made ready for prediction: each centre-line's arc length, tangents and normals, and one
-    KD-tree over every centre-line sample."""
+    """A path set made ready for prediction: every centre-line sample of every path in one set of arrays
+    (with its path's arc length, direction, width, speed, tracks), and one arc-length axis through all
+    paths, with gaps between them, on which every future of an update is interpolated at once."""
+
+    GAP_M = 1.0e4
 
     def __init__(self, paths: PathSet, settings: FutureSettings | None = None) -> None:
         self.settings = settings or FutureSettings()
         self.paths = [self._extended(path, self.settings.extend_m) for path in paths.paths]
-        self.s: list[np.ndarray] = []
-        self.dirs: list[np.ndarray] = []
-        points, owner, index = [], [], []
+        k_count = len(self.paths)
+        self.start = np.zeros(k_count + 1, int)
+        self.length = np.zeros(k_count)
+        self.offset = np.zeros(k_count)
+        self.path_ids = np.array([p.path_id for p in self.paths], int)
+        self.group_code = np.array([GROUP_CODE[p.group] for p in self.paths], int)
+        arcs, dirs = [], []
+        offset = 0.0
         for k, path in enumerate(self.paths):
             c = path.centre_m
-            seg = np.hypot(*np.diff(c, axis=0).T)
-            self.s.append(np.concatenate([[0.0], np.cumsum(seg)]))
+            arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(c, axis=0).T))])
             d = np.gradient(c, axis=0)
-            self.dirs.append(d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None])
-            points.append(c)
-            owner.append(np.full(len(c), k))
-            index.append(np.arange(len(c)))
-        self.tree = cKDTree(np.vstack(points)) if points else None
-        self.owner = np.concatenate(owner) if owner else np.zeros(0, int)
-        self.index = np.concatenate(index) if index else np.zeros(0, int)
+            dirs.append(d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None])
+            arcs.append(arc)
+            self.start[k + 1] = self.start[k] + len(c)
+            self.length[k], self.offset[k] = arc[-1], offset
+            offset += arc[-1] + self.GAP_M
+        empty = np.zeros((0, 2))
+        self.points = np.vstack([p.centre_m for p in self.paths]) if self.paths else empty
+        self.dirs = np.vstack(dirs) if dirs else empty
+        self.arc = np.concatenate(arcs) if arcs else np.zeros(0)
+        self.owner = np.repeat(np.arange(k_count), np.diff(self.start))
+        self.axis = self.arc + self.offset[self.owner]  # increasing through every path
+        self.width = np.concatenate([p.width_m for p in self.paths]) if self.paths else np.zeros(0)
+        self.speed = np.concatenate([p.speed_mps for p in self.paths]) if self.paths else np.zeros(0)
+        self.tracks = (
+            np.concatenate([p.tracks for p in self.paths]).astype(np.float64) if self.paths else np.zeros(0)
+        )
 
     @staticmethod
     def _extended(path: SitePath, extend_m: float) -> SitePath:
@@ -118,133 +136,182 @@ class PathIndex:
         return len(self.paths)
 
     def futures(
-        self, classes: Sequence[str], position: np.ndarray, velocity: np.ndarray, times: np.ndarray
+        self,
+        classes: Sequence[str],
+        position: np.ndarray,
+        velocity: np.ndarray,
+        times: np.ndarray,
+        consider: np.ndarray | None = None,
     ) -> Futures:
-        """Futures of targets at ``position`` (n, 2) moving at ``velocity`` (n, 2), of these classes."""
+        """Futures of targets at ``position`` (n, 2) moving at ``velocity`` (n, 2), of these classes;
+        ``consider`` (n,) bool: only these (others get the straight-line future alone)."""
         cfg = self.settings
         n, samples = len(classes), len(times)
-        if self.tree is None or n == 0:
+        if not self.paths or n == 0:
             return Futures.none(n, samples)
         speed = np.hypot(velocity[:, 0], velocity[:, 1])
-        heading_sd = np.radians(cfg.heading_sd_deg)
-        target, weight, xy, path_id = [], [], [], []
-        straight = np.ones(n)
-        near = self.tree.query_ball_point(position, cfg.reach_m)
-        for m in range(n):
-            group = GROUP_OF_CLASS.get(classes[m])
-            if speed[m] < cfg.min_speed_mps or not near[m]:
-                continue
-            unit = velocity[m] / speed[m]
-            candidates: dict[int, int] = {}  # path -> its sample nearest the target
-            best_d: dict[int, float] = {}
-            for j in near[m]:
-                k = int(self.owner[j])
-                d = float(np.hypot(*(self.paths[k].centre_m[self.index[j]] - position[m])))
-                if d < best_d.get(k, np.inf):
-                    best_d[k], candidates[k] = d, int(self.index[j])
-            rows = []
-            for k, i in candidates.items():
-                path, dirs = self.paths[k], self.dirs[k]
-                rel = position[m] - path.centre_m[i]
-                along = float(rel @ dirs[i])
-                lateral = float(rel[0] * -dirs[i, 1] + rel[1] * dirs[i, 0])
-                cos = float(np.clip(unit @ dirs[i], -1.0, 1.0))
-                speed_sd = cfg.speed_sd_share * path.speed_mps[i] + cfg.speed_sd_mps
-                likelihood = np.exp(
-                    -0.5 * (lateral / path.width_m[i]) ** 2
-                    - 0.5 * (np.arccos(cos) / heading_sd) ** 2
-                    - 0.5 * ((speed[m] - path.speed_mps[i]) / speed_sd) ** 2
-                )
-                if group is None:
-                    likelihood *= cfg.unknown_factor
-                elif path.group != group:
-                    likelihood *= cfg.other_group_factor
-                if likelihood < cfg.min_likelihood:
-                    continue
-                rows.append((k, self.s[k][i] + along, lateral, float(likelihood), float(path.tracks[i])))
-            if not rows:
-                continue
-            rows.sort(key=lambda r: -r[3] * r[4])
-            rows = rows[: cfg.max_futures]
-            share = np.array([r[3] * max(r[4], 1.0) for r in rows])
-            # on a path against off every path: the off-path density is the kernel's value ~2.4 σ out
-            best = max(r[3] for r in rows)
-            mass = (1.0 - cfg.straight_floor) * best / (best + cfg.off_path_likelihood)
-            straight[m] = 1.0 - mass
-            for (k, s0, lateral, _, _), w in zip(rows, mass * share / share.sum(), strict=True):
-                target.append(m)
-                weight.append(w)
-                xy.append(self._along(k, s0 + speed[m] * times, lateral))
-                path_id.append(self.paths[k].path_id)
-        if not target:
+        moving = speed >= cfg.min_speed_mps
+        if consider is not None:
+            moving &= consider
+        ms = np.flatnonzero(moving)
+        if not len(ms):
             return Futures.none(n, samples)
-        return Futures(np.array(target), np.array(weight), np.array(xy), np.array(path_id), straight)
+        # each considered target's nearest sample on each path
+        nearest, near_d = _nearest_per_path(
+            np.ascontiguousarray(position[ms], np.float64), self.points, self.start
+        )
+        row, col = np.nonzero(near_d <= cfg.reach_m)
+        if not len(row):
+            return Futures.none(n, samples)
+        m, j, k = ms[row], nearest[row, col], col
+        rel = position[m] - self.points[j]
+        dirs = self.dirs[j]
+        along = np.sum(rel * dirs, axis=1)
+        lateral = rel[:, 1] * dirs[:, 0] - rel[:, 0] * dirs[:, 1]
+        unit = velocity[m] / speed[m, None]
+        cos = np.clip(np.sum(unit * dirs, axis=1), -1.0, 1.0)
+        speed_sd = cfg.speed_sd_share * self.speed[j] + cfg.speed_sd_mps
+        likelihood = np.exp(
+            -0.5 * (lateral / self.width[j]) ** 2
+            - 0.5 * (np.arccos(cos) / np.radians(cfg.heading_sd_deg)) ** 2
+            - 0.5 * ((speed[m] - self.speed[j]) / speed_sd) ** 2
+        )
+        target_group = np.array([GROUP_CODE.get(GROUP_OF_CLASS.get(c, ""), -1) for c in classes])[m]
+        likelihood *= np.where(
+            target_group < 0,
+            cfg.unknown_factor,
+            np.where(target_group == self.group_code[k], 1.0, cfg.other_group_factor),
+        )
+        share = likelihood * np.maximum(self.tracks[j], 1.0)
+        keep = likelihood >= cfg.min_likelihood
+        # the likeliest max_futures per target
+        order = np.lexsort((-share, m))
+        order = order[keep[order]]
+        m_sorted = m[order]
+        first = np.searchsorted(m_sorted, m_sorted, side="left")
+        order = order[np.arange(len(order)) - first < cfg.max_futures]
+        if not len(order):
+            return Futures.none(n, samples)
+        m, j, k = m[order], j[order], k[order]
+        along, lateral, likelihood, share = along[order], lateral[order], likelihood[order], share[order]
+        best = np.zeros(n)
+        np.maximum.at(best, m, likelihood)
+        total = np.bincount(m, weights=share, minlength=n)
+        # on a path against off every path: the off-path density is the kernel's value ~2.4 σ out
+        mass = (1.0 - cfg.straight_floor) * best / (best + cfg.off_path_likelihood)
+        straight = 1.0 - mass
+        weight = mass[m] * share / total[m]
+        xy = self._along(k, self.arc[j] + along, speed[m], lateral, times)
+        return Futures(m, weight, xy, self.path_ids[k], straight)
 
-    def _along(self, k: int, s: np.ndarray, lateral: float) -> np.ndarray:
-        """Points at arc lengths ``s`` along path k, ``lateral`` to its left; straight on past its end."""
-        c, arc, dirs = self.paths[k].centre_m, self.s[k], self.dirs[k]
-        inside = np.clip(s, 0.0, arc[-1])
-        x, y = np.interp(inside, arc, c[:, 0]), np.interp(inside, arc, c[:, 1])
-        dx, dy = np.interp(inside, arc, dirs[:, 0]), np.interp(inside, arc, dirs[:, 1])
+    def _along(
+        self, k: np.ndarray, s0: np.ndarray, speed: np.ndarray, lateral: np.ndarray, times: np.ndarray
+    ) -> np.ndarray:
+        """(F, T, 2): from arc length ``s0`` along path k at ``speed``, ``lateral`` to its left, at each
+        of ``times``; straight on past the path's end."""
+        s = s0[:, None] + speed[:, None] * times[None, :]
+        end = self.length[k][:, None]
+        where = self.offset[k][:, None] + np.clip(s, 0.0, end)
+        x = np.interp(where, self.axis, self.points[:, 0])
+        y = np.interp(where, self.axis, self.points[:, 1])
+        dx = np.interp(where, self.axis, self.dirs[:, 0])
+        dy = np.interp(where, self.axis, self.dirs[:, 1])
         norm = np.maximum(np.hypot(dx, dy), 1e-9)
         dx, dy = dx / norm, dy / norm
-        beyond = np.maximum(s - arc[-1], 0.0)
-        return np.column_stack([x - dy * lateral + dx * beyond, y + dx * lateral + dy * beyond])
+        beyond = np.maximum(s - end, 0.0)
+        side = lateral[:, None]
+        return np.stack([x - dy * side + dx * beyond, y + dx * side + dy * beyond], axis=2)
 
 
-@dataclass(frozen=True)
-class PairFutures:
-    """Per (wearer, future): its closest approach and when, and the first crossing of the wearer's
-    straight line (wearer's time, target's time, point; NaN where it does not cross)."""
+def closest_on_futures(
+    futures: Futures, wearer_p: np.ndarray, wearer_v: np.ndarray, times: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H, F) closest approach of each wearer (site frame, walking straight) to each future, and when
+    (the first sample at the least distance)."""
+    f8 = np.float64
+    closest, at = _closest_on_futures(
+        np.ascontiguousarray(futures.xy, f8),
+        np.ascontiguousarray(wearer_p, f8),
+        np.ascontiguousarray(wearer_v, f8),
+        np.ascontiguousarray(times, f8),
+    )
+    return closest, times[at]
 
-    closest_m: np.ndarray  # (H, F)
-    closest_t_s: np.ndarray
-    ttc_s: np.ndarray
-    ttc_other_s: np.ndarray
-    eip: np.ndarray  # (H, F, 2)
+
+@numba.njit(cache=True, nogil=True)
+def _closest_on_futures(xy, wp, wv, times):  # pragma: no cover
+    h_count, f_count, t_count = wp.shape[0], xy.shape[0], xy.shape[1]
+    closest = np.empty((h_count, f_count))
+    at = np.empty((h_count, f_count), np.int64)
+    for h in range(h_count):
+        for f in range(f_count):
+            best, k_best = np.inf, 0
+            for k in range(t_count):
+                gx = xy[f, k, 0] - (wp[h, 0] + wv[h, 0] * times[k])
+                gy = xy[f, k, 1] - (wp[h, 1] + wv[h, 1] * times[k])
+                gap = np.sqrt(gx * gx + gy * gy)
+                if gap < best:
+                    best, k_best = gap, k
+            closest[h, f], at[h, f] = best, k_best
+    return closest, at
 
 
-def pair_futures(
-    futures: Futures, wearer_p: np.ndarray, wearer_v: np.ndarray, times: np.ndarray, standing_mps: float
-) -> PairFutures:
-    """``wearer_p``, ``wearer_v`` (H, 2) in the site frame; the wearer walks straight."""
-    walk = wearer_p[:, None, None, :] + wearer_v[:, None, None, :] * times[None, None, :, None]  # (H,1,T,2)
-    gap = np.hypot(*(futures.xy[None] - walk).transpose(3, 0, 1, 2))  # (H, F, T)
-    k = np.argmin(gap, axis=2)
-    closest = np.take_along_axis(gap, k[..., None], axis=2)[..., 0]
-    t_star = times[k]
-    # The wearer's line against each chord of the future: p + u s = a + (b - a) λ, s ≥ 0, 0 ≤ λ ≤ 1.
-    h_count, f_count = len(wearer_p), len(futures.weight)
-    a, b = futures.xy[:, :-1], futures.xy[:, 1:]  # (F, T-1, 2)
-    d = b - a
-    ux, uy = wearer_v[:, 0][:, None, None], wearer_v[:, 1][:, None, None]
-    rx = a[None, :, :, 0] - wearer_p[:, 0][:, None, None]
-    ry = a[None, :, :, 1] - wearer_p[:, 1][:, None, None]
-    det = -ux * d[None, :, :, 1] + uy * d[None, :, :, 0]
+@numba.njit(cache=True, nogil=True)
+def _nearest_per_path(position, points, start):  # pragma: no cover
+    """(n, K) index of each target's nearest sample on each path (samples start[k]:start[k+1]), and its
+    distance."""
+    n, k_count = position.shape[0], len(start) - 1
+    index = np.empty((n, k_count), np.int64)
+    dist = np.empty((n, k_count))
+    for m in range(n):
+        x, y = position[m, 0], position[m, 1]
+        for k in range(k_count):
+            best, j_best = np.inf, start[k]
+            for j in range(start[k], start[k + 1]):
+                dx, dy = points[j, 0] - x, points[j, 1] - y
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best, j_best = d2, j
+            index[m, k], dist[m, k] = j_best, np.sqrt(best)
+    return index, dist
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the loops now, not on the first track list a wearer waits for."""
+    one = Futures(np.zeros(1, int), np.ones(1), np.zeros((1, 2, 2)), np.zeros(1, int), np.zeros(1))
+    closest_on_futures(one, np.zeros((1, 2)), np.zeros((1, 2)), np.array([0.0, 1.0]))
+    _nearest_per_path(np.zeros((1, 2)), np.zeros((2, 2)), np.array([0, 2]))
+
+
+def crossing(
+    path: np.ndarray, wearer_p: np.ndarray, wearer_v: np.ndarray, t_star: np.ndarray, times: np.ndarray,
+    standing_mps: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """For K (wearer, future) pairs — ``path`` (K, T, 2) the future, the wearer at ``wearer_p`` moving at
+    ``wearer_v`` (K, 2) — where the wearer's straight line first crosses the future: (wearer's time,
+    target's time, point), NaN where it does not. A standing wearer's: the future's point at its closest
+    approach ``t_star``, reached then."""
+    a, d = path[:, :-1], np.diff(path, axis=1)  # chords (K, T-1, 2)
+    ux, uy = wearer_v[:, 0:1], wearer_v[:, 1:2]
+    rx, ry = a[..., 0] - wearer_p[:, 0:1], a[..., 1] - wearer_p[:, 1:2]
+    det = -ux * d[..., 1] + uy * d[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = (-rx * d[None, :, :, 1] + ry * d[None, :, :, 0]) / det
+        s = (-rx * d[..., 1] + ry * d[..., 0]) / det
         lam = (ux * ry - uy * rx) / det
-    hit = (np.abs(det) > 1e-9) & (s >= 0) & (lam >= 0) & (lam <= 1)
     walking = np.hypot(wearer_v[:, 0], wearer_v[:, 1]) >= standing_mps
-    hit &= walking[:, None, None]
-    first = np.argmax(hit, axis=2)  # (H, F)
-    any_hit = hit.any(axis=2)
-    ttc = np.where(any_hit, np.take_along_axis(s, first[..., None], axis=2)[..., 0], np.nan)
-    lam_first = np.take_along_axis(lam, first[..., None], axis=2)[..., 0]
+    hit = (np.abs(det) > 1e-9) & (s >= 0) & (lam >= 0) & (lam <= 1) & walking[:, None]
+    first = np.argmax(hit, axis=1)
+    rows = np.arange(len(path))
+    found = hit[rows, first]
     dt = times[1] - times[0] if len(times) > 1 else 0.0
-    ttc_other = np.where(any_hit, times[first] + lam_first * dt, np.nan)
-    a_first = a[np.arange(f_count)[None, :], first]  # (H, F, 2)
-    d_first = d[np.arange(f_count)[None, :], first]
+    ttc = np.where(found, s[rows, first], np.nan)
+    ttc_other = np.where(found, times[first] + lam[rows, first] * dt, np.nan)
     with np.errstate(invalid="ignore"):  # NaN λ where nothing crosses, masked here
-        eip = np.where(any_hit[..., None], a_first + d_first * lam_first[..., None], np.nan)
-    # A standing wearer: the future's point nearest the wearer, reached at t*.
-    still = ~walking
-    if still.any():
-        nearest = futures.xy[np.arange(f_count)[None, :], k]  # (H, F, 2)
-        eip = np.where(still[:, None, None], nearest, eip)
-        ttc_other = np.where(still[:, None], t_star, ttc_other)
-    del h_count
-    return PairFutures(closest, t_star, ttc, ttc_other, eip)
+        point = np.where(found[:, None], a[rows, first] + d[rows, first] * lam[rows, first, None], np.nan)
+    at = np.clip(np.searchsorted(times, t_star), 0, len(times) - 1)
+    point = np.where(walking[:, None], point, path[rows, at])
+    ttc_other = np.where(walking, ttc_other, t_star)
+    return ttc, ttc_other, point
 
 
 def combined_risk(
@@ -257,23 +324,37 @@ def combined_risk(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, n) risk of each wearer-target pair from its futures, and which future is shown (-1: the
     straight-line one). ``straight_p``: the straight-line future's own (P(high), P(medium or worse))
-    (H, n); ``straight_risk`` its level by the plain rule, ``future_risk`` (H, F) the path futures'."""
-    h_count = straight_risk.shape[0]
-    onehot = np.zeros((len(futures.weight), n))
-    onehot[np.arange(len(futures.weight)), futures.target] = 1.0
+    (H, n); ``straight_risk`` its level by the plain rule, ``future_risk`` (H, F) the path futures'.
+
+    The future shown is the most likely one at the pair's level; where the level is low, a path future
+    only where the straight line alone would have warned (the path says why it does not), else the
+    straight line's own fields. ``futures`` lists each target's futures together (as ``futures()``
+    returns them)."""
+    f_count = len(futures.weight)
+    onehot = np.zeros((f_count, n))
+    onehot[np.arange(f_count), futures.target] = 1.0
     w0 = futures.straight[None, :]
     p_high = w0 * straight_p[0] + (futures.weight * (future_risk >= 2)) @ onehot
     p_medium = w0 * straight_p[1] + (futures.weight * (future_risk >= 1)) @ onehot
     risk = np.where(p_high >= p_alert, 2, np.where(p_medium >= p_alert, 1, 0))
-    shown = np.full((h_count, n), -1)
-    for m in np.unique(futures.target):
-        mine = np.flatnonzero(futures.target == m)
-        level = risk[:, m][:, None]
-        # the most likely future at the pair's level (any future when the level is low)
-        at_level = (future_risk[:, mine] >= level) | (level == 0)
-        score = np.where(at_level, futures.weight[mine][None, :], -1.0)
-        straight_score = np.where((straight_risk[:, m] >= risk[:, m]) | (risk[:, m] == 0), w0[0, m], -1.0)
-        best = np.argmax(score, axis=1)
-        better = score[np.arange(h_count), best] > straight_score
-        shown[:, m] = np.where(better, mine[best], -1)
+    shown = np.full(risk.shape, -1)
+    level = risk[:, futures.target]  # (H, F): the level of each future's pair
+    at_level = (future_risk >= level) | (level == 0)
+    score = np.where(at_level, futures.weight[None, :], -1.0)
+    # each target's futures are one run: the best of each run, a pass per rank within it
+    starts = np.flatnonzero(np.r_[True, futures.target[1:] != futures.target[:-1]])
+    ends = np.r_[starts[1:], f_count]
+    best = np.broadcast_to(starts, (risk.shape[0], len(starts))).copy()
+    for rank in range(1, int((ends - starts).max())):
+        at = starts + rank
+        inside = at < ends
+        candidate = np.where(inside, at, starts)
+        better = score[:, candidate] > np.take_along_axis(score, best, axis=1)
+        best = np.where(better & inside[None, :], candidate[None, :], best)
+    targets = futures.target[starts]
+    best_score = np.take_along_axis(score, best, axis=1)
+    r, base = risk[:, targets], straight_risk[:, targets]
+    straight_score = np.where((base >= r) | (r == 0), w0[0, targets][None, :], -1.0)
+    wanted = (r >= 1) | (base >= 1)
+    shown[:, targets] = np.where((best_score > straight_score) & wanted, best, -1)
     return risk, shown

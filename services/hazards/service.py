@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from services.hazards import risk
+from services.hazards import futures, risk
 from services.hazards.core import HazardStage
 from services.hazards.settings import HazardsSettings
 from shared.bus import RawSample
@@ -39,6 +39,7 @@ def setup(ctx: ServiceContext[HazardsSettings]) -> dict[str, Handler]:
     settings = ctx.settings
     stage = HazardStage(settings.core())
     risk.warm_up()
+    futures.warm_up()
     site_out = ctx.bus.publisher(topics.hazards(), SiteHazards, priority="interactive_high", express=True)
     per_headset = ctx.bus.publishers(topics.headset_hazards, HazardList, priority="interactive_high")
     latency_ms = Timings()  # track list on the bus -> its hazards published
