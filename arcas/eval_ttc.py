@@ -1,7 +1,10 @@
 """``arcas eval-ttc --trials 30 --seed 1``: the paper's Table I (TTC per scenario and condition), simulated.
 
 Conditions: A unaided eye, B AR + LiDAR (through the real detection pipeline), C AR + multi-headset
-sharing. See ``evaluation/ttc.py`` for the awareness and reaction model.
+sharing. See ``evaluation/ttc.py`` for the awareness and reaction model. B predicts along the site's
+paths, learned first from ``--train-trials`` trials of each scene (seeds from 1,000,001; ``--no-paths``:
+without them); per scenario and condition also the missed conflicts, PET and DRAC; and the false
+alerts per hour in ordinary traffic, ``no_conflict`` (``evaluation/false_alerts.py``).
 """
 
 from __future__ import annotations

@@ -362,7 +362,11 @@ def child_commands(
         "web": {"ARCAS_WEB__LISTEN": f"127.0.0.1:{args.web_port}", **web_env},
         # A restarted detector reloads the background it learned instead of learning it again.
         "detector": {"ARCAS_DETECTOR__MODEL_DIR": str(state_dir / "detector")},
-        "paths": {"ARCAS_PATHS__STATE_DIR": str(state_dir / "paths")},
+        "paths": {
+            "ARCAS_PATHS__STATE_DIR": str(state_dir / "paths"),
+            # the site file's lanes (its other keys are not the paths service's)
+            **({"ARCAS_PATHS__SITE_PATHS_FILE": str(args.site_file)} if args.site_file is not None else {}),
+        },
     }
     if not args.no_router:
         router = [

@@ -232,6 +232,11 @@ def _pose(spec: object) -> np.ndarray:
         ("sensors: [{id: a/b, source: 'udp://:2368'}]\n", "sensor id"),
         ("sensors: [{id: a, source: 'udp://:2368', pose: {roll_deg: 200}}]\n", "roll_deg"),
         ("sensors: [\n", "not YAML"),
+        (
+            "sensors: [{id: a, source: 'udp://:2368'}]\n"
+            "lanes: [{group: tram, centre_m: [[0, 0], [1, 0]], speed_mps: 5}]\n",
+            "lanes",
+        ),
     ],
 )
 def test_a_bad_site_file_says_what_is_wrong(tmp_path: Path, text: str, says: str) -> None:
@@ -239,6 +244,23 @@ def test_a_bad_site_file_says_what_is_wrong(tmp_path: Path, text: str, says: str
     path.write_text(text)
     with pytest.raises(ConfigError, match=says):
         sitefile.load(path)
+
+
+def test_the_site_file_lanes_reach_the_paths_service(tmp_path: Path) -> None:
+    from arcas.launcher import build_parser, child_commands
+    from services.paths.core import load_site_lanes
+
+    path = tmp_path / "site.yaml"
+    path.write_text(
+        "site: corner\nsensors: [{id: a, source: 'udp://127.0.0.1:2368'}]\n"
+        "lanes:\n  - {group: vehicle, centre_m: [[-20, -1.75], [20, -1.75]], width_m: 0.8, speed_mps: 11}\n"
+    )
+    assert len(sitefile.load(path).lanes) == 1
+    args = build_parser().parse_args(["--site-file", str(path), "--state-dir", str(tmp_path / "state")])
+    env = next(env for name, _, env in child_commands(args, tmp_path / "state") if name == "paths")
+    assert env["ARCAS_PATHS__SITE_PATHS_FILE"] == str(path)
+    (lane,) = load_site_lanes(path)  # the service reads the lanes alone from the whole site file
+    assert lane.group == "vehicle" and lane.source == "site_file" and len(lane.centre_m) == 41
 
 
 def test_a_site_pose_is_the_rotation_the_simulator_mounts_a_sensor_with() -> None:

@@ -22,6 +22,8 @@ sensors:
 zones:
   - {name: crossing, polygon_m: [[2, -3], [14, -3], [14, 3], [2, 3]]}
 gateway: {port: 7800}          # tcp_gateway settings, as its settings file would give them
+lanes:                         # paths given by hand (the paths service learns the rest from the tracks)
+  - {group: vehicle, centre_m: [[-40, -1.75], [40, -1.75]], width_m: 0.8, speed_mps: 11}
 ```
 """
 
@@ -36,6 +38,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from scipy.spatial.transform import Rotation
 
+from services.paths.core import SiteLane
 from shared.errors import ConfigError
 from shared.schemas import Pose
 from shared.topics import check_chunk
@@ -106,6 +109,10 @@ class SiteFile(_Model):
     sensors: list[SiteSensor] = Field(min_length=1)
     zones: list[Zone] = Field(default_factory=list)
     gateway: dict[str, Any] = Field(default_factory=dict, description="tcp_gateway settings")
+    lanes: list[SiteLane] = Field(
+        default_factory=list,
+        description="paths given by hand, published by the paths service beside the learned",
+    )
 
     @field_validator("sensors")
     @classmethod

@@ -351,10 +351,12 @@ class SiteLanes(BaseModel):
 
 
 def load_site_lanes(path: Path, spacing_m: float = 1.0) -> list[SitePath]:
-    """The hand-given lanes of a site file (YAML: ``lanes: [{group, centre_m, width_m, speed_mps}]``) as
-    paths sampled every ``spacing_m``. Raises ``ConfigError`` naming what is wrong."""
+    """The hand-given lanes of a YAML file's ``lanes`` key (``lanes: [{group, centre_m, width_m,
+    speed_mps}]``; the site file's other keys are not read here) as paths sampled every ``spacing_m``.
+    Raises ``ConfigError`` naming what is wrong."""
     try:
-        lanes = SiteLanes.model_validate(yaml.safe_load(path.read_text()))
+        data = yaml.safe_load(path.read_text())
+        lanes = SiteLanes.model_validate({"lanes": data.get("lanes", []) if isinstance(data, dict) else data})
     except OSError as exc:
         raise ConfigError(f"site paths file {path}: {exc}") from None
     except yaml.YAMLError as exc:
