@@ -396,11 +396,14 @@ def trial_result(
 
     def resume(p: Party, q: Party, t: float) -> None:
         """A party that stopped to yield goes on once the other has left the conflict area, or once both
-        have stood a second (the pedestrian first: the car yields to it)."""
+        have stood a second: the one standing in the area first (it blocks it), else the pedestrian (the
+        car yields to it)."""
         if p.resumed_at is not None or p.react_at is None or p.v > 0.0 or t < p.react_at:
             return
-        deadlock = q.v == 0.0 and q.react_at is not None and p is ped and t - p.react_at > 1.0
-        if q.left_at is not None or deadlock:
+        inside = {id(x): x.entered_at is not None and x.left_at is None for x in (p, q)}
+        both_stand = q.v == 0.0 and q.react_at is not None and t - p.react_at > 1.0
+        first = inside[id(p)] or (p is ped and not inside[id(q)])
+        if q.left_at is not None or (both_stand and first):
             p.resumed_at = t
 
     t = 0.0

@@ -152,7 +152,7 @@ class RecordingBus:
         self.poses: list[Any] = []
         self.commands: list[Any] = []
         self.groups: list[Any] = []
-        self.stage = HazardStage(HazardConfig(sustain_s=0.0))  # each update's risk as the rule gives it
+        self.stage = HazardStage(HazardConfig(sustain_hits=1))  # each update's risk as the rule gives it
         self.gateway: Gateway | None = None
         self.idle_after_s = idle_after_s
         self.last_tracks_s = 0.0

@@ -62,7 +62,7 @@ def walking(
 
 
 def test_only_calibrated_headsets_get_lidar_items_and_never_their_own_track() -> None:
-    stage = HazardStage(HazardConfig(sustain_s=0.0))  # this update's risk by the rule
+    stage = HazardStage(HazardConfig(sustain_hits=1))  # this update's risk by the rule
     now = time.time()
     walking(stage, "cal", now, (0.0, 0.0), (1.0, 0.0))
     walking(stage, "uncal", now, (0.0, 0.0), (1.0, 0.0))

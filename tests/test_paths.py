@@ -252,7 +252,7 @@ def test_the_combined_risk_is_the_level_the_futures_reach_with_probability() -> 
 def ped_vehicle_stage(with_paths: bool) -> tuple[HazardStage, TrackList]:
     """The paper's turning vehicle: a wearer walking north along x = 10 towards y = 1; a car coming
     south down x = -4, which turns east round a curve and crosses the wearer's line."""
-    stage = HazardStage(HazardConfig(sustain_s=0.0))  # one update's risk
+    stage = HazardStage(HazardConfig(sustain_hits=1))  # one update's risk
     quality = TransformQuality(rmse_m=0.05, samples=100, path_length_m=10, mode="4dof")
     frame = RigidTransform.from_yaw(0.7, np.array([3.0, -2.0, 0.0]))  # the headset's own SLAM frame
     stage.on_transform(
@@ -411,34 +411,34 @@ def standing_wearer_stage() -> HazardStage:
     return stage
 
 
-def test_a_risk_is_reported_once_it_has_held_and_drops_at_once() -> None:
-    """A pair's medium risk shows after sustain_s of it (one revolution's swing is no warning); high
-    needs its own sustain_s, medium below it showing meanwhile; a break of over sustain_gap_s starts
-    again."""
+def test_a_risk_is_reported_once_two_updates_within_the_window_had_it_and_drops_at_once() -> None:
+    """A pair's level shows from its second track update at it within 0.3 s (one revolution's swing is
+    no warning, a level that flickers between updates still is); high the same, medium below it
+    meanwhile; an idle update (the same tracks again) confirms nothing."""
     stage = standing_wearer_stage()
+    assert (stage.config.sustain_hits, stage.config.sustain_window_s) == (2, 0.3)
 
-    def risk_at(t: float, gap_m: float) -> int:
+    def risk_at(t: float, gap_m: float, idle: bool = False) -> int:
         """A car coming straight at the standing wearer from 10 m, passing ``gap_m`` to its side."""
         stage.place("w", t, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
         tracks = TrackList(stamp_s=t, frame_id="site", tracks=[track(5, (10.0, gap_m), (-5.0, 0.0))])
-        hazards = stage.update(tracks, t)
+        hazards = stage.update(None if idle else tracks, t, idle=idle)
         assert hazards is not None
         return int(hazards.items[0]["risk"])
 
-    sustain = stage.config.sustain_s
-    steps = np.arange(0.0, 0.6, 0.1)
-    seen = [risk_at(100.0 + dt, 2.5) for dt in steps]  # 2.5 m to the side within 2 s: medium
-    assert seen == [1 if dt >= sustain - 1e-9 else 0 for dt in steps]
-    seen = [risk_at(100.6 + dt, 0.5) for dt in steps]  # now 0.5 m: high, after its own sustain_s
-    assert seen == [2 if dt >= sustain - 1e-9 else 1 for dt in steps]
-    assert risk_at(101.2, 8.0) == 0  # passing wide: low at once
-    assert risk_at(101.3, 2.5) == 0  # and medium again has to hold again
-    assert risk_at(102.5, 2.5) == 0  # after a break of more than sustain_gap_s as well
-    plain = HazardStage(dataclasses.replace(HazardConfig(), sustain_s=0.0))
+    assert [risk_at(100.0 + 0.1 * k, 2.5) for k in range(4)] == [0, 1, 1, 1]  # 2.5 m aside in 2 s: medium
+    assert [risk_at(100.4 + 0.1 * k, 0.5) for k in range(3)] == [1, 2, 2]  # 0.5 m: high from its second
+    assert risk_at(100.7, 8.0) == 0  # passing wide: low at once
+    assert risk_at(101.5, 2.5) == 0  # once, after a while: not yet
+    assert risk_at(101.55, 2.5, idle=True) == 0  # the same list again confirms nothing
+    assert risk_at(101.6, 8.0) == 0
+    assert risk_at(101.7, 2.5) == 1  # on, off, on within 0.3 s: a flickering conflict is still one
+    assert risk_at(103.0, 2.5) == 0  # the window has passed: it starts again
+    plain = HazardStage(dataclasses.replace(HazardConfig(), sustain_hits=1))
     plain.rows, plain.wearers = stage.rows, stage.wearers  # the same wearer
-    tracks = TrackList(stamp_s=103.0, frame_id="site", tracks=[track(5, (10.0, 2.5), (-5.0, 0.0))])
-    stage.place("w", 103.0, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
-    assert int(plain.update(tracks, 103.0).items[0]["risk"]) == 1  # type: ignore[union-attr]
+    tracks = TrackList(stamp_s=104.0, frame_id="site", tracks=[track(5, (10.0, 2.5), (-5.0, 0.0))])
+    stage.place("w", 104.0, (0.0, 0.0, 1.6), (0.0, 0.0, 0.0), 0.0)
+    assert int(plain.update(tracks, 104.0).items[0]["risk"]) == 1  # type: ignore[union-attr]
 
 
 def test_a_coasting_track_keeps_a_risk_it_had_while_seen_but_starts_none() -> None:
@@ -457,7 +457,7 @@ def test_a_coasting_track_keeps_a_risk_it_had_while_seen_but_starts_none() -> No
         return {int(hazards.targets[int(r["target"])].id): int(r["risk"]) for r in hazards.items}
 
     seen = [risks(100.0 + dt) for dt in np.arange(0.0, 0.8, 0.1)]
-    assert [s[1] for s in seen] == [0, 0, 1, 1, 1, 1, 1, 1]  # held, then kept while coasting
+    assert [s[1] for s in seen] == [0, 1, 1, 1, 1, 1, 1, 1]  # confirmed, then kept while coasting
     assert all(s[2] == 0 for s in seen)  # the same motion, only ever coasting: no alert
 
 

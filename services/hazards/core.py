@@ -67,10 +67,10 @@ class HazardConfig:
     # from its track's covariance (a young track's heading is a guess); False: the plain rule
     uncertain_risk: bool = True
     wearer_sd_m: float = 0.1  # the wearer's own place, as the calibration knows it
-    # A pair's risk is reported once it has held this long (0: at once); a pair unseen for
-    # sustain_gap_s starts again
-    sustain_s: float = 0.2  # two revolutions at 10 Hz
-    sustain_gap_s: float = 0.5
+    # A LiDAR pair's level is reported once it has come in this many track updates within the window
+    # (1: at once)
+    sustain_hits: int = 2
+    sustain_window_s: float = 0.3
 
 
 @dataclass
@@ -167,8 +167,8 @@ class HazardStage:
         self.teammate_turns: dict[tuple[str, str], tuple[TurnRates, float, float]] = {}  # (est, stamp, rate)
         self.last_tracks: TrackList | None = None
         self.paths: PathIndex | None = None
-        # (headset, source, target) -> (at medium or above since, at high since, last seen): _sustained
-        self.held: dict[tuple[str, str, object], tuple[float, float | None, float]] = {}
+        # (headset, source, target) -> (updates at medium or above, at high) within the window: _sustained
+        self.held: dict[tuple[str, str, object], tuple[tuple[float, ...], tuple[float, ...]]] = {}
         self.counters: Counter[str] = Counter()
 
     # --- inputs -------------------------------------------------------------------------------------
@@ -365,10 +365,9 @@ class HazardStage:
         items["yaw"] = yaw[valid]
         for name in ("distance_m", "bearing_deg", "ttc_s", "ttc_other_s", "closest_dist_m", "closest_t_s"):
             items[name] = getattr(cols, name)[valid]
-        if self.config.sustain_s > 0:
-            coasting = np.zeros(len(table), dtype=bool)
-            coasting[:n] = [tr.state == "coasting" for tr in targets]
-            cols.risk[:] = self._sustained(cols.risk, valid, which, table, coasting, live, now)  # type: ignore[arg-type]
+        coasting = np.zeros(len(table), dtype=bool)
+        coasting[:n] = [tr.state == "coasting" for tr in targets]
+        cols.risk[:] = self._sustained(cols.risk, valid, which, table, coasting, live, now, idle)  # type: ignore[arg-type]
         items["risk"] = cols.risk[valid]
         items["cue"] = cols.cue[valid]
         items["side_right"] = cols.side_right[valid]
@@ -395,33 +394,38 @@ class HazardStage:
         coasting: np.ndarray,
         live: list[Wearer],
         now: float,
+        idle: bool,
     ) -> np.ndarray:
-        """Each pair's risk once it has held: a level is reported after the pair has been at it (or above)
-        for ``sustain_s`` without a break (one revolution's phantom turn or a young track's swing is not a
-        warning); it drops at once. A coasting track (unseen for a while: its place is a guess straight on)
-        keeps a risk it had while it was seen but starts none: a car that turned out of the sensor's sight
-        was, straight on, a car heading for the wearer over ground the sensor sees empty."""
-        sustain, gap = self.config.sustain_s, self.config.sustain_gap_s
+        """Each LiDAR pair's risk once it is confirmed: a level is reported when the pair has been at it
+        (or above) in ``sustain_hits`` track updates within ``sustain_window_s`` (one revolution's phantom
+        turn or a young track's swing is not a warning; a real conflict whose level flickers still is);
+        it drops at once. An idle update (the same tracks again) counts for nothing. A teammate's risk is
+        reported as it comes (its shared motion is its headset's own). A coasting track (unseen for a
+        while: its place is a guess straight on) keeps a risk it had while it was seen but starts none: a
+        car that turned out of the sensor's sight was, straight on, a car heading for the wearer over
+        ground the sensor sees empty."""
+        hits, window = self.config.sustain_hits, self.config.sustain_window_s
         out = np.zeros_like(risk)
-        held: dict[tuple[str, str, object], tuple[float, float | None, float]] = {}
+        # pairs at risk within the window are remembered (their next update may confirm them); the rest
+        # are forgotten: memory stays bounded
+        held = {key: times for key, times in self.held.items() if times[0] and now - times[0][-1] <= window}
         for h, m in zip(*np.nonzero(valid & (risk > 0)), strict=True):
             target = table[which[h, m]]
-            key = (live[h].headset_id, target.source, target.id)
-            level = int(risk[h, m])
-            prev = self.held.get(key)
-            fresh = prev is not None and now - prev[2] <= gap
-            if coasting[which[h, m]] and not fresh:
+            if target.source != "lidar":  # a teammate's motion is its device's own, not a track's guess
+                out[h, m] = risk[h, m]
                 continue
-            since_medium = prev[0] if prev is not None and fresh else now
-            since_high = None
-            if level >= 2:
-                since_high = prev[1] if prev is not None and fresh and prev[1] is not None else now
-            held[key] = (since_medium, since_high, now)
-            if since_high is not None and now - since_high >= sustain - 1e-6:
-                out[h, m] = 2
-            elif now - since_medium >= sustain - 1e-6:
-                out[h, m] = 1
-        self.held = held  # pairs no longer at risk are forgotten: memory stays bounded
+            key = (live[h].headset_id, target.source, target.id)
+            medium, high = held.get(key, ((), ()))
+            medium = tuple(t for t in medium if now - t <= window)
+            high = tuple(t for t in high if now - t <= window)
+            if coasting[which[h, m]] and not medium:
+                continue
+            if not idle:
+                medium += (now,)
+                high += (now,) if risk[h, m] >= 2 else ()
+            held[key] = (medium, high)
+            out[h, m] = 2 if len(high) >= hits else (1 if len(medium) >= hits else 0)
+        self.held = held
         return out
 
     def _lidar_risk(

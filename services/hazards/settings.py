@@ -48,16 +48,19 @@ class HazardsSettings(ServiceSettings):
         "straight on",
     )
 
-    sustain_s: float = Field(
-        default=0.2,
-        ge=0,
-        description="a pair's risk is reported once it has held this long (0: each update's as it comes)",
+    sustain_hits: int = Field(
+        default=2,
+        ge=1,
+        description="a LiDAR target's risk level is reported once it came in this many track updates within "
+        "sustain_window_s (1: each update's as it comes)",
     )
+    sustain_window_s: float = Field(default=0.3, gt=0)
 
     def core(self) -> HazardConfig:
         return HazardConfig(
             use_paths=self.use_paths,
-            sustain_s=self.sustain_s,
+            sustain_hits=self.sustain_hits,
+            sustain_window_s=self.sustain_window_s,
             cue=CueSettings(arrow_ttc_s=self.arrow_ttc_s),
             max_data_age_s=self.max_data_age_s,
             pose_stale_s=self.pose_stale_s,
