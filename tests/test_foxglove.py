@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.foxglove import core
-from services.hazards.core import HazardStage
+from services.hazards.core import HazardConfig, HazardStage
 from shared.alignment import RigidTransform
 from shared.bus import BusSettings, open_bus
 from shared.schemas import (
@@ -136,7 +136,7 @@ def test_an_uncalibrated_member_hangs_under_its_group_and_a_sensor_under_the_sit
 
 
 def _scene() -> tuple[core.BusScene, TrackList, SiteHazards]:
-    stage, scene = HazardStage(), core.BusScene()
+    stage, scene = HazardStage(HazardConfig(sustain_hits=1)), core.BusScene()  # one update's risk
     now = time.time()
     walking(stage, "w1", now, (0.0, 0.0), (1.0, 0.0))
     transform = calibrated("w1", RigidTransform.identity(), ego=1)

@@ -12,7 +12,11 @@ import termios
 
 from tests.conftest import REPO
 
-COMMAND = [sys.executable, "-m", "arcas", "eval-ttc", "--trials", "1", "--scenes", "ped_scooter"]
+# one trial of one scene, no paths learned and no hour of no_conflict: seconds, not minutes
+COMMAND = [
+    *(sys.executable, "-m", "arcas", "eval-ttc", "--trials", "1", "--scenes", "ped_scooter"),
+    *("--no-paths", "--no-conflict-trials", "0"),
+]
 
 
 def _in_a_terminal(command: list[str]) -> str:

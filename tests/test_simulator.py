@@ -195,7 +195,14 @@ def test_expected_intersection_against_hand_computed_crossings() -> None:
 
 
 def test_shipped_scenes_by_name_and_clear_errors(tmp_path: Path) -> None:
-    assert shipped_scenes() == ["busy", "ped_scooter", "ped_vehicle", "real_motion", "two_sensors"]
+    assert shipped_scenes() == [
+        "busy",
+        "no_conflict",
+        "ped_scooter",
+        "ped_vehicle",
+        "real_motion",
+        "two_sensors",
+    ]
     for name in shipped_scenes():
         assert load_scene(name).name == name
     with pytest.raises(ConfigError, match="neither a shipped scene"):
