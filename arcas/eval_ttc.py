@@ -71,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         const=3,
         metavar="N",
         help="instead: play N trials per scenario (default 3, after a warm-up) of condition B through the "
-        "real processes — router, seven services, UDP from the simulator, a headset on the gateway — and "
+        "real processes — router, the services, UDP from the simulator, a headset on the gateway — and "
         "compare each awareness time with the simulated-time path (about (N + 1) × 22 s per scenario)",
     )
     args = parser.parse_args(argv)

@@ -1,6 +1,6 @@
 """Condition B of the TTC experiment through the real processes (``arcas eval-ttc --realtime N``).
 
-The wiring of ``arcas up``: a router and the seven services as processes, the simulator sending VLP-16
+The wiring of ``arcas up``: a router and the services as processes, the simulator sending VLP-16
 packets over UDP at real time, and the scene's wearer as a reference headset on the gateway — in its
 own SLAM frame, calibrated by the calibration service from its walk. The first trial played is a
 warm-up (the background is learned and the wearer calibrates); then each trial seed is played once.
