@@ -113,7 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with bar(args.no_conflict_trials, "no_conflict trials", args.json) as progress:
             report["no_conflict"] = evaluate_no_conflict(
                 quiet, args.no_conflict_trials, args.seed, settings, paths.get("no_conflict"),
-                NO_CONFLICT_TRIAL_S, progress.update, paths_off=args.no_paths,
+                NO_CONFLICT_TRIAL_S, progress.update,
             )  # fmt: skip
     report["paths_learned"] = {
         name: {"paths": len(found.paths), "tracks_learned": found.tracks_learned}

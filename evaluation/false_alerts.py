@@ -193,15 +193,13 @@ def evaluate_no_conflict(
     paths: PathSet | None,
     duration_s: float = 60.0,
     tick: Callable[[], object] = lambda: None,
-    paths_off: bool = False,
 ) -> dict[str, dict[str, object]]:
     """False alerts per hour per condition over ``trials`` trials of ``duration_s``: B with the paths
-    (and, beside it, without), or without them only when ``paths_off``."""
+    (and, beside it, without), or without them only when ``paths`` is None."""
     lidar: dict[str, AlertCount] = {}
     shared = AlertCount()
     for k in range(trials):
-        given = None if paths_off else paths
-        for mode, count in lidar_trial(scene, seed + k, settings, given, duration_s).items():
+        for mode, count in lidar_trial(scene, seed + k, settings, paths, duration_s).items():
             lidar.setdefault(mode, AlertCount()).add(count)
         shared.add(sharing_trial(scene, seed + k, settings, duration_s))
         tick()
