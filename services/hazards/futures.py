@@ -132,9 +132,6 @@ class PathIndex:
             tracks=pad(path.tracks),
         )
 
-    def __len__(self) -> int:
-        return len(self.paths)
-
     def futures(
         self,
         classes: Sequence[str],
